@@ -1,0 +1,131 @@
+"""Controllers for the scenario runner, looked up by name.
+
+Every controller follows :class:`tlfm_rs.scenario.Controller`.  The command line and the report
+build them through :func:`make_controller`, which looks the name up in :data:`CONTROLLERS`.
+
+Adding a controller is one line: map its name to a *factory*, a callable
+``factory(*, payload_hint, model, **options) -> Controller``.  To keep ``import tlfm_rs`` cheap,
+register it lazily by ``"module:attribute"`` path::
+
+    CONTROLLERS["stc"] = lazy("tlfm_rs.controllers.stc:make_stc")
+
+Arguments a factory receives:
+
+``payload_hint``
+    The payload (kg) the scenario *starts* with, or None.  A controller may use it the way a
+    user who weighed the payload would; it is never told about a later switch.
+``model``
+    The identified model shared by all controllers of one comparison, produced once by the
+    *model provider* (see :func:`set_model_provider`, :func:`identify`), or None when no provider
+    is registered or the caller has none.  Factories that need a model should raise
+    :class:`~tlfm_rs.errors.SettingError` with a clear message when it is None.
+``**options``
+    Controller-specific settings.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Callable
+
+from tlfm_rs.controllers.pd import PdController
+from tlfm_rs.errors import SettingError
+
+__all__ = [
+    "CONTROLLERS",
+    "ControllerFactory",
+    "ModelProvider",
+    "PdController",
+    "available",
+    "identify",
+    "lazy",
+    "make_controller",
+    "make_pd",
+    "set_model_provider",
+]
+
+ControllerFactory = Callable[..., Any]
+#: ``provider(*, payload_hint: float | None, seed: int, dt: float) -> model`` (any object the
+#: factories understand, e.g. identified NARMAX models); must be deterministic in its arguments
+#: because parallel report runs call it once per worker process.
+ModelProvider = Callable[..., Any]
+
+
+def lazy(path: str) -> ControllerFactory:
+    """A factory that imports ``"package.module:attribute"`` on first call and delegates to it."""
+    module_name, sep, attr = path.partition(":")
+    if not sep or not module_name or not attr:
+        raise SettingError(f"lazy factory path must look like 'module:attribute', got {path!r}")
+    target: list[ControllerFactory] = []
+
+    def factory(**kwargs: Any) -> Any:
+        if not target:
+            target.append(getattr(importlib.import_module(module_name), attr))
+        return target[0](**kwargs)
+
+    factory.__name__ = attr
+    factory.__qualname__ = f"lazy({path!r})"
+    return factory
+
+
+def make_pd(*, payload_hint: float | None = None, model: Any = None, **options: Any) -> Any:
+    """Factory of the joint PD baseline; ignores ``payload_hint`` and ``model``."""
+    return PdController(**options)
+
+
+#: Registry: controller name -> factory.
+CONTROLLERS: dict[str, ControllerFactory] = {
+    "pd": make_pd,
+}
+
+_model_provider: list[ModelProvider | None] = [None]
+
+
+def set_model_provider(provider: ModelProvider | None) -> None:
+    """Register (or clear, with None) the identification step that produces the shared model."""
+    if provider is not None and not callable(provider):
+        raise SettingError("model provider must be callable or None")
+    _model_provider[0] = provider
+
+
+def identify(*, payload_hint: float | None = None, seed: int = 0, dt: float = 1e-3) -> Any:
+    """Run the registered identification step, or return None if none is registered."""
+    provider = _model_provider[0]
+    if provider is None:
+        return None
+    return provider(payload_hint=payload_hint, seed=seed, dt=dt)
+
+
+def available() -> list[str]:
+    """Registered controller names, sorted."""
+    return sorted(CONTROLLERS)
+
+
+def make_controller(
+    name: str, *, payload_hint: float | None = None, model: Any = None, **options: Any
+) -> Any:
+    """Build the controller registered as ``name``.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`CONTROLLERS` (case-insensitive).
+    payload_hint : float, optional
+        Payload the scenario starts with, kg.
+    model : object, optional
+        The identified model (from :func:`identify`), shared by every controller of a comparison.
+    **options
+        Passed to the factory.
+
+    Raises
+    ------
+    SettingError
+        If no controller is registered under ``name``.
+    """
+    key = str(name).strip().lower()
+    factory = CONTROLLERS.get(key)
+    if factory is None:
+        raise SettingError(
+            f"unknown controller {name!r} (available: {', '.join(available())})"
+        )
+    return factory(payload_hint=payload_hint, model=model, **options)

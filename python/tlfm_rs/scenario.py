@@ -1,0 +1,741 @@
+"""Closed-loop scenarios: the paper's reference, the controller protocol, the runner and results.
+
+A scenario drives the flexible-arm plant at a fixed tick (1 ms by default) with one controller:
+
+1. measure the tip angles (plus optional Gaussian noise),
+2. ask the controller for the two joint torques, giving it a preview of the reference,
+3. clip the torques to the actuator limits and record what was applied,
+4. advance the plant one tick (zero-order hold).
+
+Times are in s, angles in rad, torques in N m and tip deflections in m throughout; the metrics
+convert to mm / mrad where their names say so.  See ``docs/study.md`` for the metric definitions.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
+
+__all__ = [
+    "DIVERGENCE_RAD",
+    "STABLE_ERROR_RAD",
+    "TORQUE_LIMIT_NM",
+    "Controller",
+    "Plant",
+    "ScenarioResult",
+    "paper_reference",
+    "run_scenario",
+]
+
+#: Default actuator limits (N m) per joint.  The paper's published torque peaks are 0.32-1.75 N m
+#: (DESIGN §6), so 2 N m leaves every controller the headroom it used in the paper.
+TORQUE_LIMIT_NM: tuple[float, float] = (2.0, 2.0)
+
+#: A run is *stable* when every sample is finite and every tracking error stays below this (rad).
+STABLE_ERROR_RAD = 0.5
+
+#: The runner stops early (and marks the run unstable) once any tracking error exceeds this (rad)
+#: or the plant state goes non-finite, so a diverging loop never fills a long run with garbage.
+DIVERGENCE_RAD = 2.0
+
+#: Deflection settling threshold, as a fraction of the peak link-2 tip deflection.
+SETTLING_FRACTION = 0.05
+
+
+# --------------------------------------------------------------------------------------------
+# Reference
+# --------------------------------------------------------------------------------------------
+
+
+def paper_reference(
+    t: float | Sequence[float] | np.ndarray,
+    *,
+    target: Sequence[float] = (math.pi / 4, math.pi / 6),
+    td: float = 4.0,
+    start: Sequence[float] = (0.0, 0.0),
+) -> np.ndarray:
+    """Quintic point-to-point reference of the paper (eq. 62), per joint.
+
+    ``θ_r(t) = θ0 + (6 s⁵ − 15 s⁴ + 10 s³)(θf − θ0)`` with ``s = clip(t/td, 0, 1)``: zero
+    velocity and acceleration at both ends, constant ``θf`` after ``td``.
+
+    Parameters
+    ----------
+    t : float or array_like
+        Time(s) in s.
+    target : (2,) sequence of float
+        Final tip angles ``θf`` in rad (paper: π/4, π/6).
+    td : float
+        Duration of the move in s, ``> 0`` (paper: 4 s).
+    start : (2,) sequence of float
+        Initial tip angles ``θ0`` in rad.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(N, 2)`` reference tip angles in rad (``N = 1`` for a scalar ``t``).
+    """
+    tt = np.atleast_1d(np.asarray(t, dtype=float))
+    if tt.ndim != 1:
+        raise ShapeError(f"t must be a scalar or a 1-D array, got shape {tt.shape}")
+    th0 = _pair(start, "start")
+    thf = _pair(target, "target")
+    td = _positive(td, "td")
+    s = np.clip(tt / td, 0.0, 1.0)
+    shape = s**3 * (10.0 + s * (-15.0 + 6.0 * s))
+    return th0[None, :] + shape[:, None] * (thf - th0)[None, :]
+
+
+# --------------------------------------------------------------------------------------------
+# Protocols
+# --------------------------------------------------------------------------------------------
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the scenario runner needs from a controller (one call per tick).
+
+    Attributes
+    ----------
+    name : str
+        Short label used in tables, plots and JSON (e.g. ``"nampc"``).
+    preview : int
+        Number of future reference samples the controller wants at every tick (``≥ 0``).
+
+    Notes
+    -----
+    Tick ``k`` is time ``k·dt``.  At tick ``k`` the runner calls ``step(k, y, reference)`` with
+    the measured tip angles ``y`` (rad, shape ``(2,)``, noisy if the scenario says so) and
+    ``reference[i] = r(k + 1 + i)``, ``i = 0 … preview−1`` (rad, shape ``(preview, 2)``;
+    beyond the end of the run the reference is held at its final value).  The returned torques
+    (N m, shape ``(2,)``) are held over ``[k·dt, (k+1)·dt)``; the runner clips them to its
+    ``torque_limit`` and records the clipped values.  The controller is never told about a
+    payload change.  ``reset`` is called once before tick 0.
+    """
+
+    name: str
+    preview: int
+
+    def reset(self, y0: np.ndarray, *, dt: float) -> None:
+        """Prepare a new run from the measured initial tip angles ``y0`` (rad); tick ``dt`` s."""
+        ...
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """Joint torques (N m, shape (2,)) for tick ``k`` given measurement and preview."""
+        ...
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """The part of :class:`tlfm_rs.plant.FlexibleArm` the runner uses (tests may stand in)."""
+
+    def reset(self) -> None: ...
+
+    def step(self, tau: np.ndarray, dt: float, substeps: int = 1) -> Any: ...
+
+    def tip_angles(self) -> np.ndarray: ...
+
+    def tip_deflections(self) -> np.ndarray: ...
+
+    def set_payload(self, kg: float) -> None: ...
+
+
+# --------------------------------------------------------------------------------------------
+# Result
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ScenarioResult:
+    """Recorded closed-loop run.
+
+    Attributes
+    ----------
+    t : (N,) ndarray
+        Sample times in s (``k·dt``).
+    tip_angle : (N, 2) ndarray
+        True (noise-free) tip angles in rad.
+    reference : (N, 2) ndarray
+        Reference tip angles in rad.
+    torque : (N, 2) ndarray
+        Applied (clipped) joint torques in N m, held from ``t[k]`` to ``t[k+1]``.
+    tip_deflection : (N, 2) ndarray
+        Elastic tip deflections ``d_i(l_i)`` in m.
+    joint_angle : (N, 2) ndarray or None
+        Joint (hub) angles in rad, when the plant reports them.
+    controller : str
+        The controller's ``name``.
+    scenario : dict
+        The scenario settings (JSON-serialisable).
+    link_lengths : (2,) ndarray
+        ``l1, l2`` in m (converts link-2 angle error to tip error in mm).
+    step_time_ns : (N,) ndarray of int64
+        Wall-clock duration of each ``controller.step`` call in ns (0 after an early stop).
+    stopped_at : float or None
+        For a run the runner stopped because it diverged: the time (s) of the last valid
+        sample; every row after it is NaN.  None for a complete run.
+    """
+
+    t: np.ndarray
+    tip_angle: np.ndarray
+    reference: np.ndarray
+    torque: np.ndarray
+    tip_deflection: np.ndarray
+    joint_angle: np.ndarray | None = None
+    controller: str = ""
+    scenario: dict = field(default_factory=dict)
+    link_lengths: np.ndarray = field(default_factory=lambda: np.array([0.202, 0.202]))
+    step_time_ns: np.ndarray | None = None
+    stopped_at: float | None = None
+
+    # ---- derived signals ------------------------------------------------------------------
+
+    @property
+    def tracking_error(self) -> np.ndarray:
+        """``e = reference − tip_angle`` in rad, shape (N, 2)."""
+        return self.reference - self.tip_angle
+
+    def metrics(self) -> dict[str, Any]:
+        """Scalar summary of the run (plain Python types, JSON-ready).
+
+        Returns
+        -------
+        dict
+            ``max_tip_deflection_mm`` (float, link 2, max |d2|),
+            ``max_tracking_error_mm`` (float, link 2, ``l2·max|e2|``),
+            ``max_tracking_error_mrad`` ([link 1, link 2]),
+            ``rms_tracking_error_mrad`` ([link 1, link 2], over the whole run),
+            ``final_tracking_error_mrad`` ([link 1, link 2], |e| at the last sample),
+            ``max_torque_nm`` ([joint 1, joint 2], max |τ|),
+            ``deflection_settling_s`` (float, last sample time at which |d2| exceeds 5 % of
+            its peak; 0.0 if the deflection is identically zero),
+            ``controller_step_us`` ({``median``, ``p99``} wall time of ``controller.step``),
+            ``stable`` (bool: every sample finite and every |e| < 0.5 rad).
+
+        Notes
+        -----
+        On a run stopped early (``stopped_at`` set) the extrema, RMS and final values are taken
+        over the samples recorded before the stop, and ``stable`` is False.
+        """
+        n_valid = self._n_valid()
+        sl = slice(0, max(n_valid, 1))
+        e = self.tracking_error[sl]
+        d2 = np.abs(self.tip_deflection[sl, 1])
+        tau = self.torque[sl]
+        l2 = float(self.link_lengths[1])
+        abs_e = np.abs(e)
+
+        def _max(x: np.ndarray, axis: int | None = None) -> Any:
+            with np.errstate(all="ignore"):
+                return np.nanmax(x, axis=axis) if np.any(np.isfinite(x)) else np.nan
+
+        peak = _max(d2)
+        settling = 0.0
+        if np.isfinite(peak) and peak > 0:
+            above = np.flatnonzero(d2 > SETTLING_FRACTION * peak)
+            settling = float(self.t[above[-1]]) if above.size else 0.0
+        elif not np.isfinite(peak):
+            settling = float("nan")
+
+        if self.step_time_ns is not None and n_valid > 0:
+            us = np.asarray(self.step_time_ns[:n_valid], dtype=float) / 1e3
+            step_us = {"median": float(np.median(us)), "p99": float(np.percentile(us, 99))}
+        else:
+            step_us = {"median": float("nan"), "p99": float("nan")}
+
+        finite = bool(
+            self.stopped_at is None
+            and np.all(np.isfinite(self.tip_angle))
+            and np.all(np.isfinite(self.torque))
+            and np.all(np.isfinite(self.tip_deflection))
+        )
+        with np.errstate(invalid="ignore"):
+            stable = bool(finite and np.all(np.abs(self.tracking_error) < STABLE_ERROR_RAD))
+        with np.errstate(all="ignore"):
+            rms = np.sqrt(np.nanmean(e**2, axis=0))
+        return {
+            "max_tip_deflection_mm": float(peak * 1e3),
+            "max_tracking_error_mm": float(l2 * _max(abs_e[:, 1]) * 1e3),
+            "max_tracking_error_mrad": [float(v * 1e3) for v in _max(abs_e, axis=0)],
+            "rms_tracking_error_mrad": [float(v * 1e3) for v in rms],
+            "final_tracking_error_mrad": [float(v * 1e3) for v in abs_e[-1]],
+            "max_torque_nm": [float(v) for v in _max(np.abs(tau), axis=0)],
+            "deflection_settling_s": settling,
+            "controller_step_us": step_us,
+            "stable": stable,
+        }
+
+    def _n_valid(self) -> int:
+        if self.stopped_at is None:
+            return int(self.t.size)
+        return int(np.searchsorted(self.t, self.stopped_at, side="right"))
+
+    # ---- plotting -------------------------------------------------------------------------
+
+    def plot(self, ax: Any = None, path: str | Path | None = None) -> Any:
+        """Plot tip angles vs reference, link-2 error and deflection, and the torques.
+
+        Parameters
+        ----------
+        ax : sequence of three matplotlib Axes, optional
+            Where to draw (angles, link-2 error/deflection, torques).  Default: a new
+            three-panel :class:`matplotlib.figure.Figure` (no pyplot, safe without a display).
+        path : str or Path, optional
+            Save the figure there (format from the suffix, e.g. ``.png``).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from matplotlib.figure import Figure
+
+        if ax is None:
+            fig = Figure(figsize=(8, 8), constrained_layout=True)
+            axes = fig.subplots(3, 1, sharex=True)
+        else:
+            axes = list(ax)
+            if len(axes) != 3:
+                raise ShapeError(f"ax must hold 3 Axes, got {len(axes)}")
+            fig = axes[0].figure
+        a0, a1, a2 = axes
+        for i, color in enumerate(("C0", "C1")):
+            a0.plot(self.t, self.tip_angle[:, i], color=color, label=f"tip angle {i + 1}")
+            a0.plot(self.t, self.reference[:, i], color=color, ls="--", lw=1,
+                    label=f"reference {i + 1}")
+        a0.set_ylabel("angle (rad)")
+        a0.legend(loc="best", fontsize="small")
+        a0.set_title(f"{self.controller}: {_scenario_label(self.scenario)}")
+        l2 = float(self.link_lengths[1])
+        a1.plot(self.t, self.tracking_error[:, 1] * l2 * 1e3, label="link-2 tip error")
+        a1.plot(self.t, self.tip_deflection[:, 1] * 1e3, label="link-2 tip deflection")
+        a1.set_ylabel("mm")
+        a1.legend(loc="best", fontsize="small")
+        a2.plot(self.t, self.torque[:, 0], label="joint 1")
+        a2.plot(self.t, self.torque[:, 1], label="joint 2")
+        a2.set_ylabel("torque (N m)")
+        a2.set_xlabel("time (s)")
+        a2.legend(loc="best", fontsize="small")
+        if path is not None:
+            fig.savefig(str(path), dpi=120)
+        return fig
+
+    # ---- persistence ----------------------------------------------------------------------
+
+    _CSV_COLUMNS = (
+        "t_s",
+        "tip_angle1_rad", "tip_angle2_rad",
+        "reference1_rad", "reference2_rad",
+        "torque1_Nm", "torque2_Nm",
+        "tip_deflection1_m", "tip_deflection2_m",
+        "joint_angle1_rad", "joint_angle2_rad",
+        "controller_step_us",
+    )
+
+    def save(self, path: str | Path) -> tuple[Path, Path]:
+        """Write the run as ``<path>.npz`` (everything) and ``<path>.csv`` (time series).
+
+        Parameters
+        ----------
+        path : str or Path
+            Base path; a ``.npz`` or ``.csv`` suffix is replaced.  Parent directories are
+            created.
+
+        Returns
+        -------
+        (Path, Path)
+            The ``.npz`` and ``.csv`` paths.  :meth:`load` reads the ``.npz`` back.
+        """
+        base = Path(path)
+        if base.suffix in (".npz", ".csv"):
+            base = base.with_suffix("")
+        base.parent.mkdir(parents=True, exist_ok=True)
+        npz, csv_path = base.with_name(base.name + ".npz"), base.with_name(base.name + ".csv")
+        n = self.t.size
+        joint = self.joint_angle if self.joint_angle is not None else np.full((n, 2), np.nan)
+        steps = (
+            np.asarray(self.step_time_ns, dtype=np.int64)
+            if self.step_time_ns is not None
+            else np.zeros(n, dtype=np.int64)
+        )
+        np.savez(
+            npz,
+            t=self.t,
+            tip_angle=self.tip_angle,
+            reference=self.reference,
+            torque=self.torque,
+            tip_deflection=self.tip_deflection,
+            joint_angle=joint,
+            has_joint_angle=np.array(self.joint_angle is not None),
+            link_lengths=np.asarray(self.link_lengths, dtype=float),
+            step_time_ns=steps,
+            stopped_at=np.array(np.nan if self.stopped_at is None else self.stopped_at),
+            controller=np.array(self.controller),
+            scenario_json=np.array(json.dumps(self.scenario)),
+        )
+        table = np.column_stack(
+            [self.t, self.tip_angle, self.reference, self.torque, self.tip_deflection, joint,
+             steps / 1e3]
+        )
+        with open(csv_path, "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(self._CSV_COLUMNS)
+            for row in table:
+                writer.writerow([repr(float(v)) for v in row])
+        return npz, csv_path
+
+    @classmethod
+    def load(cls, path: str | Path) -> ScenarioResult:
+        """Read a result written by :meth:`save` (give the ``.npz`` path or the base path)."""
+        p = Path(path)
+        if p.suffix != ".npz":
+            p = p.with_name(p.name + ".npz") if p.suffix != ".csv" else p.with_suffix(".npz")
+        with np.load(p, allow_pickle=False) as z:
+            stopped = float(z["stopped_at"])
+            return cls(
+                t=z["t"],
+                tip_angle=z["tip_angle"],
+                reference=z["reference"],
+                torque=z["torque"],
+                tip_deflection=z["tip_deflection"],
+                joint_angle=z["joint_angle"] if bool(z["has_joint_angle"]) else None,
+                controller=str(z["controller"]),
+                scenario=json.loads(str(z["scenario_json"])),
+                link_lengths=z["link_lengths"],
+                step_time_ns=z["step_time_ns"],
+                stopped_at=None if math.isnan(stopped) else stopped,
+            )
+
+
+def _scenario_label(s: dict) -> str:
+    if not s:
+        return ""
+    label = f"payload {s.get('payload', '?')} kg"
+    if s.get("payload_switch"):
+        ts, kg = s["payload_switch"]
+        label += f" -> {kg} kg at {ts} s"
+    if s.get("noise"):
+        label += f", noise {s['noise']} rad"
+    return label
+
+
+# --------------------------------------------------------------------------------------------
+# Validation helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _finite_float(value: Any, name: str) -> float:
+    if isinstance(value, bool):
+        raise SettingError(f"{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise SettingError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise SettingError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _positive(value: Any, name: str) -> float:
+    v = _finite_float(value, name)
+    if v <= 0:
+        raise SettingError(f"{name} must be > 0, got {value!r}")
+    return v
+
+
+def _non_negative(value: Any, name: str) -> float:
+    v = _finite_float(value, name)
+    if v < 0:
+        raise SettingError(f"{name} must be >= 0, got {value!r}")
+    return v
+
+
+def _pair(value: Any, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SettingError(f"{name} must be two numbers, got {value!r}") from None
+    if arr.shape != (2,):
+        raise SettingError(f"{name} must be two numbers, got {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise SettingError(f"{name} must be finite, got {value!r}")
+    return arr
+
+
+def _int(value: Any, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise SettingError(f"{name} must be an integer, got {value!r}")
+    if value < minimum:
+        raise SettingError(f"{name} must be >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _link_lengths(params: Any) -> np.ndarray:
+    """Link lengths (m) from a parameter object, trying the usual attribute spellings."""
+    for names in (("l1", "l2"),):
+        if all(hasattr(params, n) for n in names):
+            return np.array([float(getattr(params, n)) for n in names])
+    for name in ("lengths", "link_lengths", "l"):
+        val = getattr(params, name, None)
+        if val is not None:
+            arr = np.asarray(val, dtype=float).ravel()
+            if arr.size == 2:
+                return arr
+    links = getattr(params, "links", None)
+    if links is not None and len(links) == 2:
+        return np.array([float(getattr(lk, "length", getattr(lk, "l", np.nan))) for lk in links])
+    raise SettingError("params does not expose the link lengths (expected attributes l1, l2)")
+
+
+def _joint_angles(arm: Any) -> np.ndarray | None:
+    fn = getattr(arm, "joint_angles", None)
+    if callable(fn):
+        return np.asarray(fn(), dtype=float)
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# Runner
+# --------------------------------------------------------------------------------------------
+
+
+def run_scenario(
+    controller: Controller,
+    *,
+    payload: float = 0.157,
+    target: Sequence[float] = (math.pi / 4, math.pi / 6),
+    td: float = 4.0,
+    duration: float = 8.0,
+    payload_switch: tuple[float, float] | None = None,
+    noise: float = 0.0,
+    seed: int = 0,
+    dt: float = 1e-3,
+    params: Any = None,
+    torque_limit: float | Sequence[float] = TORQUE_LIMIT_NM,
+    substeps: int = 1,
+    modes_per_link: int = 2,
+    plant: Plant | None = None,
+) -> ScenarioResult:
+    """Run one closed-loop scenario of the paper (eq. 62 reference) and record it.
+
+    Parameters
+    ----------
+    controller : Controller
+        Any object following :class:`Controller`.
+    payload : float
+        Payload mass at the start, kg (``≥ 0``; paper: 0.157 and 0.457).
+    target : (2,) sequence of float
+        Final reference tip angles, rad.
+    td : float
+        Duration of the reference move, s (``> 0``).
+    duration : float
+        Length of the run, s (``≥ dt``); the last sample is at ``round(duration/dt)·dt``.
+    payload_switch : (t_s, kg), optional
+        Change the payload to ``kg`` at the first tick with ``t ≥ t_s`` (``0 ≤ t_s ≤
+        duration``), without telling the controller.
+    noise : float
+        Standard deviation (rad) of Gaussian noise added to the measured tip angles the
+        controller sees (the recorded ``tip_angle`` stays noise-free).
+    seed : int
+        Seed of the :func:`numpy.random.default_rng` generator for the noise (``≥ 0``).
+    dt : float
+        Control tick, s (``0 < dt ≤ 0.1``).
+    params : PlantParams, optional
+        Plant parameters (default: ``PlantParams.quanser_2dsfl``); ``payload`` always wins
+        over the payload inside ``params``.
+    torque_limit : float or (2,) sequence of float
+        Symmetric actuator limits, N m (``> 0``); default :data:`TORQUE_LIMIT_NM`.
+    substeps : int
+        Integrator sub-steps of the plant per tick (``≥ 1``).
+    modes_per_link : int
+        Assumed modes per link of the plant (``≥ 1``).
+    plant : Plant, optional
+        A ready plant object to use instead of building a ``FlexibleArm`` (``params`` is then
+        only used for the link lengths; ``reset`` and ``set_payload(payload)`` are called).
+
+    Returns
+    -------
+    ScenarioResult
+
+    Raises
+    ------
+    SettingError
+        If a keyword is out of range (the message names it).
+    ShapeError
+        If the controller returns something other than two torques.
+
+    Notes
+    -----
+    The run stops early, marks itself unstable and pads the remaining rows with NaN when the
+    plant state or the controller output goes non-finite or a tracking error exceeds
+    :data:`DIVERGENCE_RAD`.
+    """
+    # ---- validate every keyword -----------------------------------------------------------
+    for attr in ("reset", "step"):
+        if not callable(getattr(controller, attr, None)):
+            raise SettingError(f"controller must have a callable {attr}() (see Controller)")
+    name = getattr(controller, "name", None)
+    if not isinstance(name, str) or not name:
+        raise SettingError("controller.name must be a non-empty string")
+    preview = _int(getattr(controller, "preview", None), "controller.preview", 0)
+    payload = _non_negative(payload, "payload")
+    target_arr = _pair(target, "target")
+    td = _positive(td, "td")
+    dt = _positive(dt, "dt")
+    if dt > 0.1:
+        raise SettingError(f"dt must be <= 0.1 s, got {dt!r}")
+    duration = _positive(duration, "duration")
+    if duration < dt:
+        raise SettingError(f"duration must be >= dt ({dt} s), got {duration!r}")
+    switch: tuple[float, float] | None = None
+    if payload_switch is not None:
+        try:
+            ts_raw, kg_raw = payload_switch
+        except (TypeError, ValueError):
+            raise SettingError(
+                f"payload_switch must be (time_s, kg) or None, got {payload_switch!r}"
+            ) from None
+        ts = _non_negative(ts_raw, "payload_switch time")
+        kg = _non_negative(kg_raw, "payload_switch mass")
+        if ts > duration:
+            raise SettingError(
+                f"payload_switch time must be within the run (<= {duration} s), got {ts!r}"
+            )
+        switch = (ts, kg)
+    noise = _non_negative(noise, "noise")
+    seed = _int(seed, "seed", 0)
+    substeps = _int(substeps, "substeps", 1)
+    modes_per_link = _int(modes_per_link, "modes_per_link", 1)
+    if np.ndim(torque_limit) == 0:
+        limit = np.full(2, _finite_float(torque_limit, "torque_limit"))
+    else:
+        limit = _pair(torque_limit, "torque_limit")
+    if not np.all(np.isfinite(limit)) or np.any(limit <= 0):
+        raise SettingError(f"torque_limit must be finite and > 0, got {torque_limit!r}")
+
+    # ---- plant ----------------------------------------------------------------------------
+    if plant is None:
+        from tlfm_rs.params import PlantParams
+        from tlfm_rs.plant import FlexibleArm
+
+        base = PlantParams.quanser_2dsfl(payload=payload) if params is None else params
+        if params is not None:
+            base = base.with_payload(payload)
+        arm: Any = FlexibleArm(base, modes_per_link=modes_per_link)
+        lengths = _link_lengths(base)
+    else:
+        if not isinstance(plant, Plant):
+            raise SettingError("plant must provide reset, step, tip_angles, tip_deflections, "
+                               "set_payload")
+        arm = plant
+        src = params if params is not None else getattr(plant, "params", None)
+        lengths = _link_lengths(src) if src is not None else np.array([0.202, 0.202])
+    arm.reset()
+    if plant is not None:
+        arm.set_payload(payload)
+
+    # ---- reference, buffers ---------------------------------------------------------------
+    n_ticks = round(duration / dt)
+    n = n_ticks + 1
+    t = np.arange(n) * dt
+    ref_all = paper_reference(np.arange(n + preview) * dt, target=target_arr, td=td)
+    ref_all[n:] = ref_all[n - 1]  # hold the final value beyond the end of the run
+    tip = np.full((n, 2), np.nan)
+    defl = np.full((n, 2), np.nan)
+    tau_rec = np.full((n, 2), np.nan)
+    joint0 = _joint_angles(arm)
+    joint = np.full((n, 2), np.nan) if joint0 is not None else None
+    step_ns = np.zeros(n, dtype=np.int64)
+    rng = np.random.default_rng(seed)
+    switch_tick = None if switch is None else math.ceil(switch[0] / dt - 1e-9)
+
+    y0 = np.asarray(arm.tip_angles(), dtype=float)
+    y0_meas = y0 + rng.normal(0.0, noise, 2) if noise > 0 else y0.copy()
+    controller.reset(y0_meas, dt=dt)
+
+    stopped_at: float | None = None
+    perf = time.perf_counter_ns
+    for k in range(n):
+        y = np.asarray(arm.tip_angles(), dtype=float)
+        d = np.asarray(arm.tip_deflections(), dtype=float)
+        if k == 0:
+            y_meas = y0_meas
+        else:
+            y_meas = y + rng.normal(0.0, noise, 2) if noise > 0 else y.copy()
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(d))) or np.any(
+            np.abs(ref_all[k] - y) > DIVERGENCE_RAD
+        ):
+            stopped_at = float(t[k])
+            break
+        tip[k] = y
+        defl[k] = d
+        if joint is not None:
+            joint[k] = _joint_angles(arm)
+        window = ref_all[k + 1 : k + 1 + preview]
+        t0 = perf()
+        u = controller.step(k, y_meas, window)
+        step_ns[k] = perf() - t0
+        u = np.asarray(u, dtype=float)
+        if u.shape != (2,):
+            raise ShapeError(f"controller {name!r} returned torques of shape {u.shape}, "
+                             "expected (2,)")
+        if not np.all(np.isfinite(u)):
+            stopped_at = float(t[k])
+            break
+        u = np.clip(u, -limit, limit)
+        tau_rec[k] = u
+        if k == n - 1:
+            break
+        if switch_tick is not None and k == switch_tick:
+            arm.set_payload(switch[1])  # type: ignore[index]
+        try:
+            arm.step(u, dt, substeps=substeps)
+        except (NonFiniteError, FloatingPointError, OverflowError):
+            stopped_at = float(t[k + 1])
+            break
+
+    scenario: dict[str, Any] = {
+        "payload": payload,
+        "target": [float(v) for v in target_arr],
+        "td": td,
+        "duration": float(t[-1]),
+        "payload_switch": None if switch is None else [switch[0], switch[1]],
+        "noise": noise,
+        "seed": seed,
+        "dt": dt,
+        "torque_limit": [float(v) for v in limit],
+        "substeps": substeps,
+        "modes_per_link": modes_per_link,
+    }
+    if stopped_at is not None:
+        # rows from the stop on are NaN; the tick at which the stop happened has no torque
+        k_stop = int(np.searchsorted(t, stopped_at))
+        tip[k_stop:] = np.nan
+        defl[k_stop:] = np.nan
+        tau_rec[k_stop:] = np.nan
+        if joint is not None:
+            joint[k_stop:] = np.nan
+        step_ns[k_stop:] = 0
+        stopped_at = float(t[k_stop - 1]) if k_stop > 0 else 0.0
+    return ScenarioResult(
+        t=t,
+        tip_angle=tip,
+        reference=ref_all[:n].copy(),
+        torque=tau_rec,
+        tip_deflection=defl,
+        joint_angle=joint,
+        controller=name,
+        scenario=scenario,
+        link_lengths=lengths,
+        step_time_ns=step_ns,
+        stopped_at=stopped_at,
+    )
