@@ -1,0 +1,234 @@
+"""Recursive least squares with forgetting (paper eqs. 26-28) and a batch least-squares fit.
+
+Readable twin of the Rust RLS kernel (see ``docs/core-spec.md``).  One update, with forgetting
+factor ``lam`` in (0, 1]:
+
+    eps   = y - phi^T theta                      (a-priori error)
+    g     = P phi / (lam + phi^T P phi)          (gain)
+    theta = theta + g eps
+    P     = (P - g (P phi)^T) / lam,  then  P = (P + P^T) / 2
+    if trace(P) > trace_max:  P = P * trace_max / trace(P)      (wind-up guard)
+
+Without excitation the ``1/lam`` division inflates P in the unexcited directions by ``lam^-k``;
+the trace bound stops that while leaving the direction of P untouched.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
+from tlfm_rs.reference._checks import as_matrix, as_scalar, as_vector, positive_int
+
+__all__ = ["Rls", "batch_least_squares"]
+
+
+class Rls:
+    """Recursive least-squares estimator of ``y = phi^T theta`` with exponential forgetting.
+
+    Parameters
+    ----------
+    n_params : int
+        Number of parameters (length of ``phi`` and ``theta``).
+    forgetting : float
+        Forgetting factor ``lam`` in (0, 1]; the memory is about ``1 / (1 - lam)`` samples.
+    p0 : float or ndarray, shape (n_params, n_params)
+        Initial covariance ``P0 = p0 I`` (scalar > 0) or a symmetric positive definite matrix
+        (stored as ``(P0 + P0^T) / 2``).
+    trace_max : float, optional
+        Bound on ``trace(P)`` (default ``trace(P0)``); ``inf`` switches the guard off.
+    theta0 : ndarray, shape (n_params,), optional
+        Initial estimate (default 0).
+
+    Raises
+    ------
+    SettingError
+        On a non-positive ``n_params``, ``forgetting`` outside (0, 1], a bad ``p0`` or ``trace_max``.
+    ShapeError, NonFiniteError
+        On a wrong-length or non-finite ``theta0`` / ``p0`` matrix.
+    """
+
+    def __init__(
+        self,
+        n_params: int,
+        *,
+        forgetting: float = 0.998,
+        p0: float | np.ndarray = 100.0,
+        trace_max: float | None = None,
+        theta0: np.ndarray | None = None,
+    ) -> None:
+        n = positive_int("n_params", n_params)
+        lam = _check_forgetting(forgetting)
+        covariance = _initial_covariance(p0, n)
+        if trace_max is None:
+            bound = float(np.trace(covariance))
+        else:
+            try:
+                bound = float(trace_max)
+            except (TypeError, ValueError) as exc:
+                raise SettingError("trace_max must be a positive number") from exc
+            if math.isnan(bound) or bound <= 0.0:
+                raise SettingError(f"trace_max must be > 0, got {trace_max}")
+        theta = np.zeros(n) if theta0 is None else as_vector("theta0", theta0, n)
+        self._n = n
+        self._lam = lam
+        self._trace_max = bound
+        self._theta = theta
+        self._p = covariance
+        self._n_updates = 0
+
+    # -------------------------------------------------------------- properties
+    @property
+    def theta(self) -> np.ndarray:
+        """Current estimate (copy), shape (n_params,)."""
+        return self._theta.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Current covariance P (copy), shape (n_params, n_params)."""
+        return self._p.copy()
+
+    @property
+    def forgetting(self) -> float:
+        """Forgetting factor ``lam``."""
+        return self._lam
+
+    @property
+    def trace_max(self) -> float:
+        """Bound on ``trace(P)`` (``inf``: no bound)."""
+        return self._trace_max
+
+    @property
+    def n_params(self) -> int:
+        """Number of parameters."""
+        return self._n
+
+    @property
+    def n_updates(self) -> int:
+        """Number of accepted updates."""
+        return self._n_updates
+
+    def __repr__(self) -> str:
+        return (
+            f"Rls(n_params={self._n}, forgetting={self._lam}, trace_max={self._trace_max}, "
+            f"n_updates={self._n_updates})"
+        )
+
+    # -------------------------------------------------------------- operations
+    def predict(self, phi: np.ndarray) -> float:
+        """Prediction ``phi^T theta`` for a regressor ``phi`` of shape (n_params,)."""
+        phi = as_vector("phi", phi, self._n)
+        return float(phi @ self._theta)
+
+    def update(self, phi: np.ndarray, y: float) -> float:
+        """Process one sample and return the a-priori error ``eps = y - phi^T theta``.
+
+        Parameters
+        ----------
+        phi : ndarray, shape (n_params,)
+            Regressor.
+        y : float
+            Measured target (same unit as ``phi^T theta``).
+
+        Returns
+        -------
+        float
+            The a-priori prediction error.
+
+        Raises
+        ------
+        ShapeError, NonFiniteError
+            On a wrong-length or non-finite ``phi`` / ``y``, or a non-finite result; in every case
+            ``theta`` and ``P`` are left exactly as they were.
+        """
+        phi = as_vector("phi", phi, self._n)
+        y = as_scalar("y", y)
+        p, lam = self._p, self._lam
+        with np.errstate(all="ignore"):
+            eps = y - phi @ self._theta
+            p_phi = p @ phi
+            gain = p_phi / (lam + phi @ p_phi)
+            theta = self._theta + gain * eps
+            p_new = (p - np.outer(gain, p_phi)) / lam
+            p_new = 0.5 * (p_new + p_new.T)
+            trace = np.trace(p_new)
+            if trace > self._trace_max:
+                p_new = p_new * (self._trace_max / trace)
+        if not (
+            math.isfinite(eps) and np.all(np.isfinite(theta)) and np.all(np.isfinite(p_new))
+        ):
+            raise NonFiniteError("update: the result is not finite; the estimate is unchanged")
+        self._theta = theta
+        self._p = p_new
+        self._n_updates += 1
+        return float(eps)
+
+
+def _check_forgetting(forgetting: float) -> float:
+    try:
+        lam = float(forgetting)
+    except (TypeError, ValueError) as exc:
+        raise SettingError("forgetting must be a number in (0, 1]") from exc
+    if not (0.0 < lam <= 1.0):
+        raise SettingError(f"forgetting must be in (0, 1], got {forgetting}")
+    return lam
+
+
+def _initial_covariance(p0: float | np.ndarray, n: int) -> np.ndarray:
+    if np.ndim(p0) == 0:
+        try:
+            scale = float(p0)
+        except (TypeError, ValueError) as exc:
+            raise SettingError("p0 must be a positive number or an SPD matrix") from exc
+        if not math.isfinite(scale) or scale <= 0.0:
+            raise SettingError(f"p0 must be positive and finite, got {p0}")
+        return scale * np.eye(n)
+    matrix = as_matrix("p0", p0, n, n)
+    scale = max(float(np.max(np.abs(matrix))), np.finfo(float).tiny)
+    if np.max(np.abs(matrix - matrix.T)) > 1e-12 * scale:
+        raise SettingError("p0 must be symmetric")
+    matrix = 0.5 * (matrix + matrix.T)
+    try:
+        np.linalg.cholesky(matrix)
+    except np.linalg.LinAlgError as exc:
+        raise SettingError("p0 must be positive definite") from exc
+    return matrix
+
+
+def batch_least_squares(phi: np.ndarray, y: np.ndarray, *, ridge: float = 0.0) -> np.ndarray:
+    """Least-squares fit of ``y ~ phi theta``.
+
+    Solves ``(Phi^T Phi + ridge I) theta = Phi^T y``.  With ``ridge == 0`` this is the
+    minimum-norm least-squares solution by SVD, singular values below
+    ``max(N, n) * eps * s_max`` treated as zero.
+
+    Parameters
+    ----------
+    phi : ndarray, shape (N, n)
+        Stacked regressors (rows = samples).
+    y : ndarray, shape (N,)
+        Targets.
+    ridge : float
+        Tikhonov weight >= 0.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    phi = as_matrix("phi", phi)
+    if phi.shape[0] < 1 or phi.shape[1] < 1:
+        raise ShapeError(f"phi needs at least one row and one column, got {phi.shape}")
+    y = as_vector("y", y, phi.shape[0])
+    try:
+        ridge = float(ridge)
+    except (TypeError, ValueError) as exc:
+        raise SettingError("ridge must be a number >= 0") from exc
+    if not math.isfinite(ridge) or ridge < 0.0:
+        raise SettingError(f"ridge must be finite and >= 0, got {ridge}")
+    if ridge == 0.0:
+        theta, *_ = np.linalg.lstsq(phi, y, rcond=None)
+        return theta
+    normal = phi.T @ phi + ridge * np.eye(phi.shape[1])
+    return np.linalg.solve(normal, phi.T @ y)
