@@ -1,0 +1,1049 @@
+"""Assumed-modes model of a planar two-link flexible manipulator (the simulated plant).
+
+Generalised coordinates ``q = [theta1, theta2, delta_11 .. delta_1n, delta_21 .. delta_2n]``:
+joint angles (rad) and modal coordinates (m, since the mode shapes are dimensionless in the
+normalisation used here).  Link ``i`` bends as ``w_i(x, t) = sum_j phi_ij(x) delta_ij(t)`` in a
+frame clamped to its hub; the frame of link 2 is rotated by the tip slope of link 1.  The
+equations of motion (horizontal plane, no gravity) are
+
+    B(q) q'' + h(q, q') + K q + D q' = [tau1, tau2, 0, ..., 0]^T.
+
+Mode shapes are clamped-mass eigenfunctions (tip mass and rotary inertia) normalised with the
+tip loads included, so that ``K = diag(0, 0, omega_ij^2 m_i)``.
+
+Kinetic energy
+--------------
+With ``omega1 = theta1'``, the absolute angle of link 2's base ``gamma = theta1 + theta2 +
+w1'(l1)``, ``b = l1 theta1' + w1(l1)'`` and ``nu = sum_j v_j delta_2j'`` (``v_j`` the first
+moment of mode ``j`` of link 2 including the payload), the kinetic energy splits exactly into a
+constant quadratic form and a configuration-dependent part
+
+    2T = q'^T B0 q' + z^T S(q) z,    z = U^T q' = [omega1, gamma', b, nu],
+
+where ``U`` is a constant ``N x 4`` matrix and the six non-zero entries of the symmetric 4 x 4
+``S(q)`` depend on five scalars only: the tip deflection ``w1(l1)`` and slope-corrected elbow
+angle ``psi = theta2 + w1'(l1)`` of link 1, the first moment ``W = sum_j v_j delta_2j`` and the
+mass-weighted squared norms ``Q_i = delta_i^T M_i delta_i`` of both links.  Hence
+``B(q) = B0 + U S(q) U^T`` (the production route, closed form in the style of De Luca &
+Siciliano 1991) and ``h = U S'(q, q') z - dT/dq`` follows from the exact derivatives of those
+five scalars: this is the Christoffel-symbol term ``C(q, q') q'`` without hand-written symbols.
+:meth:`FlexibleArm.mass_matrix_quadrature` recomputes ``B`` from the position kinematics alone
+(Gauss quadrature along each link, complex-step Jacobians) as an independent oracle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Callable, Union
+
+import numpy as np
+from scipy.linalg import lapack
+from scipy.optimize import brentq
+
+from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError, SolverError
+from tlfm_rs.params import PlantParams
+
+__all__ = [
+    "ClampedMassModes",
+    "DeflectionFloor",
+    "FlexibleArm",
+    "clamped_mass_modes",
+    "frequency_determinant",
+    "frequency_equation",
+    "quasi_static_deflection",
+    "quintic_reference",
+]
+
+ArrayLike = Union[np.ndarray, Sequence[float]]
+
+
+# ====================================================================== clamped-mass modes
+def _bc_matrix(beta_l: np.ndarray, length: float, rho: float, tip_mass: float, tip_inertia: float):
+    """Entries of the 2x2 boundary-condition matrix of ``phi = C1(sin - sinh) + C2(cos - cosh)``.
+
+    Rows: tip moment ``EI phi''(l) = omega^2 J phi'(l)`` and tip shear
+    ``EI phi'''(l) = -omega^2 M phi(l)``, divided by ``beta^2`` and ``beta^3``.
+    """
+    beta = beta_l / length
+    s, c = np.sin(beta_l), np.cos(beta_l)
+    sh, ch = np.sinh(beta_l), np.cosh(beta_l)
+    m = tip_mass * beta / rho
+    j = tip_inertia * beta**3 / rho
+    a11 = -(s + sh) - j * (c - ch)
+    a12 = -(c + ch) + j * (s + sh)
+    a21 = -(c + ch) + m * (s - sh)
+    a22 = (s - sh) + m * (c - ch)
+    return a11, a12, a21, a22
+
+
+def frequency_determinant(
+    beta_l: ArrayLike, length: float, rho: float, tip_mass: float, tip_inertia: float
+) -> np.ndarray:
+    """Determinant of the clamped-mass boundary conditions, scaled by ``1/cosh(beta l)^2``.
+
+    Parameters
+    ----------
+    beta_l : array_like
+        Dimensionless wave numbers ``beta l``.
+    length : float
+        Beam length ``l`` (m).
+    rho : float
+        Linear density (kg/m).
+    tip_mass, tip_inertia : float
+        Tip mass ``M`` (kg) and rotary inertia ``J`` (kg m^2).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``det / cosh^2``; its zeros are the eigenvalues.  It equals ``-2/cosh^2`` times the
+        frequency equation of :func:`frequency_equation`.
+    """
+    bl = np.asarray(beta_l, dtype=float)
+    a11, a12, a21, a22 = _bc_matrix(bl, length, rho, tip_mass, tip_inertia)
+    return (a11 * a22 - a12 * a21) / np.cosh(bl) ** 2
+
+
+def frequency_equation(
+    beta_l: ArrayLike, length: float, rho: float, tip_mass: float, tip_inertia: float
+) -> np.ndarray:
+    """The clamped-mass frequency equation in the closed form of the design brief.
+
+    ``(1 + c ch) - (M beta/rho)(s ch - c sh) - (J beta^3/rho)(s ch + c sh)
+    + (M J beta^4/rho^2)(1 - c ch)``, with ``c, s, ch, sh`` the cosine, sine, hyperbolic cosine
+    and sine of ``beta l`` (unscaled; the paper prints ``+`` on the ``J`` term, which is wrong).
+    """
+    bl = np.asarray(beta_l, dtype=float)
+    beta = bl / length
+    s, c, sh, ch = np.sin(bl), np.cos(bl), np.sinh(bl), np.cosh(bl)
+    return (
+        (1.0 + c * ch)
+        - (tip_mass * beta / rho) * (s * ch - c * sh)
+        - (tip_inertia * beta**3 / rho) * (s * ch + c * sh)
+        + (tip_mass * tip_inertia * beta**4 / rho**2) * (1.0 - c * ch)
+    )
+
+
+@dataclass(frozen=True)
+class ClampedMassModes:
+    """The first ``n`` clamped-mass eigenfunctions of one link.
+
+    ``phi_j(x) = C1_j (sin beta_j x - sinh beta_j x) + C2_j (cos beta_j x - cosh beta_j x)``,
+    normalised so that ``int rho phi_j phi_k dx + M phi_j(l) phi_k(l) + J phi_j'(l) phi_k'(l)
+    = delta_jk * modal_mass`` and signed so that ``phi_j(l) > 0``.
+
+    Attributes
+    ----------
+    length, EI, rho : float
+        Beam length (m), flexural rigidity (N m^2), linear density (kg/m).
+    tip_mass, tip_inertia : float
+        Tip load (kg, kg m^2).
+    modal_mass : float
+        Normalisation mass (kg), the link mass ``rho l`` by default.
+    beta : numpy.ndarray
+        Wave numbers (1/m), shape (n,).
+    coeffs : numpy.ndarray
+        ``(C1, C2)`` per mode, shape (n, 2), dimensionless.
+    """
+
+    length: float
+    EI: float
+    rho: float
+    tip_mass: float
+    tip_inertia: float
+    modal_mass: float
+    beta: np.ndarray
+    coeffs: np.ndarray
+
+    @property
+    def omega(self) -> np.ndarray:
+        """Natural angular frequencies ``beta^2 sqrt(EI/rho)`` (rad/s), shape (n,)."""
+        return self.beta**2 * math.sqrt(self.EI / self.rho)
+
+    @property
+    def frequencies_hz(self) -> np.ndarray:
+        """Natural frequencies (Hz), shape (n,)."""
+        return self.omega / (2.0 * math.pi)
+
+    def shape(self, x: ArrayLike, derivative: int = 0) -> np.ndarray:
+        """Mode shapes or their x-derivatives at positions ``x`` (m).
+
+        Returns an array of shape (n, len(x)); derivative ``k`` has units 1/m^k.
+        """
+        if derivative not in (0, 1, 2, 3):
+            raise SettingError(f"derivative must be 0..3, got {derivative}")
+        xs = np.atleast_1d(np.asarray(x, dtype=float))
+        bx = self.beta[:, None] * xs[None, :]
+        s, c, sh, ch = np.sin(bx), np.cos(bx), np.sinh(bx), np.cosh(bx)
+        c1 = self.coeffs[:, 0:1]
+        c2 = self.coeffs[:, 1:2]
+        if derivative == 0:
+            val = c1 * (s - sh) + c2 * (c - ch)
+        elif derivative == 1:
+            val = c1 * (c - ch) - c2 * (s + sh)
+        elif derivative == 2:
+            val = -c1 * (s + sh) - c2 * (c + ch)
+        else:
+            val = -c1 * (c + ch) + c2 * (s - sh)
+        return val * self.beta[:, None] ** derivative
+
+
+def _eigen_beta_l(length: float, rho: float, tip_mass: float, tip_inertia: float, n: int):
+    """The first ``n`` roots ``beta l`` of the frequency determinant (sign scan + Brent)."""
+    roots: list[float] = []
+    step = 0.01
+    lo = 1e-6
+    while len(roots) < n:
+        grid = np.arange(lo, lo + 4.0 * math.pi + step, step)
+        vals = frequency_determinant(grid, length, rho, tip_mass, tip_inertia)
+        sign_change = np.nonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)[0]
+        for k in sign_change:
+            root = brentq(
+                lambda b: float(frequency_determinant(b, length, rho, tip_mass, tip_inertia)),
+                grid[k],
+                grid[k + 1],
+                xtol=1e-15,
+                rtol=4 * np.finfo(float).eps,
+            )
+            roots.append(root)
+            if len(roots) == n:
+                break
+        lo = grid[-1]
+        if lo > 300.0:  # cosh overflows near 710; far beyond any sensible mode count
+            raise SolverError("could not find the requested number of clamped-mass modes")
+    return np.array(roots)
+
+
+def _gauss(length: float, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes (m) and weights (m) on ``[0, length]``."""
+    xg, wg = np.polynomial.legendre.leggauss(count)
+    return 0.5 * length * (xg + 1.0), 0.5 * length * wg
+
+
+def clamped_mass_modes(
+    length: float,
+    EI: float,
+    rho: float,
+    tip_mass: float,
+    tip_inertia: float,
+    n: int,
+    modal_mass: float | None = None,
+) -> ClampedMassModes:
+    """Clamped-mass eigenfunctions of a uniform Euler-Bernoulli beam with a tip load.
+
+    Parameters
+    ----------
+    length : float
+        Beam length (m).
+    EI : float
+        Flexural rigidity (N m^2).
+    rho : float
+        Linear density (kg/m).
+    tip_mass, tip_inertia : float
+        Tip mass (kg) and rotary inertia about the tip (kg m^2).
+    n : int
+        Number of modes.
+    modal_mass : float, optional
+        Normalisation mass (kg); default the beam mass ``rho * length``.
+
+    Returns
+    -------
+    ClampedMassModes
+    """
+    if n < 1:
+        raise SettingError(f"number of modes must be >= 1, got {n}")
+    mass = rho * length if modal_mass is None else float(modal_mass)
+    beta_l = _eigen_beta_l(length, rho, tip_mass, tip_inertia, n)
+    a11, a12, a21, a22 = _bc_matrix(beta_l, length, rho, tip_mass, tip_inertia)
+    coeffs = np.empty((n, 2))
+    for j in range(n):
+        # null vector of the (singular) 2x2 matrix from its better-conditioned row
+        if abs(a11[j]) + abs(a12[j]) >= abs(a21[j]) + abs(a22[j]):
+            vec = np.array([a12[j], -a11[j]])
+        else:
+            vec = np.array([a22[j], -a21[j]])
+        coeffs[j] = vec / np.hypot(*vec)
+    raw = ClampedMassModes(length, EI, rho, tip_mass, tip_inertia, mass, beta_l / length, coeffs)
+    x, w = _gauss(length, 24 + 12 * n)
+    phi = raw.shape(x)
+    tip = raw.shape([length])[:, 0]
+    tip_slope = raw.shape([length], 1)[:, 0]
+    norm2 = rho * (phi**2 @ w) + tip_mass * tip**2 + tip_inertia * tip_slope**2
+    scale = np.sqrt(mass / norm2) * np.sign(tip)
+    return ClampedMassModes(
+        length, EI, rho, tip_mass, tip_inertia, mass, beta_l / length, coeffs * scale[:, None]
+    )
+
+
+# ====================================================================== reference trajectory
+def quintic_reference(
+    t: ArrayLike,
+    theta_f: Sequence[float] = (math.pi / 4.0, math.pi / 6.0),
+    t_d: float = 4.0,
+    theta_0: Sequence[float] = (0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The paper's joint reference (its eq. 62) and its exact derivatives.
+
+    ``theta_r = theta_0 + (6 s^5 - 15 s^4 + 10 s^3)(theta_f - theta_0)``, ``s = min(t/t_d, 1)``.
+
+    Parameters
+    ----------
+    t : array_like
+        Times (s), shape (N,).
+    theta_f, theta_0 : sequence of 2 floats
+        Final and initial joint angles (rad).
+    t_d : float
+        Duration of the move (s).
+
+    Returns
+    -------
+    theta, theta_dot, theta_ddot : numpy.ndarray
+        Each of shape (N, 2), in rad, rad/s and rad/s^2.
+    """
+    tt = np.atleast_1d(np.asarray(t, dtype=float))
+    s = np.clip(tt / t_d, 0.0, 1.0)
+    moving = (tt >= 0.0) & (tt < t_d)
+    span = np.asarray(theta_f, dtype=float) - np.asarray(theta_0, dtype=float)
+    pos = 6 * s**5 - 15 * s**4 + 10 * s**3
+    vel = np.where(moving, (30 * s**4 - 60 * s**3 + 30 * s**2) / t_d, 0.0)
+    acc = np.where(moving, (120 * s**3 - 180 * s**2 + 60 * s) / t_d**2, 0.0)
+    theta = np.asarray(theta_0, dtype=float) + pos[:, None] * span
+    return theta, vel[:, None] * span, acc[:, None] * span
+
+
+# ====================================================================== the plant
+@dataclass(frozen=True)
+class DeflectionFloor:
+    """Quasi-static deflection forced by following a joint reference.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Times (s), shape (N,).
+    delta : numpy.ndarray
+        Quasi-static modal coordinates (m), shape (N, 2 n).
+    tip_deflection : numpy.ndarray
+        Tip deflections ``d_i(l_i)`` of both links (m), shape (N, 2).
+    max_link1, max_link2 : float
+        Maximum absolute tip deflection of link 1 and link 2 (m).
+    """
+
+    t: np.ndarray
+    delta: np.ndarray
+    tip_deflection: np.ndarray
+    max_link1: float
+    max_link2: float
+
+
+class FlexibleArm:
+    """Two-link flexible manipulator by the assumed-modes method, integrated with fixed-step RK4.
+
+    Parameters
+    ----------
+    params : PlantParams, optional
+        Physical parameters; default :meth:`PlantParams.quanser_2dsfl` (0.157 kg payload).
+    modes_per_link : int
+        Number ``n`` of clamped-mass modes per link (1..6); the state has ``N = 2 + 2n``
+        generalised coordinates.
+
+    Notes
+    -----
+    Link 1 is clamped to hub 1 (inertia ``J_h1``).  Its tip carries the elbow drive (mass
+    ``m_h2``, inertia ``J_h2``) whose frame turns with the tip slope of link 1; link 2 is
+    clamped to it and carries the payload (``Mp``, ``Jp``) at its tip.  Deflections are small
+    (no foreshortening), but the kinematics are otherwise exact: the rotation by
+    ``theta2 + w1'(l1)`` is not linearised and the quadratic deflection terms of the kinetic
+    energy are kept.  Structural damping is modal, ``D = diag(b1, b2, 2 zeta omega_ij m_i)``.
+    """
+
+    def __init__(self, params: PlantParams | None = None, modes_per_link: int = 2) -> None:
+        if params is None:
+            params = PlantParams.quanser_2dsfl()
+        if not isinstance(params, PlantParams):
+            raise SettingError(f"params must be a PlantParams, got {type(params).__name__}")
+        n = int(modes_per_link)
+        if n != modes_per_link or not 1 <= n <= 6:
+            raise SettingError(f"modes_per_link must be an integer in 1..6, got {modes_per_link}")
+        self._n = n
+        self._N = 2 + 2 * n
+        self._build(params)
+        self._x = np.zeros(2 * self._N)
+        self._t = 0.0
+
+    # ------------------------------------------------------------------ construction
+    def _build(self, params: PlantParams) -> None:
+        """Compute the modes and every configuration-independent block."""
+        p = params
+        n, N = self._n, self._N
+        (M1, J1), (M2, J2) = p.tip_loads
+        m1, m2 = p.link_masses
+        modes1 = clamped_mass_modes(p.l1, p.EI1, p.rho1, M1, J1, n)
+        modes2 = clamped_mass_modes(p.l2, p.EI2, p.rho2, M2, J2, n)
+        self._params = p
+        self._modes = (modes1, modes2)
+
+        nq = 24 + 12 * n
+        x1, w1 = _gauss(p.l1, nq)
+        x2, w2 = _gauss(p.l2, nq)
+        self._quad = ((x1, w1), (x2, w2))
+        phi1, phi2 = modes1.shape(x1), modes2.shape(x2)
+        Phi1 = modes1.shape([p.l1])[:, 0]
+        dPhi1 = modes1.shape([p.l1], 1)[:, 0]
+        Phi2 = modes2.shape([p.l2])[:, 0]
+        dPhi2 = modes2.shape([p.l2], 1)[:, 0]
+        self._Phi1, self._dPhi1, self._Phi2, self._dPhi2 = Phi1, dPhi1, Phi2, dPhi2
+
+        Mp, Jp = p.payload, p.payload_inertia
+        # modal integrals of link 1 (its own mass only)
+        Mphi1 = p.rho1 * (phi1 * w1) @ phi1.T
+        u1 = p.rho1 * (phi1 @ (w1 * x1))
+        # link 2 with the payload as a point mass at its tip (measure mu2)
+        Mphi2 = p.rho2 * (phi2 * w2) @ phi2.T + Mp * np.outer(Phi2, Phi2)
+        u2 = p.rho2 * (phi2 @ (w2 * x2)) + Mp * p.l2 * Phi2
+        v2 = p.rho2 * (phi2 @ w2) + Mp * Phi2
+        I1 = p.rho1 * p.l1**3 / 3.0
+        m2mu = m2 + Mp
+        s2 = p.rho2 * p.l2**2 / 2.0 + Mp * p.l2
+        I2 = p.rho2 * p.l2**3 / 3.0 + Mp * p.l2**2
+        m_r = p.m_h2 + m2mu
+        self._Mphi1, self._Mphi2, self._v2 = Mphi1, Mphi2, v2
+        self._consts = (m_r, s2)
+
+        i1 = slice(2, 2 + n)
+        i2 = slice(2 + n, 2 + 2 * n)
+        self._i1, self._i2 = i1, i2
+
+        def vec(theta1=0.0, theta2=0.0, d1=None, d2=None) -> np.ndarray:
+            out = np.zeros(N)
+            out[0], out[1] = theta1, theta2
+            if d1 is not None:
+                out[i1] = d1
+            if d2 is not None:
+                out[i2] = d2
+            return out
+
+        e1 = vec(1.0)
+        g = vec(1.0, 1.0, d1=dPhi1)
+        bvec = vec(p.l1, d1=Phi1)
+        V2 = vec(d2=v2)
+        U1 = vec(d1=u1)
+        U2 = vec(d2=u2)
+        gp = vec(1.0, 1.0, d1=dPhi1, d2=dPhi2)
+
+        B0 = (p.J_h1 + I1) * np.outer(e1, e1)
+        B0 += np.outer(e1, U1) + np.outer(U1, e1)
+        B0[i1, i1] += Mphi1
+        B0 += m_r * np.outer(bvec, bvec)
+        B0 += (I2 + p.J_h2) * np.outer(g, g)
+        B0 += np.outer(g, U2) + np.outer(U2, g)
+        B0[i2, i2] += Mphi2
+        B0 += Jp * np.outer(gp, gp)
+        self._B0 = B0
+        U = np.column_stack([e1, g, bvec, V2])
+        self._U = U
+        # B = B0 + sum_k S_k * (u_a u_b^T + u_b u_a^T)  (u_a u_a^T on the diagonal)
+        pairs = ((0, 0), (1, 1), (0, 1), (1, 2), (2, 3), (0, 3))
+        cols = []
+        for a, b in pairs:
+            blk = np.outer(U[:, a], U[:, b])
+            if a != b:
+                blk = blk + blk.T
+            cols.append(blk.ravel())
+        self._Smap = np.column_stack(cols)  # (N*N, 6)
+        self._B0flat = B0.ravel().copy()
+
+        # stiffness (by quadrature of the bending energy) and damping
+        K = np.zeros((N, N))
+        K[i1, i1] = p.EI1 * (modes1.shape(x1, 2) * w1) @ modes1.shape(x1, 2).T
+        K[i2, i2] = p.EI2 * (modes2.shape(x2, 2) * w2) @ modes2.shape(x2, 2).T
+        D = np.zeros((N, N))
+        D[0, 0], D[1, 1] = p.hub_damping1, p.hub_damping2
+        D[i1, i1] = np.diag(2.0 * p.damping_ratio * modes1.omega * m1)
+        D[i2, i2] = np.diag(2.0 * p.damping_ratio * modes2.omega * m2)
+        self._K, self._D = K, D
+
+        # one matrix maps the state to every linear scalar the dynamics need, then -(K q + D q')
+        z = np.zeros(2 * N)
+
+        def srow(q_part=None, v_part=None) -> np.ndarray:
+            out = z.copy()
+            if q_part is not None:
+                out[:N] = q_part
+            if v_part is not None:
+                out[N:] = v_part
+            return out
+
+        rows = [
+            srow(q_part=vec(d1=Phi1)),  # 0 w1e = w1(l1)
+            srow(q_part=vec(d2=v2)),  # 1 W
+            srow(q_part=vec(0.0, 1.0, d1=dPhi1)),  # 2 psi
+            srow(v_part=e1),  # 3 omega1
+            srow(v_part=g),  # 4 gamma'
+            srow(v_part=bvec),  # 5 b
+            srow(v_part=V2),  # 6 nu
+            srow(v_part=vec(d1=Phi1)),  # 7 eta = w1(l1)'
+            srow(v_part=vec(0.0, 1.0, d1=dPhi1)),  # 8 psi'
+        ]
+        for j in range(n):  # y1 = Mphi1 delta1
+            rows.append(srow(q_part=vec(d1=Mphi1[j])))
+        for j in range(n):  # y2 = Mphi2 delta2
+            rows.append(srow(q_part=vec(d2=Mphi2[j])))
+        self._n_lin = len(rows)
+        lin = np.vstack(rows)
+        kd = -np.hstack([K, D])
+        self._L = np.vstack([lin, kd])
+        # generalised-force map: rhs = -(Kq + Dq') + R @ coef
+        rcols = [vec(1.0), vec(0.0, 1.0)]
+        rcols += [-U[:, k] for k in range(4)]
+        rcols += [vec(d1=Phi1), vec(d2=v2), vec(0.0, 1.0, d1=dPhi1)]
+        for j in range(n):
+            rcols.append(np.eye(N)[2 + j])
+        for j in range(n):
+            rcols.append(np.eye(N)[2 + n + j])
+        self._R = np.column_stack(rcols)
+        self._lapack_posv = lapack.dposv
+
+    # ------------------------------------------------------------------ core evaluation
+    def _terms(self, x: np.ndarray, tau1: float, tau2: float) -> tuple[list, np.ndarray]:
+        """Entries of S(q) and the right-hand side ``tau - h - Kq - Dq'`` for state ``x``."""
+        n = self._n
+        out = self._L @ x
+        lin = out.tolist()
+        xs = x.tolist()
+        w1e, W, psi, om1, gam, b, nu, eta, psid = lin[:9]
+        y1 = lin[9 : 9 + n]
+        y2 = lin[9 + n : 9 + 2 * n]
+        N = self._N
+        d1 = xs[2 : 2 + n]
+        d2 = xs[2 + n : N]
+        dd1 = xs[N + 2 : N + 2 + n]
+        dd2 = xs[N + 2 + n : 2 * N]
+        Q1 = Q2 = Q1d = Q2d = 0.0
+        for j in range(n):
+            Q1 += d1[j] * y1[j]
+            Q2 += d2[j] * y2[j]
+            Q1d += dd1[j] * y1[j]
+            Q2d += dd2[j] * y2[j]
+        Q1d *= 2.0
+        Q2d *= 2.0
+        m_r, s2 = self._consts
+        cp, sp = math.cos(psi), math.sin(psi)
+        a = W * cp + s2 * sp  # d/dw1e of S01
+        c12 = s2 * cp - W * sp  # S12 (= d a / d psi)
+        d12 = s2 * sp + W * cp  # -dS12/dpsi
+        S = [Q1 + m_r * w1e * w1e, Q2, w1e * a, c12, cp, w1e * sp]
+        # time derivatives of S
+        Sd00 = Q1d + 2.0 * m_r * w1e * eta
+        Sd11 = Q2d
+        Sd01 = eta * a + w1e * (nu * cp + c12 * psid)
+        Sd12 = -d12 * psid - nu * sp
+        Sd23 = -sp * psid
+        Sd03 = eta * sp + w1e * cp * psid
+        p0 = Sd00 * om1 + Sd01 * gam + Sd03 * nu
+        p1 = Sd01 * om1 + Sd11 * gam + Sd12 * b
+        p2 = Sd12 * gam + Sd23 * nu
+        p3 = Sd03 * om1 + Sd23 * b
+        # partial derivatives of T with respect to w1e, W, psi (Q1, Q2 enter through y1, y2)
+        og = om1 * gam
+        bg = b * gam
+        Tw = m_r * w1e * om1 * om1 + a * og + sp * om1 * nu
+        TW = w1e * cp * og - sp * bg
+        Tpsi = w1e * c12 * og - d12 * bg - sp * b * nu + w1e * cp * om1 * nu
+        om2 = om1 * om1
+        gm2 = gam * gam
+        coef = [tau1, tau2, p0, p1, p2, p3, Tw, TW, Tpsi]
+        coef += [om2 * v for v in y1]
+        coef += [gm2 * v for v in y2]
+        rhs = out[self._n_lin :] + self._R @ np.array(coef)
+        return S, rhs
+
+    def _mass(self, S: list) -> np.ndarray:
+        N = self._N
+        return (self._B0flat + self._Smap @ np.array(S)).reshape(N, N)
+
+    def _deriv(self, x: np.ndarray, tau1: float, tau2: float) -> np.ndarray:
+        """State derivative ``[q', q'']`` (RK4 right-hand side)."""
+        S, rhs = self._terms(x, tau1, tau2)
+        B = self._mass(S)
+        _, qdd, info = self._lapack_posv(B, rhs)
+        if info != 0:
+            raise SolverError(f"mass matrix not positive definite (LAPACK dposv info={info})")
+        return np.concatenate((x[self._N :], qdd))
+
+    # ------------------------------------------------------------------ helpers
+    def _state_from(self, q: ArrayLike | None, qdot: ArrayLike | None) -> np.ndarray:
+        N = self._N
+        x = np.zeros(2 * N)
+        for part, arr, name in ((0, q, "q"), (1, qdot, "qdot")):
+            if arr is None:
+                continue
+            a = np.asarray(arr, dtype=float)
+            if a.shape != (N,):
+                raise ShapeError(f"{name} must have shape ({N},), got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise NonFiniteError(f"{name} holds NaN or infinity")
+            x[part * N : (part + 1) * N] = a
+        return x
+
+    def _check_q(self, q: ArrayLike, name: str = "q") -> np.ndarray:
+        a = np.asarray(q, dtype=float)
+        if a.shape != (self._N,):
+            raise ShapeError(f"{name} must have shape ({self._N},), got {a.shape}")
+        return a
+
+    # ------------------------------------------------------------------ model quantities
+    @property
+    def params(self) -> PlantParams:
+        """Current physical parameters."""
+        return self._params
+
+    @property
+    def modes_per_link(self) -> int:
+        """Number of modes per link."""
+        return self._n
+
+    @property
+    def n_coords(self) -> int:
+        """Number ``N = 2 + 2n`` of generalised coordinates."""
+        return self._N
+
+    @property
+    def modes(self) -> tuple[ClampedMassModes, ClampedMassModes]:
+        """Clamped-mass modes of link 1 and link 2 (for the current payload)."""
+        return self._modes
+
+    def clamped_mass_frequencies(self) -> np.ndarray:
+        """Clamped-mass natural frequencies (Hz), shape (2, modes_per_link)."""
+        return np.vstack([m.frequencies_hz for m in self._modes])
+
+    @property
+    def K(self) -> np.ndarray:
+        """Stiffness matrix (N/m on the modal coordinates), shape (N, N)."""
+        return self._K.copy()
+
+    @property
+    def D(self) -> np.ndarray:
+        """Damping matrix (N s/m modal, N m s/rad at the joints), shape (N, N)."""
+        return self._D.copy()
+
+    def mass_matrix(self, q: ArrayLike) -> np.ndarray:
+        """Inertia matrix ``B(q)`` (closed form), shape (N, N), SI units."""
+        x = np.concatenate((self._check_q(q), np.zeros(self._N)))
+        S, _ = self._terms(x, 0.0, 0.0)
+        return self._mass(S)
+
+    B = mass_matrix
+
+    def h(self, q: ArrayLike, qdot: ArrayLike) -> np.ndarray:
+        """Centrifugal and Coriolis forces ``h(q, q') = C(q, q') q'``, shape (N,)."""
+        x = np.concatenate((self._check_q(q), self._check_q(qdot, "qdot")))
+        _, rhs = self._terms(x, 0.0, 0.0)
+        return -(rhs + self._K @ x[: self._N] + self._D @ x[self._N :])
+
+    def generalized_acceleration(
+        self, q: ArrayLike, qdot: ArrayLike, tau: ArrayLike = (0.0, 0.0)
+    ) -> np.ndarray:
+        """``q''`` from the equations of motion at ``(q, q')`` under joint torques ``tau`` (N m)."""
+        x = np.concatenate((self._check_q(q), self._check_q(qdot, "qdot")))
+        t1, t2 = (float(v) for v in np.asarray(tau, dtype=float).reshape(2))
+        return self._deriv(x, t1, t2)[self._N :]
+
+    def _mass_matrix_numpy(self, q: np.ndarray) -> np.ndarray:
+        """``B(q)`` with numpy operations only (accepts complex ``q`` for complex-step use)."""
+        n, N = self._n, self._N
+        d1, d2 = q[2 : 2 + n], q[2 + n : N]
+        m_r, s2 = self._consts
+        w1e = self._Phi1 @ d1
+        W = self._v2 @ d2
+        psi = q[1] + self._dPhi1 @ d1
+        cp, sp = np.cos(psi), np.sin(psi)
+        S = np.zeros((4, 4), dtype=np.result_type(q, float))
+        S[0, 0] = d1 @ self._Mphi1 @ d1 + m_r * w1e * w1e
+        S[1, 1] = d2 @ self._Mphi2 @ d2
+        S[0, 1] = S[1, 0] = w1e * (W * cp + s2 * sp)
+        S[1, 2] = S[2, 1] = s2 * cp - W * sp
+        S[2, 3] = S[3, 2] = cp
+        S[0, 3] = S[3, 0] = w1e * sp
+        return self._B0 + self._U @ S @ self._U.T
+
+    def mass_matrix_derivatives(self, q: ArrayLike) -> np.ndarray:
+        """``dB/dq_k`` by complex-step differentiation (exact to rounding), shape (N, N, N).
+
+        Entry ``[k, i, j]`` is ``dB_ij/dq_k``.
+        """
+        q = self._check_q(q)
+        h = 1e-30
+        out = np.empty((self._N, self._N, self._N))
+        for k in range(self._N):
+            qc = q.astype(complex)
+            qc[k] += 1j * h
+            out[k] = self._mass_matrix_numpy(qc).imag / h
+        return out
+
+    def coriolis_matrix(self, q: ArrayLike, qdot: ArrayLike) -> np.ndarray:
+        """Coriolis matrix from the Christoffel symbols of ``B``, shape (N, N).
+
+        ``C_ij = sum_k c_ijk q'_k`` with ``c_ijk = (dB_ij/dq_k + dB_ik/dq_j - dB_jk/dq_i)/2``,
+        so that ``h = C q'`` and ``B' - 2C`` is skew-symmetric.
+        """
+        qd = self._check_q(qdot, "qdot")
+        dB = self.mass_matrix_derivatives(q)  # [k, i, j]
+        term1 = np.einsum("kij,k->ij", dB, qd)
+        term2 = np.einsum("jik,k->ij", dB, qd)
+        term3 = np.einsum("ijk,k->ij", dB, qd)
+        return 0.5 * (term1 + term2 - term3)
+
+    def _positions(self, q: np.ndarray):
+        """Positions (m) of quadrature points, hub 2, payload and the body rotation angles."""
+        p = self._params
+        n, N = self._n, self._N
+        (x1, _), (x2, _) = self._quad
+        d1, d2 = q[2 : 2 + n], q[2 + n : N]
+        phi1 = self._modes[0].shape(x1)
+        phi2 = self._modes[1].shape(x2)
+        th1 = q[0]
+        c1, s1 = np.cos(th1), np.sin(th1)
+        w1 = d1 @ phi1
+        pts1 = np.stack([c1 * x1 - s1 * w1, s1 * x1 + c1 * w1])
+        w1e = self._Phi1 @ d1
+        r = np.stack([c1 * p.l1 - s1 * w1e, s1 * p.l1 + c1 * w1e])
+        gam = th1 + q[1] + self._dPhi1 @ d1
+        cg, sg = np.cos(gam), np.sin(gam)
+        w2 = d2 @ phi2
+        pts2 = np.stack([r[0] + cg * x2 - sg * w2, r[1] + sg * x2 + cg * w2])
+        w2e = self._Phi2 @ d2
+        tip = np.stack([r[0] + cg * p.l2 - sg * w2e, r[1] + sg * p.l2 + cg * w2e])
+        ang_p = gam + self._dPhi2 @ d2
+        return pts1, pts2, r, tip, th1, gam, ang_p
+
+    def mass_matrix_quadrature(self, q: ArrayLike) -> np.ndarray:
+        """``B(q)`` from the kinetic energy by Gauss quadrature along each link (test oracle).
+
+        Uses only the position kinematics: each point's velocity Jacobian is obtained by
+        complex-step differentiation of its position, and ``B = sum m J^T J`` over link
+        quadrature points, the elbow drive and the payload, plus the three body rotations.
+        """
+        p = self._params
+        q = self._check_q(q)
+        N = self._N
+        h = 1e-30
+        (_, w1), (_, w2) = self._quad
+        jac = []
+        for k in range(N):
+            qc = q.astype(complex)
+            qc[k] += 1j * h
+            jac.append([np.imag(part) / h for part in self._positions(qc)])
+        J1 = np.stack([j[0] for j in jac], axis=-1)  # (2, nq, N)
+        J2 = np.stack([j[1] for j in jac], axis=-1)
+        Jr = np.stack([j[2] for j in jac], axis=-1)  # (2, N)
+        Jt = np.stack([j[3] for j in jac], axis=-1)
+        Ja = np.array([[j[4] for j in jac], [j[5] for j in jac], [j[6] for j in jac]])
+        B = p.rho1 * np.einsum("q,dqi,dqj->ij", w1, J1, J1)
+        B += p.rho2 * np.einsum("q,dqi,dqj->ij", w2, J2, J2)
+        B += p.m_h2 * Jr.T @ Jr + p.payload * Jt.T @ Jt
+        B += p.J_h1 * np.outer(Ja[0], Ja[0]) + p.J_h2 * np.outer(Ja[1], Ja[1])
+        B += p.payload_inertia * np.outer(Ja[2], Ja[2])
+        return B
+
+    # ------------------------------------------------------------------ state
+    @property
+    def state(self) -> np.ndarray:
+        """State ``[q, q']``, shape (2N,) (a copy)."""
+        return self._x.copy()
+
+    @property
+    def q(self) -> np.ndarray:
+        """Generalised coordinates (rad, m), shape (N,)."""
+        return self._x[: self._N].copy()
+
+    @property
+    def qdot(self) -> np.ndarray:
+        """Generalised velocities (rad/s, m/s), shape (N,)."""
+        return self._x[self._N :].copy()
+
+    @property
+    def time(self) -> float:
+        """Simulated time (s) since the last reset."""
+        return self._t
+
+    def reset(self, q: ArrayLike | None = None, qdot: ArrayLike | None = None) -> None:
+        """Set the state (default rest at the origin) and the time to zero."""
+        self._x = self._state_from(q, qdot)
+        self._t = 0.0
+
+    def set_state(self, q: ArrayLike, qdot: ArrayLike | None = None) -> None:
+        """Set ``q`` and ``q'`` without touching the time."""
+        self._x = self._state_from(q, qdot)
+
+    def energy(self) -> float:
+        """Kinetic plus elastic energy of the current state (J)."""
+        q, qd = self._x[: self._N], self._x[self._N :]
+        B = self.mass_matrix(q)
+        return float(0.5 * qd @ B @ qd + 0.5 * q @ self._K @ q)
+
+    def power_loss(self) -> float:
+        """Power dissipated by damping, ``q'^T D q'`` (W)."""
+        qd = self._x[self._N :]
+        return float(qd @ self._D @ qd)
+
+    # ------------------------------------------------------------------ integration
+    def step(self, tau: ArrayLike, dt: float, substeps: int = 1) -> np.ndarray:
+        """Advance by ``dt`` seconds under joint torques ``tau`` held constant (zero-order hold).
+
+        Parameters
+        ----------
+        tau : array_like
+            Joint torques (N m), shape (2,).
+        dt : float
+            Step (s), > 0.
+        substeps : int
+            Number of equal RK4 sub-steps inside ``dt``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The new state ``[q, q']`` (a view of the internal state: do not modify).
+        """
+        if isinstance(tau, np.ndarray) and tau.shape == (2,):
+            t1, t2 = tau.tolist()
+        else:
+            tt = np.asarray(tau, dtype=float)
+            if tt.shape != (2,):
+                raise ShapeError(f"tau must have shape (2,), got {tt.shape}")
+            t1, t2 = tt.tolist()
+        if not (math.isfinite(t1) and math.isfinite(t2)):
+            raise NonFiniteError("tau holds NaN or infinity")
+        if not dt > 0.0 or not math.isfinite(dt):
+            raise SettingError(f"dt must be a positive finite number, got {dt}")
+        if substeps < 1:
+            raise SettingError(f"substeps must be >= 1, got {substeps}")
+        h = dt / substeps
+        f = self._deriv
+        x = self._x
+        for _ in range(substeps):
+            k1 = f(x, t1, t2)
+            k2 = f(x + (0.5 * h) * k1, t1, t2)
+            k3 = f(x + (0.5 * h) * k2, t1, t2)
+            k4 = f(x + h * k3, t1, t2)
+            x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        if not math.isfinite(x @ x):
+            raise NonFiniteError("the plant state became non-finite (step too large?)")
+        self._x = x
+        self._t += dt
+        return x
+
+    def simulate(
+        self,
+        torque: Callable[[float, np.ndarray], ArrayLike],
+        duration: float,
+        dt: float = 1e-3,
+        substeps: int = 1,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Run from the current state under ``torque(t, state)`` (N m, shape (2,)).
+
+        Returns ``(t, states, torques)`` of shapes (K+1,), (K+1, 2N), (K, 2); the torque is
+        evaluated at the start of each step and held over it.
+        """
+        steps = round(duration / dt)
+        ts = self._t + dt * np.arange(steps + 1)
+        states = np.empty((steps + 1, 2 * self._N))
+        taus = np.empty((steps, 2))
+        states[0] = self._x
+        for k in range(steps):
+            tau = np.asarray(torque(self._t, self._x), dtype=float)
+            taus[k] = tau
+            states[k + 1] = self.step(tau, dt, substeps)
+        return ts, states, taus
+
+    # ------------------------------------------------------------------ read-outs
+    def tip_deflections(self, state: np.ndarray | None = None) -> np.ndarray:
+        """Tip deflections ``d_i(l_i)`` of link 1 and link 2 (m), shape (2,).
+
+        With ``state`` of shape (..., 2N) (or (..., N)) the read-out is vectorised over the
+        leading axes.
+        """
+        x = self._x if state is None else np.asarray(state, dtype=float)
+        d1 = x[..., self._i1] @ self._Phi1
+        d2 = x[..., self._i2] @ self._Phi2
+        return np.stack([d1, d2], axis=-1)
+
+    def tip_angles(self, state: np.ndarray | None = None) -> np.ndarray:
+        """Tip angles ``y_i = theta_i + d_i(l_i)/l_i`` (rad), shape (2,) (or (..., 2))."""
+        x = self._x if state is None else np.asarray(state, dtype=float)
+        d = self.tip_deflections(x)
+        lengths = np.array([self._params.l1, self._params.l2])
+        return x[..., 0:2] + d / lengths
+
+    def joint_angles(self, state: np.ndarray | None = None) -> np.ndarray:
+        """Joint angles ``theta_i`` (rad), shape (2,) (or (..., 2))."""
+        x = self._x if state is None else np.asarray(state, dtype=float)
+        return x[..., 0:2].copy()
+
+    def tip_position(self, state: np.ndarray | None = None) -> np.ndarray:
+        """Cartesian position (m) of the end effector (link 2's tip), shape (2,) (or (..., 2))."""
+        x = self._x if state is None else np.asarray(state, dtype=float)
+        p = self._params
+        q = x[..., : self._N]
+        w1e = q[..., self._i1] @ self._Phi1
+        w2e = q[..., self._i2] @ self._Phi2
+        th1 = q[..., 0]
+        gam = th1 + q[..., 1] + q[..., self._i1] @ self._dPhi1
+        c1, s1, cg, sg = np.cos(th1), np.sin(th1), np.cos(gam), np.sin(gam)
+        px = c1 * p.l1 - s1 * w1e + cg * p.l2 - sg * w2e
+        py = s1 * p.l1 + c1 * w1e + sg * p.l2 + cg * w2e
+        return np.stack([px, py], axis=-1)
+
+    # ------------------------------------------------------------------ payload change
+    def _reexpression(self, old: ClampedMassModes, new: ClampedMassModes) -> np.ndarray:
+        """Matrix ``T`` with ``w_new = phi_new^T (T delta)`` closest to ``w_old = phi_old^T delta``.
+
+        Mass-weighted least squares along the link subject to equal tip deflection and (for two
+        or more modes) equal tip slope; with two modes the constraints fix ``T`` entirely.
+        """
+        n = self._n
+        x, w = _gauss(old.length, 24 + 12 * n)
+        a_new, a_old = new.shape(x), old.shape(x)
+        G = (a_new * w) @ a_new.T  # normal matrix
+        Rm = (a_new * w) @ a_old.T
+        rows = 1 if n == 1 else 2
+        Cn = np.vstack([new.shape([new.length], k)[:, 0] for k in range(rows)])
+        Co = np.vstack([old.shape([old.length], k)[:, 0] for k in range(rows)])
+        kkt = np.block([[G, Cn.T], [Cn, np.zeros((rows, rows))]])
+        rhs = np.vstack([Rm, Co])
+        return np.linalg.solve(kkt, rhs)[:n]
+
+    def set_payload(self, kg: float, *, reexpress: bool = True, inertia: float | None = None):
+        """Change the payload mass (kg) in the middle of a run, keeping the motion continuous.
+
+        The clamped-mass modes of both links depend on the payload and are recomputed.  Joint
+        angles and joint velocities are kept.  With ``reexpress=True`` (default) the modal
+        coordinates and velocities are re-expressed in the new modes so that the physical
+        deflection fields ``w_i(x)`` and ``w_i'(x)`` keep their tip values (deflection and slope:
+        exact for two modes per link, so every read-out is continuous) and are otherwise the
+        mass-weighted least-squares fit; with ``reexpress=False`` the numbers ``delta`` and
+        ``delta'`` are kept as they are (the read-outs then jump).  The payload inertia follows
+        :meth:`PlantParams.with_payload` unless ``inertia`` (kg m^2) is given.  The
+        instantaneous change of kinetic energy is that of a parameter switch (no impact model).
+        """
+        new_params = self._params.with_payload(kg, inertia=inertia)
+        old_modes = self._modes
+        x = self._x.copy()
+        self._build(new_params)
+        if reexpress:
+            N, i1, i2 = self._N, self._i1, self._i2
+            T1 = self._reexpression(old_modes[0], self._modes[0])
+            T2 = self._reexpression(old_modes[1], self._modes[1])
+            for off in (0, N):
+                x[off + i1.start : off + i1.stop] = T1 @ x[off + i1.start : off + i1.stop]
+                x[off + i2.start : off + i2.stop] = T2 @ x[off + i2.start : off + i2.stop]
+        self._x = x
+
+    # ------------------------------------------------------------------ deflection floor
+    def quasi_static_deflection(
+        self,
+        t: ArrayLike | None = None,
+        theta_r: ArrayLike | None = None,
+        theta_r_dot: ArrayLike | None = None,
+        theta_r_ddot: ArrayLike | None = None,
+        passes: int = 2,
+    ) -> DeflectionFloor:
+        """Deflection that merely following a joint reference forces (quasi-static).
+
+        Along the reference the flexible rows of the equations of motion are solved for the
+        modal coordinates with the joints constrained to ``theta_r``:
+        ``K_f delta = -(B_f0(q) theta_r'' + B_ff(q) delta'' + h_f(q, q') + D_f delta')``, by
+        fixed-point iteration at each instant; the first pass sets ``delta' = delta'' = 0``,
+        later passes take them from the previous pass by finite differences (the correction is
+        of order ``(reference bandwidth / mode frequency)^2``).  The free vibration a real
+        controller may also excite is excluded: this is a floor, not a prediction.
+
+        Parameters
+        ----------
+        t : array_like, optional
+            Times (s), shape (M,), uniformly spaced; default the paper's 8 s run at 1 ms.
+        theta_r : array_like, optional
+            Joint reference (rad), shape (M, 2); default the paper's quintic
+            (:func:`quintic_reference`).
+        theta_r_dot, theta_r_ddot : array_like, optional
+            Its derivatives (rad/s, rad/s^2); by finite differences if not given.
+        passes : int
+            Number of passes (>= 1).
+
+        Returns
+        -------
+        DeflectionFloor
+        """
+        if t is None:
+            t = np.arange(8001) * 1e-3
+        tt = np.asarray(t, dtype=float)
+        if theta_r is None:
+            th, thd, thdd = quintic_reference(tt)
+        else:
+            th = np.asarray(theta_r, dtype=float)
+            if th.shape != (tt.size, 2):
+                raise ShapeError(f"theta_r must have shape ({tt.size}, 2), got {th.shape}")
+            thd = (
+                np.gradient(th, tt, axis=0, edge_order=2)
+                if theta_r_dot is None
+                else np.asarray(theta_r_dot, dtype=float)
+            )
+            thdd = (
+                np.gradient(thd, tt, axis=0, edge_order=2)
+                if theta_r_ddot is None
+                else np.asarray(theta_r_ddot, dtype=float)
+            )
+        N, n = self._N, self._n
+        f = slice(2, N)
+        Kf = self._K[f, f]
+        Df = self._D[f, f]
+        M = tt.size
+        delta = np.zeros((M, 2 * n))
+        ddot = np.zeros((M, 2 * n))
+        dddot = np.zeros((M, 2 * n))
+        for _ in range(max(1, passes)):
+            new = np.empty_like(delta)
+            for k in range(M):
+                dk = delta[k].copy()
+                qd = np.concatenate((thd[k], ddot[k]))
+                acc = np.concatenate((thdd[k], dddot[k]))
+                for _it in range(30):
+                    x = np.concatenate((th[k], dk, qd))
+                    S, rhs = self._terms(x, 0.0, 0.0)
+                    B = self._mass(S)
+                    # rhs = -h - Kq - Dq'; flexible rows: K_f delta = B_f acc - rhs_f - K_f delta
+                    hf = -(rhs[f] + Kf @ dk + Df @ ddot[k])
+                    force = B[f] @ acc + hf + Df @ ddot[k]
+                    nxt = -np.linalg.solve(Kf, force)
+                    if np.max(np.abs(nxt - dk)) <= 1e-15 + 1e-12 * np.max(np.abs(nxt)):
+                        dk = nxt
+                        break
+                    dk = nxt
+                new[k] = dk
+            delta = new
+            if M > 2:
+                ddot = np.gradient(delta, tt, axis=0, edge_order=2)
+                dddot = np.gradient(ddot, tt, axis=0, edge_order=2)
+        tip = np.stack([delta[:, :n] @ self._Phi1, delta[:, n:] @ self._Phi2], axis=-1)
+        return DeflectionFloor(
+            tt, delta, tip, float(np.max(np.abs(tip[:, 0]))), float(np.max(np.abs(tip[:, 1])))
+        )
+
+    def deflection_floor(
+        self, t: ArrayLike | None = None, theta_r: ArrayLike | None = None
+    ) -> float:
+        """Maximum quasi-static link-2 tip deflection (m) forced by following ``theta_r``.
+
+        See :meth:`quasi_static_deflection`; defaults to the paper's reference.
+        """
+        return self.quasi_static_deflection(t, theta_r).max_link2
+
+
+def quasi_static_deflection(
+    t: ArrayLike | None = None,
+    theta_r: ArrayLike | None = None,
+    params: PlantParams | None = None,
+    modes_per_link: int = 2,
+) -> DeflectionFloor:
+    """Function form of :meth:`FlexibleArm.quasi_static_deflection` for a parameter set."""
+    return FlexibleArm(params, modes_per_link).quasi_static_deflection(t, theta_r)
