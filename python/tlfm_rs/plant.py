@@ -946,29 +946,27 @@ class FlexibleArm:
         theta_r: ArrayLike | None = None,
         theta_r_dot: ArrayLike | None = None,
         theta_r_ddot: ArrayLike | None = None,
-        passes: int = 2,
     ) -> DeflectionFloor:
         """Deflection that merely following a joint reference forces (quasi-static).
 
-        Along the reference the flexible rows of the equations of motion are solved for the
-        modal coordinates with the joints constrained to ``theta_r``:
-        ``K_f delta = -(B_f0(q) theta_r'' + B_ff(q) delta'' + h_f(q, q') + D_f delta')``, by
-        fixed-point iteration at each instant; the first pass sets ``delta' = delta'' = 0``,
-        later passes take them from the previous pass by finite differences (the correction is
-        of order ``(reference bandwidth / mode frequency)^2``).  The free vibration a real
-        controller may also excite is excluded: this is a floor, not a prediction.
+        With the joints constrained to the reference, the flexible rows of the equations of
+        motion are solved at each instant for the modal coordinates with the elastic rates
+        neglected (``delta' = delta'' = 0``):
+        ``K_f delta = -(B_f0(theta_r, delta) theta_r'' + h_f(theta_r, delta, theta_r', 0))``
+        (inertial and centrifugal loads), by fixed-point iteration in ``delta``.  This is the
+        first term of the singular-perturbation expansion in ``(reference bandwidth / mode
+        frequency)^2``; the free vibration a controller may also excite is excluded, so it is a
+        floor for a controller that makes the joints follow the reference, not a prediction.
 
         Parameters
         ----------
         t : array_like, optional
-            Times (s), shape (M,), uniformly spaced; default the paper's 8 s run at 1 ms.
+            Times (s), shape (M,); default the paper's 8 s run at 1 ms.
         theta_r : array_like, optional
             Joint reference (rad), shape (M, 2); default the paper's quintic
-            (:func:`quintic_reference`).
+            (:func:`quintic_reference`, exact derivatives).
         theta_r_dot, theta_r_ddot : array_like, optional
-            Its derivatives (rad/s, rad/s^2); by finite differences if not given.
-        passes : int
-            Number of passes (>= 1).
+            Its derivatives (rad/s, rad/s^2), shape (M, 2); by finite differences if not given.
 
         Returns
         -------
@@ -976,54 +974,46 @@ class FlexibleArm:
         """
         if t is None:
             t = np.arange(8001) * 1e-3
-        tt = np.asarray(t, dtype=float)
+        tt = np.atleast_1d(np.asarray(t, dtype=float))
         if theta_r is None:
             th, thd, thdd = quintic_reference(tt)
         else:
             th = np.asarray(theta_r, dtype=float)
             if th.shape != (tt.size, 2):
                 raise ShapeError(f"theta_r must have shape ({tt.size}, 2), got {th.shape}")
-            thd = (
-                np.gradient(th, tt, axis=0, edge_order=2)
-                if theta_r_dot is None
-                else np.asarray(theta_r_dot, dtype=float)
-            )
-            thdd = (
-                np.gradient(thd, tt, axis=0, edge_order=2)
-                if theta_r_ddot is None
-                else np.asarray(theta_r_ddot, dtype=float)
-            )
+            if theta_r_dot is None:
+                thd = np.gradient(th, tt, axis=0, edge_order=2)
+            else:
+                thd = np.asarray(theta_r_dot, dtype=float)
+            if theta_r_ddot is None:
+                thdd = np.gradient(thd, tt, axis=0, edge_order=2)
+            else:
+                thdd = np.asarray(theta_r_ddot, dtype=float)
+            for name, arr in (("theta_r_dot", thd), ("theta_r_ddot", thdd)):
+                if arr.shape != (tt.size, 2):
+                    raise ShapeError(f"{name} must have shape ({tt.size}, 2), got {arr.shape}")
         N, n = self._N, self._n
         f = slice(2, N)
         Kf = self._K[f, f]
-        Df = self._D[f, f]
+        Kf_inv = np.linalg.inv(Kf)
         M = tt.size
         delta = np.zeros((M, 2 * n))
-        ddot = np.zeros((M, 2 * n))
-        dddot = np.zeros((M, 2 * n))
-        for _ in range(max(1, passes)):
-            new = np.empty_like(delta)
-            for k in range(M):
-                dk = delta[k].copy()
-                qd = np.concatenate((thd[k], ddot[k]))
-                acc = np.concatenate((thdd[k], dddot[k]))
-                for _it in range(30):
-                    x = np.concatenate((th[k], dk, qd))
-                    S, rhs = self._terms(x, 0.0, 0.0)
-                    B = self._mass(S)
-                    # rhs = -h - Kq - Dq'; flexible rows: K_f delta = B_f acc - rhs_f - K_f delta
-                    hf = -(rhs[f] + Kf @ dk + Df @ ddot[k])
-                    force = B[f] @ acc + hf + Df @ ddot[k]
-                    nxt = -np.linalg.solve(Kf, force)
-                    if np.max(np.abs(nxt - dk)) <= 1e-15 + 1e-12 * np.max(np.abs(nxt)):
-                        dk = nxt
-                        break
-                    dk = nxt
-                new[k] = dk
-            delta = new
-            if M > 2:
-                ddot = np.gradient(delta, tt, axis=0, edge_order=2)
-                dddot = np.gradient(ddot, tt, axis=0, edge_order=2)
+        zeros = np.zeros(2 * n)
+        dk = zeros
+        for k in range(M):
+            # warm start from the previous instant
+            for _it in range(50):
+                x = np.concatenate((th[k], dk, thd[k], zeros))
+                S, rhs = self._terms(x, 0.0, 0.0)
+                B = self._mass(S)
+                # rhs = -(h + K q) here; flexible load = B_f0 theta'' + h_f
+                load = B[f, :2] @ thdd[k] - rhs[f] - Kf @ dk
+                nxt = -(Kf_inv @ load)
+                done = np.max(np.abs(nxt - dk)) <= 1e-16 + 1e-12 * np.max(np.abs(nxt))
+                dk = nxt
+                if done:
+                    break
+            delta[k] = dk
         tip = np.stack([delta[:, :n] @ self._Phi1, delta[:, n:] @ self._Phi2], axis=-1)
         return DeflectionFloor(
             tt, delta, tip, float(np.max(np.abs(tip[:, 0]))), float(np.max(np.abs(tip[:, 1])))
