@@ -100,7 +100,9 @@ def parse_term(text: str, n_outputs: int, n_inputs: int) -> Term:
             raise SettingError(f"terms: cannot parse factor {piece!r} of {text!r}")
         kind, channel, lag, power = match.groups()
         factor = Factor(kind, int(channel) - 1, int(lag), int(power) if power else 1)
-        if factor.name != piece:  # rejects leading zeros, ^1, ^0, lag 0, channel 0
+        if factor.lag < 1 or factor.power < 1 or factor.channel < 0:
+            raise SettingError(f"terms: factor {piece!r} of {text!r} needs lag, power, channel >= 1")
+        if factor.name != piece:  # rejects leading zeros and a written ^1
             raise SettingError(f"terms: factor {piece!r} of {text!r} is not canonical")
         limit = n_inputs if kind == "u" else n_outputs
         if not 0 <= factor.channel < limit:
@@ -338,7 +340,8 @@ class NarmaxStructure:
 
     def _phi(self, y: np.ndarray, u: np.ndarray, e: np.ndarray) -> np.ndarray:
         """Regressor from windows whose last rows are time t-1 (lengths may differ)."""
-        return np.array([_term_value(term, y, u, e) for term in self._terms])
+        with np.errstate(all="ignore"):  # overflow gives inf, as in the compiled core
+            return np.array([_term_value(term, y, u, e) for term in self._terms], dtype=float)
 
     def _phi_and_jacobian(
         self,
@@ -361,16 +364,16 @@ class NarmaxStructure:
         return np.array(values), np.array(derivs).reshape(len(values), dy.shape[2])
 
 
-def _signal(factor: Factor, y: np.ndarray, u: np.ndarray, e: np.ndarray) -> float:
+def _signal(factor: Factor, y: np.ndarray, u: np.ndarray, e: np.ndarray) -> np.float64:
     """Value of the factor's base signal at ``t - lag``; windows end at ``t - 1``."""
     c, lag = factor.channel, factor.lag
     if factor.kind == "y":
-        return float(y[-lag, c])
+        return y[-lag, c]
     if factor.kind == "dy":
-        return float(y[-lag, c] - y[-lag - 1, c])
+        return y[-lag, c] - y[-lag - 1, c]
     if factor.kind == "u":
-        return float(u[-lag, c])
-    return float(e[-lag, c])
+        return u[-lag, c]
+    return e[-lag, c]
 
 
 def _signal_derivative(factor: Factor, dy: np.ndarray, du: np.ndarray) -> np.ndarray | None:
