@@ -27,6 +27,7 @@ import numpy as np
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
 __all__ = [
+    "DIVERGENCE_DEFLECTION",
     "DIVERGENCE_RAD",
     "STABLE_ERROR_RAD",
     "TORQUE_LIMIT_NM",
@@ -47,6 +48,10 @@ STABLE_ERROR_RAD = 0.5
 #: The runner stops early (and marks the run unstable) once any tracking error exceeds this (rad)
 #: or the plant state goes non-finite, so a diverging loop never fills a long run with garbage.
 DIVERGENCE_RAD = 2.0
+
+#: The runner also stops once a tip deflection exceeds this fraction of its link's length: far
+#: outside the small-deflection regime the assumed-modes plant describes.
+DIVERGENCE_DEFLECTION = 0.2
 
 #: Deflection settling threshold, as a fraction of the peak link-2 tip deflection.
 SETTLING_FRACTION = 0.05
@@ -576,8 +581,9 @@ def run_scenario(
     Notes
     -----
     The run stops early, marks itself unstable and pads the remaining rows with NaN when the
-    plant state or the controller output goes non-finite or a tracking error exceeds
-    :data:`DIVERGENCE_RAD`.
+    plant state or the controller output goes non-finite, a tracking error exceeds
+    :data:`DIVERGENCE_RAD` or a tip deflection exceeds :data:`DIVERGENCE_DEFLECTION` times its
+    link length.
     """
     # ---- validate every keyword -----------------------------------------------------------
     for attr in ("reset", "step"):
@@ -663,6 +669,7 @@ def run_scenario(
     controller.reset(y0_meas, dt=dt)
 
     stopped_at: float | None = None
+    defl_bound = DIVERGENCE_DEFLECTION * lengths
     perf = time.perf_counter_ns
     for k in range(n):
         y = np.asarray(arm.tip_angles(), dtype=float)
@@ -671,8 +678,10 @@ def run_scenario(
             y_meas = y0_meas
         else:
             y_meas = y + rng.normal(0.0, noise, 2) if noise > 0 else y.copy()
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(d))) or np.any(
-            np.abs(ref_all[k] - y) > DIVERGENCE_RAD
+        if (
+            not (np.all(np.isfinite(y)) and np.all(np.isfinite(d)))
+            or np.any(np.abs(ref_all[k] - y) > DIVERGENCE_RAD)
+            or np.any(np.abs(d) > defl_bound)
         ):
             stopped_at = float(t[k])
             break

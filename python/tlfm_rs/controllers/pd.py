@@ -29,11 +29,13 @@ from tlfm_rs.errors import SettingError, ShapeError
 __all__ = ["DEFAULT_KD", "DEFAULT_KP", "PdController"]
 
 #: Default proportional gains (N m/rad).  Joint 1 drives ~0.14 kg m² (hub, link 1 and the elbow
-#: drive at the tip), joint 2 ~0.01 kg m²; these give a ~1.5 Hz rigid-body bandwidth, well below
-#: the first flexible modes (3-5 Hz), so the non-collocated tip feedback stays stable.
+#: drive at its tip), joint 2 ~0.01 kg m²: about a 1 Hz rigid-body bandwidth on both joints, well
+#: below the first flexible modes (3-5 Hz).
 DEFAULT_KP: tuple[float, float] = (6.0, 0.6)
-#: Default derivative gains (N m s/rad), about 0.7 damping of the rigid-body loop.
-DEFAULT_KD: tuple[float, float] = (1.0, 0.08)
+#: Default derivative gains (N m s/rad): light damping (ζ ≈ 0.3) of the rigid-body loop.  A gain
+#: scan on the Quanser arm showed that about twice this on joint 2 destabilises link 2's first
+#: mode at 0.157 kg through the non-collocated tip-angle feedback.
+DEFAULT_KD: tuple[float, float] = (0.5, 0.04)
 
 Gains = Union[float, Sequence[float]]
 

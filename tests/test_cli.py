@@ -1,0 +1,225 @@
+"""Tests of the tlfm-rs command, the controller registry and the report writer."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from tlfm_rs import controllers
+from tlfm_rs.cli import main
+from tlfm_rs.errors import SettingError
+
+METRIC_KEYS = {
+    "max_tip_deflection_mm",
+    "max_tracking_error_mm",
+    "max_tracking_error_mrad",
+    "rms_tracking_error_mrad",
+    "final_tracking_error_mrad",
+    "max_torque_nm",
+    "deflection_settling_s",
+    "controller_step_us",
+    "stable",
+}
+
+
+def _plant_available() -> bool:
+    try:
+        import tlfm_rs.plant  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+needs_plant = pytest.mark.skipif(not _plant_available(), reason="tlfm_rs.plant not available")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["compare", "--payload", "-1"],
+        ["compare", "--payload", "abc"],
+        ["compare", "--target", "1.0"],
+        ["compare", "--td", "0"],
+        ["compare", "--duration", "nan"],
+        ["compare", "--payload-switch", "4"],
+        ["compare", "--payload-switch", "4:-0.1"],
+        ["compare", "--payload-switch", "9:0.457", "--duration", "1", "--controllers", "pd"],
+        ["compare", "--noise", "-0.1"],
+        ["compare", "--seed", "1.5"],
+        ["compare", "--controllers", "pd,nosuch"],
+        ["compare", "--controllers", ","],
+        ["compare", "--bogus"],
+        ["paper", "--controllers", "nosuch"],
+        ["nosuch"],
+        [],
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(argv, capsys):
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert "error" in lines[0]
+    assert "Traceback" not in captured.err
+
+
+def test_unknown_controller_message_lists_available(capsys):
+    assert main(["compare", "--controllers", "nosuch"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown controller 'nosuch'" in err and "pd" in err
+
+
+def test_console_script_bad_argument_subprocess():
+    proc = subprocess.run(
+        [sys.executable, "-m", "tlfm_rs.cli", "compare", "--payload", "-3"],
+        capture_output=True, text=True, check=False,
+    )
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert "--payload" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_help_exits_zero(capsys):
+    assert main(["--help"]) == 0
+    assert "compare" in capsys.readouterr().out
+
+
+@needs_plant
+def test_compare_pd_writes_json(tmp_path, capsys):
+    out = tmp_path / "res" / "cmp.json"
+    rc = main(["compare", "--controllers", "pd", "--duration", "0.5", "--json", str(out),
+               "--jobs", "1"])
+    assert rc == 0
+    table = capsys.readouterr().out
+    assert "pd" in table and "e2 max mm" in table
+    data = json.loads(out.read_text())
+    assert set(data) == {"scenario", "results"}
+    assert set(data["results"]) == {"pd"}
+    assert set(data["results"]["pd"]) == METRIC_KEYS
+    sc = data["scenario"]
+    assert sc["payload"] == 0.157 and sc["duration"] == pytest.approx(0.5)
+    assert sc["controllers"] == ["pd"]
+    assert sc["target"] == pytest.approx([np.pi / 4, np.pi / 6])
+
+
+@needs_plant
+def test_compare_with_switch_noise_and_plots(tmp_path, capsys):
+    out = tmp_path / "cmp.json"
+    rc = main(["compare", "--controllers", "pd", "--duration", "0.3", "--payload", "0.2",
+               "--payload-switch", "0.1:0.457", "--noise", "1e-4", "--seed", "7",
+               "--target", "0.1", "0.2", "--td", "0.2", "--json", str(out),
+               "--plot", str(tmp_path / "plots"), "--jobs", "1"])
+    assert rc == 0
+    sc = json.loads(out.read_text())["scenario"]
+    assert sc["payload_switch"] == [0.1, 0.457]
+    assert sc["noise"] == 1e-4 and sc["seed"] == 7 and sc["td"] == 0.2
+    pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))
+    assert "compare_error.png" in pngs and "compare_pd.png" in pngs
+
+
+# ---- registry ---------------------------------------------------------------------------
+
+
+def test_registry_pd_and_unknown():
+    ctrl = controllers.make_controller("PD", payload_hint=0.157, kp=(1.0, 0.1))
+    assert ctrl.name == "pd"
+    np.testing.assert_allclose(ctrl.kp, [1.0, 0.1])
+    with pytest.raises(SettingError, match="unknown controller"):
+        controllers.make_controller("nosuch")
+
+
+def test_registry_one_line_lazy_registration_and_model_hook(monkeypatch):
+    seen = {}
+
+    def provider(*, payload_hint, seed, dt):
+        return {"payload": payload_hint, "seed": seed, "dt": dt}
+
+    monkeypatch.setitem(controllers.CONTROLLERS, "pd2",
+                        controllers.lazy("tlfm_rs.controllers:make_pd"))
+    monkeypatch.setattr(controllers, "_model_provider", [provider])
+    model = controllers.identify(payload_hint=0.457, seed=3)
+    assert model == {"payload": 0.457, "seed": 3, "dt": 1e-3}
+
+    def factory(*, payload_hint, model, **options):
+        seen.update(payload_hint=payload_hint, model=model, options=options)
+        return controllers.PdController(name="spy")
+
+    monkeypatch.setitem(controllers.CONTROLLERS, "spy", factory)
+    assert controllers.make_controller("pd2").name == "pd"
+    c = controllers.make_controller("spy", payload_hint=0.2, model=model, gain=1)
+    assert c.name == "spy"
+    assert seen == {"payload_hint": 0.2, "model": model, "options": {"gain": 1}}
+    assert "spy" in controllers.available()
+    with pytest.raises(SettingError):
+        controllers.lazy("no_colon")
+
+
+def test_model_provider_default_is_none():
+    if controllers._model_provider[0] is None:
+        assert controllers.identify(payload_hint=0.157) is None
+    with pytest.raises(SettingError):
+        controllers.set_model_provider(42)  # type: ignore[arg-type]
+
+
+# ---- report -----------------------------------------------------------------------------
+
+
+def _fake(name: str, scale: float, **scenario):
+    from tlfm_rs.scenario import ScenarioResult
+
+    t = np.arange(101) * 0.01
+    ref = np.column_stack([np.sin(t), np.cos(t)])
+    tip = ref - scale * 1e-3 * np.column_stack([np.sin(5 * t), np.cos(3 * t)])
+    return ScenarioResult(
+        t=t, tip_angle=tip, reference=ref, torque=scale * np.ones((101, 2)),
+        tip_deflection=scale * 1e-4 * np.column_stack([np.zeros(101), np.sin(9 * t)]),
+        controller=name, scenario={"payload": 0.157, "payload_switch": None, **scenario},
+        step_time_ns=np.full(101, 1000),
+    )
+
+
+def test_report_states_whether_the_paper_claim_holds(tmp_path):
+    from tlfm_rs.report import PAPER_RESULTS, comparison_figures, write_report
+
+    runs = {"payload_0.157": {"nampc": _fake("nampc", 1.0), "stc": _fake("stc", 2.0),
+                              "nac": _fake("nac", 3.0)},
+            "flipped": {"nampc": _fake("nampc", 3.0), "stc": _fake("stc", 2.0),
+                        "nac": _fake("nac", 1.0)}}
+    figs = {"payload_0.157": comparison_figures(runs["payload_0.157"], tmp_path / "fig", "p")}
+    path = write_report(tmp_path, runs, figures=figs, elapsed_s=1.0, workers=2)
+    text = path.read_text()
+    assert "holds in this run" in text
+    assert "does **not** fully hold" in text
+    assert "NAMPC < STC < NAC" in text and "NAC < STC < NAMPC" in text
+    paper = PAPER_RESULTS["simulation"][0.157]["stc"]["max_tracking_error_mm"]
+    assert f"({paper:.3g})" in text
+    assert "figures" not in text or "fig/p_deflection.png" in text
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert set(data["results"]["flipped"]["nac"]) == METRIC_KEYS
+    assert all(p.exists() for p in figs["payload_0.157"].values())
+
+
+def test_paper_results_constant_matches_design_numbers():
+    from tlfm_rs.report import PAPER_RESULTS
+
+    sim = PAPER_RESULTS["simulation"]
+    assert [sim[0.457][n]["max_tracking_error_mm"] for n in ("nampc", "stc", "nac")] == [
+        0.2, 0.7, 1.63]
+    assert sim[0.457]["nac"]["max_torque_nm"] == [1.26, 1.75]
+    assert PAPER_RESULTS["experiment"][0.157]["nac"]["max_tip_deflection_mm"] == 0.38
+
+
+@needs_plant
+def test_paper_command_with_pd_short(tmp_path, capsys):
+    rc = main(["paper", "--controllers", "pd", "--duration", "0.3", "--out", str(tmp_path),
+               "--jobs", "2"])
+    assert rc == 0
+    assert "report:" in capsys.readouterr().out
+    text = (tmp_path / "report.md").read_text()
+    assert "Payload 0.457 kg" in text and "Payload switch" in text
+    assert "Deflection floor" in text
+    assert len(list((tmp_path / "figures").glob("*.png"))) == 12
+    assert len(list((tmp_path / "runs").glob("*.npz"))) == 3
