@@ -1,0 +1,1340 @@
+//! Polynomial NARMAX structures as data, regressors, Np-step prediction and the exact
+//! forward-mode Jacobian of the predictions with respect to blocked input moves.
+//!
+//! Conventions (docs/core-spec.md): histories are row-major `rows x channels`, oldest row first.
+//! A factor `(kind, channel, lag, power)` reads `signal(t - lag)^power`; a term is a product of
+//! factors (none = the constant 1).
+
+use std::fmt;
+
+use crate::error::{check_finite, check_len, CoreError, Result};
+
+/// The signals a regressor may read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SignalKind {
+    /// `y_i(t)`.
+    Output,
+    /// `y_i(t) - y_i(t-1)`.
+    OutputIncrement,
+    /// `u_j(t)`.
+    Input,
+    /// `e_i(t)`, the a-priori one-step error of model i (0 in the future).
+    Error,
+}
+
+impl SignalKind {
+    fn prefix(self) -> &'static str {
+        match self {
+            SignalKind::Output => "y",
+            SignalKind::OutputIncrement => "dy",
+            SignalKind::Input => "u",
+            SignalKind::Error => "e",
+        }
+    }
+}
+
+/// `signal_kind[channel](t - lag) ^ power`, channel 0-based (names are 1-based).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Factor {
+    pub kind: SignalKind,
+    pub channel: usize,
+    pub lag: usize,
+    pub power: u32,
+}
+
+impl Factor {
+    /// How far back the factor reads (a `dy` at lag L reads y at L + 1).
+    pub fn reach(&self) -> usize {
+        match self.kind {
+            SignalKind::OutputIncrement => self.lag + 1,
+            _ => self.lag,
+        }
+    }
+
+    fn parse(text: &str, whole: &str) -> Result<Factor> {
+        let bad = |why: &str| CoreError::Setting(format!("term {whole:?}: factor {text:?} {why}"));
+        let (kind, rest) = if let Some(r) = text.strip_prefix("dy") {
+            (SignalKind::OutputIncrement, r)
+        } else if let Some(r) = text.strip_prefix('y') {
+            (SignalKind::Output, r)
+        } else if let Some(r) = text.strip_prefix('u') {
+            (SignalKind::Input, r)
+        } else if let Some(r) = text.strip_prefix('e') {
+            (SignalKind::Error, r)
+        } else {
+            return Err(bad("does not start with y, dy, u or e"));
+        };
+        let open = rest.find('[').ok_or_else(|| bad("has no '[k-lag]' part"))?;
+        let channel: usize =
+            parse_uint(&rest[..open]).ok_or_else(|| bad("has no channel number"))?;
+        if channel == 0 {
+            return Err(bad("has channel 0 (channels are numbered from 1)"));
+        }
+        let rest = &rest[open..];
+        let rest = rest
+            .strip_prefix("[k-")
+            .ok_or_else(|| bad("must write the lag as [k-L]"))?;
+        let close = rest.find(']').ok_or_else(|| bad("has no closing ']'"))?;
+        let lag = parse_uint(&rest[..close]).ok_or_else(|| bad("has no lag number"))?;
+        if lag == 0 {
+            return Err(bad("has lag 0 (lags start at 1)"));
+        }
+        let rest = &rest[close + 1..];
+        let power = if rest.is_empty() {
+            1
+        } else {
+            let p = rest
+                .strip_prefix('^')
+                .and_then(parse_uint)
+                .ok_or_else(|| bad("has trailing text that is not '^power'"))?;
+            if p == 0 || p > u32::MAX as usize {
+                return Err(bad("has a power outside 1..2^32"));
+            }
+            p as u32
+        };
+        Ok(Factor {
+            kind,
+            channel: channel - 1,
+            lag,
+            power,
+        })
+    }
+}
+
+fn parse_uint(s: &str) -> Option<usize> {
+    if s.is_empty() || !s.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    s.parse().ok()
+}
+
+impl fmt::Display for Factor {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}{}[k-{}]",
+            self.kind.prefix(),
+            self.channel + 1,
+            self.lag
+        )?;
+        if self.power != 1 {
+            write!(f, "^{}", self.power)?;
+        }
+        Ok(())
+    }
+}
+
+/// A product of factors; no factors is the constant `1`.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Default)]
+pub struct Term {
+    pub factors: Vec<Factor>,
+}
+
+impl Term {
+    pub fn new(factors: Vec<Factor>) -> Self {
+        Term { factors }
+    }
+
+    /// Parse a readable name such as `y1[k-1]*u2[k-2]^2` (whitespace ignored) or `1`.
+    pub fn parse(name: &str) -> Result<Term> {
+        let compact: String = name.chars().filter(|c| !c.is_whitespace()).collect();
+        if compact.is_empty() {
+            return Err(CoreError::Setting(format!("term {name:?} is empty")));
+        }
+        if compact == "1" {
+            return Ok(Term::default());
+        }
+        let factors = compact
+            .split('*')
+            .map(|part| {
+                if part.is_empty() {
+                    Err(CoreError::Setting(format!(
+                        "term {name:?} has an empty factor"
+                    )))
+                } else {
+                    Factor::parse(part, name)
+                }
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Term { factors })
+    }
+
+    /// Largest reach of any factor (0 for the constant).
+    pub fn reach(&self) -> usize {
+        self.factors.iter().map(Factor::reach).max().unwrap_or(0)
+    }
+}
+
+impl fmt::Display for Term {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.factors.is_empty() {
+            return write!(f, "1");
+        }
+        for (i, fac) in self.factors.iter().enumerate() {
+            if i > 0 {
+                write!(f, "*")?;
+            }
+            write!(f, "{fac}")?;
+        }
+        Ok(())
+    }
+}
+
+/// What a structure predicts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Target {
+    /// `y_o(t) = phi(t)^T theta + e_o(t)`.
+    Level,
+    /// `y_o(t) - y_o(t-1) = phi(t)^T theta + e_o(t)`.
+    Increment,
+}
+
+impl Target {
+    pub fn parse(s: &str) -> Result<Target> {
+        match s {
+            "level" => Ok(Target::Level),
+            "increment" => Ok(Target::Increment),
+            other => Err(CoreError::Setting(format!(
+                "target is {other:?}, expected \"level\" or \"increment\""
+            ))),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Target::Level => "level",
+            Target::Increment => "increment",
+        }
+    }
+}
+
+/// The model of one output: a term list, the output it predicts and its target.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub struct Structure {
+    terms: Vec<Term>,
+    output: usize,
+    n_outputs: usize,
+    n_inputs: usize,
+    target: Target,
+    max_lag: usize,
+}
+
+impl Structure {
+    /// A validated structure.
+    pub fn new(
+        terms: Vec<Term>,
+        output: usize,
+        n_outputs: usize,
+        n_inputs: usize,
+        target: Target,
+    ) -> Result<Structure> {
+        if n_outputs == 0 {
+            return Err(CoreError::Setting("n_outputs is 0, expected >= 1".into()));
+        }
+        if n_inputs == 0 {
+            return Err(CoreError::Setting("n_inputs is 0, expected >= 1".into()));
+        }
+        if output >= n_outputs {
+            return Err(CoreError::Setting(format!(
+                "output is {output}, expected 0 <= output < n_outputs = {n_outputs}"
+            )));
+        }
+        if terms.is_empty() {
+            return Err(CoreError::Setting(
+                "terms is empty, expected at least one term".into(),
+            ));
+        }
+        for term in &terms {
+            for fac in &term.factors {
+                let (limit, what) = match fac.kind {
+                    SignalKind::Input => (n_inputs, "n_inputs"),
+                    _ => (n_outputs, "n_outputs"),
+                };
+                if fac.channel >= limit {
+                    return Err(CoreError::Setting(format!(
+                        "term {term}: channel {} exceeds {what} = {limit}",
+                        fac.channel + 1
+                    )));
+                }
+                if fac.lag == 0 || fac.power == 0 {
+                    return Err(CoreError::Setting(format!(
+                        "term {term}: lag and power must be >= 1"
+                    )));
+                }
+            }
+        }
+        let mut max_lag = terms.iter().map(Term::reach).max().unwrap_or(0);
+        if target == Target::Increment {
+            max_lag = max_lag.max(1);
+        }
+        Ok(Structure {
+            terms,
+            output,
+            n_outputs,
+            n_inputs,
+            target,
+            max_lag,
+        })
+    }
+
+    /// Parse term names (see [`Term::parse`]).
+    pub fn from_names<S: AsRef<str>>(
+        names: &[S],
+        output: usize,
+        n_outputs: usize,
+        n_inputs: usize,
+        target: Target,
+    ) -> Result<Structure> {
+        let terms = names
+            .iter()
+            .map(|n| Term::parse(n.as_ref()))
+            .collect::<Result<Vec<_>>>()?;
+        Structure::new(terms, output, n_outputs, n_inputs, target)
+    }
+
+    /// The paper's eq. (25) structure (level target), term order as in core-spec.md.
+    pub fn paper(
+        output: usize,
+        ny: usize,
+        nu: usize,
+        ne: usize,
+        n_outputs: usize,
+        n_inputs: usize,
+    ) -> Result<Structure> {
+        let f = |kind, channel, lag, power| Factor {
+            kind,
+            channel,
+            lag,
+            power,
+        };
+        let y = |a, p| f(SignalKind::Output, output, a, p);
+        let u = |j, b, p| f(SignalKind::Input, j, b, p);
+        let mut terms = Vec::new();
+        for a in 1..=ny {
+            terms.push(Term::new(vec![y(a, 1)]));
+            terms.push(Term::new(vec![y(a, 2)]));
+        }
+        for j in 0..n_inputs {
+            for b in 1..=nu {
+                terms.push(Term::new(vec![u(j, b, 1)]));
+                terms.push(Term::new(vec![u(j, b, 2)]));
+            }
+        }
+        for j in 0..n_inputs {
+            for a in 1..=ny {
+                for b in 1..=nu {
+                    terms.push(Term::new(vec![y(a, 1), u(j, b, 1)]));
+                    terms.push(Term::new(vec![y(a, 2), u(j, b, 1)]));
+                    terms.push(Term::new(vec![y(a, 1), u(j, b, 2)]));
+                    terms.push(Term::new(vec![y(a, 2), u(j, b, 2)]));
+                }
+            }
+        }
+        for c in 1..=ne {
+            terms.push(Term::new(vec![f(SignalKind::Error, output, c, 1)]));
+        }
+        Structure::new(terms, output, n_outputs, n_inputs, Target::Level)
+    }
+
+    /// The increment form (DESIGN section 5), term order as in core-spec.md.
+    #[allow(clippy::too_many_arguments)]
+    pub fn increment(
+        output: usize,
+        ny: usize,
+        nu: usize,
+        ne: usize,
+        nonlinear: bool,
+        cross: bool,
+        n_outputs: usize,
+        n_inputs: usize,
+    ) -> Result<Structure> {
+        let f = |kind, channel, lag, power| Factor {
+            kind,
+            channel,
+            lag,
+            power,
+        };
+        let mut terms = Vec::new();
+        for a in 1..=ny {
+            terms.push(Term::new(vec![f(
+                SignalKind::OutputIncrement,
+                output,
+                a,
+                1,
+            )]));
+        }
+        if cross {
+            for a in 1..=ny {
+                for other in (0..n_outputs).filter(|&o| o != output) {
+                    terms.push(Term::new(vec![f(SignalKind::OutputIncrement, other, a, 1)]));
+                }
+            }
+        }
+        for j in 0..n_inputs {
+            for b in 1..=nu {
+                terms.push(Term::new(vec![f(SignalKind::Input, j, b, 1)]));
+            }
+        }
+        if nonlinear {
+            for j in 0..n_inputs {
+                terms.push(Term::new(vec![
+                    f(SignalKind::OutputIncrement, output, 1, 1),
+                    f(SignalKind::Input, j, 1, 1),
+                ]));
+                terms.push(Term::new(vec![f(SignalKind::Input, j, 1, 2)]));
+            }
+        }
+        for c in 1..=ne {
+            terms.push(Term::new(vec![f(SignalKind::Error, output, c, 1)]));
+        }
+        Structure::new(terms, output, n_outputs, n_inputs, Target::Increment)
+    }
+
+    pub fn terms(&self) -> &[Term] {
+        &self.terms
+    }
+    pub fn term_names(&self) -> Vec<String> {
+        self.terms.iter().map(|t| t.to_string()).collect()
+    }
+    pub fn n_params(&self) -> usize {
+        self.terms.len()
+    }
+    pub fn max_lag(&self) -> usize {
+        self.max_lag
+    }
+    pub fn output(&self) -> usize {
+        self.output
+    }
+    pub fn target(&self) -> Target {
+        self.target
+    }
+    pub fn n_outputs(&self) -> usize {
+        self.n_outputs
+    }
+    pub fn n_inputs(&self) -> usize {
+        self.n_inputs
+    }
+
+    /// Check a history triple (row-major, `rows` rows each) for shape, length and finiteness.
+    pub fn check_history(&self, y: &[f64], u: &[f64], e: &[f64], rows: usize) -> Result<()> {
+        check_history(y, u, e, rows, self.n_outputs, self.n_inputs, self.max_lag)
+    }
+
+    /// `phi(t)` from histories ending at `t-1` (row-major, `rows` rows, `rows >= max_lag`).
+    pub fn regressor(
+        &self,
+        y: &[f64],
+        u: &[f64],
+        e: &[f64],
+        rows: usize,
+        out: &mut [f64],
+    ) -> Result<()> {
+        self.check_history(y, u, e, rows)?;
+        check_len("out", out.len(), self.n_params())?;
+        for (slot, term) in out.iter_mut().zip(&self.terms) {
+            *slot = term_value(
+                &term.factors,
+                y,
+                u,
+                e,
+                self.n_outputs,
+                self.n_inputs,
+                rows,
+                rows,
+            );
+        }
+        Ok(())
+    }
+
+    /// The regression target at time t: `y_o(t)` or `y_o(t) - y_o(t-1)`.
+    pub fn target_value(&self, y_t: f64, y_prev: f64) -> f64 {
+        match self.target {
+            Target::Level => y_t,
+            Target::Increment => y_t - y_prev,
+        }
+    }
+
+    /// Offline regression rows: for every `t` in `start..n` the regressor `phi(t)` from the rows
+    /// before t, and the target. `y`, `e` are `n x n_outputs`, `u` is `n x n_inputs`.
+    /// Returns (`phi` row-major `(n-start) x n_params`, `target`).
+    pub fn regressor_matrix(
+        &self,
+        y: &[f64],
+        u: &[f64],
+        e: &[f64],
+        n: usize,
+        start: usize,
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
+        check_len("y", y.len(), n * self.n_outputs)?;
+        check_len("u", u.len(), n * self.n_inputs)?;
+        check_len("e", e.len(), n * self.n_outputs)?;
+        check_finite("y", y)?;
+        check_finite("u", u)?;
+        check_finite("e", e)?;
+        if start < self.max_lag {
+            return Err(CoreError::Setting(format!(
+                "start is {start}, expected >= max_lag = {}",
+                self.max_lag
+            )));
+        }
+        let rows = n.saturating_sub(start);
+        let np = self.n_params();
+        let mut phi = vec![0.0; rows * np];
+        let mut target = vec![0.0; rows];
+        for (r, t) in (start..n).enumerate() {
+            for (k, term) in self.terms.iter().enumerate() {
+                phi[r * np + k] =
+                    term_value(&term.factors, y, u, e, self.n_outputs, self.n_inputs, t, t);
+            }
+            let o = self.output;
+            let prev = if t >= 1 {
+                y[(t - 1) * self.n_outputs + o]
+            } else {
+                0.0
+            };
+            target[r] = self.target_value(y[t * self.n_outputs + o], prev);
+        }
+        Ok((phi, target))
+    }
+}
+
+impl fmt::Display for Structure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "NarmaxStructure(output={}, target={:?}, n_outputs={}, n_inputs={}, terms=[",
+            self.output,
+            self.target.name(),
+            self.n_outputs,
+            self.n_inputs
+        )?;
+        for (i, t) in self.terms.iter().enumerate() {
+            if i > 0 {
+                write!(f, ", ")?;
+            }
+            write!(f, "{:?}", t.to_string())?;
+        }
+        write!(f, "])")
+    }
+}
+
+fn check_history(
+    y: &[f64],
+    u: &[f64],
+    e: &[f64],
+    rows: usize,
+    n_outputs: usize,
+    n_inputs: usize,
+    max_lag: usize,
+) -> Result<()> {
+    check_len("y_hist", y.len(), rows * n_outputs)?;
+    check_len("u_hist", u.len(), rows * n_inputs)?;
+    check_len("e_hist", e.len(), rows * n_outputs)?;
+    if rows < max_lag {
+        return Err(CoreError::Shape(format!(
+            "histories have {rows} rows, expected at least max_lag = {max_lag}"
+        )));
+    }
+    check_finite("y_hist", y)?;
+    check_finite("u_hist", u)?;
+    check_finite("e_hist", e)?;
+    Ok(())
+}
+
+/// Value of one factor list reading outputs/errors at row `tau_y - lag` and inputs at row
+/// `tau_u - lag` (callers guarantee the rows exist).
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn term_value(
+    factors: &[Factor],
+    y: &[f64],
+    u: &[f64],
+    e: &[f64],
+    no: usize,
+    ni: usize,
+    tau_y: usize,
+    tau_u: usize,
+) -> f64 {
+    let mut v = 1.0;
+    for f in factors {
+        v *= factor_value(f, y, u, e, no, ni, tau_y, tau_u).powi(f.power as i32);
+    }
+    v
+}
+
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn factor_value(
+    f: &Factor,
+    y: &[f64],
+    u: &[f64],
+    e: &[f64],
+    no: usize,
+    ni: usize,
+    tau_y: usize,
+    tau_u: usize,
+) -> f64 {
+    match f.kind {
+        SignalKind::Output => y[(tau_y - f.lag) * no + f.channel],
+        SignalKind::OutputIncrement => {
+            y[(tau_y - f.lag) * no + f.channel] - y[(tau_y - f.lag - 1) * no + f.channel]
+        }
+        SignalKind::Input => u[(tau_u - f.lag) * ni + f.channel],
+        SignalKind::Error => e[(tau_y - f.lag) * no + f.channel],
+    }
+}
+
+/// Several structures, structure `i` predicting output `i`; parameters are concatenated.
+#[derive(Clone, Debug, PartialEq)]
+pub struct System {
+    structures: Vec<Structure>,
+    n_outputs: usize,
+    n_inputs: usize,
+    max_lag: usize,
+    // flattened form for the hot loop
+    factors: Vec<Factor>,
+    term_ranges: Vec<(usize, usize)>,
+    struct_terms: Vec<(usize, usize)>,
+    max_factors: usize,
+}
+
+impl System {
+    pub fn new(structures: Vec<Structure>) -> Result<System> {
+        let first = structures
+            .first()
+            .ok_or_else(|| CoreError::Setting("structures is empty".into()))?;
+        let (n_outputs, n_inputs) = (first.n_outputs, first.n_inputs);
+        if structures.len() != n_outputs {
+            return Err(CoreError::Setting(format!(
+                "structures has {} entries, expected one per output (n_outputs = {n_outputs})",
+                structures.len()
+            )));
+        }
+        for (i, s) in structures.iter().enumerate() {
+            if s.n_outputs != n_outputs || s.n_inputs != n_inputs {
+                return Err(CoreError::Setting(format!(
+                    "structures[{i}] has n_outputs={}, n_inputs={}, expected {n_outputs}, {n_inputs}",
+                    s.n_outputs, s.n_inputs
+                )));
+            }
+            if s.output != i {
+                return Err(CoreError::Setting(format!(
+                    "structures[{i}] predicts output {}, expected {i}",
+                    s.output
+                )));
+            }
+        }
+        let max_lag = structures.iter().map(|s| s.max_lag).max().unwrap_or(0);
+        let mut factors = Vec::new();
+        let mut term_ranges = Vec::new();
+        let mut struct_terms = Vec::new();
+        let mut max_factors = 0;
+        for s in &structures {
+            let t0 = term_ranges.len();
+            for term in &s.terms {
+                let f0 = factors.len();
+                factors.extend_from_slice(&term.factors);
+                term_ranges.push((f0, factors.len()));
+                max_factors = max_factors.max(term.factors.len());
+            }
+            struct_terms.push((t0, term_ranges.len()));
+        }
+        Ok(System {
+            structures,
+            n_outputs,
+            n_inputs,
+            max_lag,
+            factors,
+            term_ranges,
+            struct_terms,
+            max_factors,
+        })
+    }
+
+    pub fn structures(&self) -> &[Structure] {
+        &self.structures
+    }
+    pub fn n_outputs(&self) -> usize {
+        self.n_outputs
+    }
+    pub fn n_inputs(&self) -> usize {
+        self.n_inputs
+    }
+    pub fn max_lag(&self) -> usize {
+        self.max_lag
+    }
+    /// Parameter counts per structure.
+    pub fn n_params(&self) -> Vec<usize> {
+        self.structures.iter().map(Structure::n_params).collect()
+    }
+
+    /// One theta per structure, right length, finite.
+    pub fn check_thetas<T: AsRef<[f64]>>(&self, thetas: &[T]) -> Result<()> {
+        if thetas.len() != self.structures.len() {
+            return Err(CoreError::Shape(format!(
+                "thetas has {} entries, expected {} (one per structure)",
+                thetas.len(),
+                self.structures.len()
+            )));
+        }
+        for (i, (th, s)) in thetas.iter().zip(&self.structures).enumerate() {
+            let th = th.as_ref();
+            check_len(&format!("thetas[{i}]"), th.len(), s.n_params())?;
+            check_finite(&format!("thetas[{i}]"), th)?;
+        }
+        Ok(())
+    }
+
+    /// Check a prediction-time history triple (`rows` rows each).
+    pub fn check_history(&self, y: &[f64], u: &[f64], e: &[f64], rows: usize) -> Result<()> {
+        check_history(y, u, e, rows, self.n_outputs, self.n_inputs, self.max_lag)
+    }
+
+    /// Np-step prediction for given future inputs (`u_future` row-major `np x n_inputs`).
+    /// Returns `yhat` row-major `np x n_outputs`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn predict<T: AsRef<[f64]>>(
+        &self,
+        thetas: &[T],
+        y: &[f64],
+        u: &[f64],
+        e: &[f64],
+        rows: usize,
+        u_future: &[f64],
+        np: usize,
+    ) -> Result<Vec<f64>> {
+        self.check_thetas(thetas)?;
+        self.check_history(y, u, e, rows)?;
+        check_len("u_future", u_future.len(), np * self.n_inputs)?;
+        check_finite("u_future", u_future)?;
+        let mut p = Predictor::new(self, rows, np, None)?;
+        p.load_history(y, u, e);
+        p.set_future_inputs(u_future);
+        p.run(self, thetas, false);
+        Ok(p.predictions().to_vec())
+    }
+
+    /// Predictions and exact Jacobian for the move vector `du` (input-major, `n_inputs x nc`).
+    /// Returns (`yhat` `np x n_outputs`, `jac` `np x n_outputs x (n_inputs*nc)`), row-major.
+    #[allow(clippy::too_many_arguments)]
+    pub fn predict_moves<T: AsRef<[f64]>>(
+        &self,
+        thetas: &[T],
+        y: &[f64],
+        u: &[f64],
+        e: &[f64],
+        rows: usize,
+        du: &[f64],
+        np: usize,
+        blocks: &[usize],
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
+        self.check_thetas(thetas)?;
+        self.check_history(y, u, e, rows)?;
+        check_len("du", du.len(), blocks.len() * self.n_inputs)?;
+        check_finite("du", du)?;
+        let mut p = Predictor::new(self, rows, np, Some(blocks))?;
+        p.load_history(y, u, e);
+        p.set_moves(du);
+        p.run(self, thetas, true);
+        Ok((p.predictions().to_vec(), p.jacobian().to_vec()))
+    }
+}
+
+/// Validate `blocks` against the horizon and return the move start steps.
+pub fn move_starts(blocks: &[usize], np: usize) -> Result<Vec<usize>> {
+    if blocks.is_empty() {
+        return Err(CoreError::Setting("moves (Nc) is 0, expected >= 1".into()));
+    }
+    if let Some(i) = blocks.iter().position(|&b| b == 0) {
+        return Err(CoreError::Setting(format!(
+            "blocks[{i}] is 0, expected block lengths >= 1"
+        )));
+    }
+    let total: usize = blocks.iter().sum();
+    if total > np {
+        return Err(CoreError::Setting(format!(
+            "blocks sum to {total}, expected <= horizon (Np) = {np}"
+        )));
+    }
+    let mut starts = Vec::with_capacity(blocks.len());
+    let mut s = 0;
+    for &b in blocks {
+        starts.push(s);
+        s += b;
+    }
+    Ok(starts)
+}
+
+/// Preallocated buffers for repeated predictions over a fixed history length and horizon.
+///
+/// Layout: output/error buffers hold rows for times `k-L+1 .. k+Np` (the last `Np` rows are the
+/// future), the input buffer rows for times `k-L .. k+Np-1` (the last `Np` rows are `u(k+s)`).
+#[derive(Clone, Debug)]
+pub struct Predictor {
+    rows: usize,
+    np: usize,
+    no: usize,
+    ni: usize,
+    nc: usize,
+    nv: usize,
+    starts: Vec<usize>,
+    ybuf: Vec<f64>,
+    ubuf: Vec<f64>,
+    ebuf: Vec<f64>,
+    /// d yhat(k+j+1) / d dU: `np x no x nv`.
+    dy: Vec<f64>,
+    /// d u(k+s) / d dU: `np x ni x nv` (constant for given blocks).
+    du: Vec<f64>,
+    vals: Vec<f64>,
+    dscale: Vec<f64>,
+}
+
+impl Predictor {
+    /// Buffers for `system`, history length `rows` (>= max_lag), horizon `np`, and optional
+    /// move blocking (`None`: future inputs are given directly).
+    pub fn new(system: &System, rows: usize, np: usize, blocks: Option<&[usize]>) -> Result<Self> {
+        if rows < system.max_lag {
+            return Err(CoreError::Shape(format!(
+                "histories have {rows} rows, expected at least max_lag = {}",
+                system.max_lag
+            )));
+        }
+        if np == 0 {
+            return Err(CoreError::Setting(
+                "horizon (Np) is 0, expected >= 1".into(),
+            ));
+        }
+        let (no, ni) = (system.n_outputs, system.n_inputs);
+        let starts = match blocks {
+            Some(b) => move_starts(b, np)?,
+            None => Vec::new(),
+        };
+        let nc = starts.len();
+        let nv = ni * nc;
+        let mut du = vec![0.0; np * ni * nv];
+        for s in 0..np {
+            for j in 0..ni {
+                for (m, &sm) in starts.iter().enumerate() {
+                    if sm <= s {
+                        du[(s * ni + j) * nv + j * nc + m] = 1.0;
+                    }
+                }
+            }
+        }
+        Ok(Predictor {
+            rows,
+            np,
+            no,
+            ni,
+            nc,
+            nv,
+            starts,
+            ybuf: vec![0.0; (rows + np) * no],
+            ubuf: vec![0.0; (rows + np) * ni],
+            ebuf: vec![0.0; (rows + np) * no],
+            dy: vec![0.0; np * no * nv],
+            du,
+            vals: vec![0.0; system.max_factors.max(1)],
+            dscale: vec![0.0; system.max_factors.max(1)],
+        })
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+    pub fn horizon(&self) -> usize {
+        self.np
+    }
+    pub fn n_decisions(&self) -> usize {
+        self.nv
+    }
+    pub fn starts(&self) -> &[usize] {
+        &self.starts
+    }
+
+    /// Copy the histories (unchecked lengths: `rows` rows each). The future error rows are zeroed.
+    pub fn load_history(&mut self, y: &[f64], u: &[f64], e: &[f64]) {
+        let (l, no, ni) = (self.rows, self.no, self.ni);
+        self.ybuf[..l * no].copy_from_slice(&y[..l * no]);
+        self.ubuf[..l * ni].copy_from_slice(&u[..l * ni]);
+        self.ebuf[..l * no].copy_from_slice(&e[..l * no]);
+        self.ebuf[l * no..].fill(0.0);
+    }
+
+    /// Mutable views of the history parts of the buffers (for callers that fill them in place,
+    /// e.g. from a ring buffer). Call [`Predictor::clear_future_errors`] afterwards.
+    pub fn history_mut(&mut self) -> (&mut [f64], &mut [f64], &mut [f64]) {
+        let (l, no, ni) = (self.rows, self.no, self.ni);
+        (
+            &mut self.ybuf[..l * no],
+            &mut self.ubuf[..l * ni],
+            &mut self.ebuf[..l * no],
+        )
+    }
+
+    pub fn clear_future_errors(&mut self) {
+        let l = self.rows * self.no;
+        self.ebuf[l..].fill(0.0);
+    }
+
+    /// The last input of the history, `u(k-1)`.
+    pub fn u_prev(&self) -> &[f64] {
+        let l = self.rows;
+        if l == 0 {
+            &self.ubuf[..0]
+        } else {
+            &self.ubuf[(l - 1) * self.ni..l * self.ni]
+        }
+    }
+
+    /// Future inputs directly (`np x ni`).
+    pub fn set_future_inputs(&mut self, u_future: &[f64]) {
+        let off = self.rows * self.ni;
+        self.ubuf[off..].copy_from_slice(&u_future[..self.np * self.ni]);
+    }
+
+    /// Future inputs from moves: `u_j(k+s) = u_j(k-1) + sum_{m: s_m <= s} du[j*nc+m]`.
+    /// With an empty history `u(k-1)` is taken as 0.
+    pub fn set_moves(&mut self, du: &[f64]) {
+        let (l, ni, nc) = (self.rows, self.ni, self.nc);
+        for j in 0..ni {
+            let mut level = if l == 0 {
+                0.0
+            } else {
+                self.ubuf[(l - 1) * ni + j]
+            };
+            let mut m = 0;
+            for s in 0..self.np {
+                while m < nc && self.starts[m] == s {
+                    level += du[j * nc + m];
+                    m += 1;
+                }
+                self.ubuf[(l + s) * ni + j] = level;
+            }
+        }
+    }
+
+    /// Future input row `s` (`u(k+s)`).
+    pub fn future_input(&self, s: usize) -> &[f64] {
+        let off = (self.rows + s) * self.ni;
+        &self.ubuf[off..off + self.ni]
+    }
+
+    /// Predictions `np x no` from the last [`Predictor::run`].
+    pub fn predictions(&self) -> &[f64] {
+        &self.ybuf[self.rows * self.no..]
+    }
+
+    /// Jacobian `np x no x nv` from the last [`Predictor::run`] with `jacobian = true`.
+    pub fn jacobian(&self) -> &[f64] {
+        &self.dy
+    }
+
+    /// Run the recursion (thetas unchecked: one per structure, right lengths). With
+    /// `jacobian`, also propagate the derivatives with respect to the moves.
+    pub fn run<T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T], jacobian: bool) {
+        let (l, no, ni, nv) = (self.rows, self.no, self.ni, self.nv);
+        let jac = jacobian && nv > 0;
+        for j in 0..self.np {
+            let tau_y = l + j;
+            let tau_u = l + j + 1;
+            let (dy_prev, dy_rest) = self.dy.split_at_mut(j * no * nv);
+            let dy_row = &mut dy_rest[..no * nv];
+            if jac {
+                dy_row.fill(0.0);
+            }
+            for (s, (&(t0, t1), theta)) in sys.struct_terms.iter().zip(thetas).enumerate() {
+                let theta = theta.as_ref();
+                let structure = &sys.structures[s];
+                let out_grad = &mut dy_row[s * nv..(s + 1) * nv];
+                let mut acc = 0.0;
+                let base = match structure.target {
+                    Target::Level => 0.0,
+                    Target::Increment => {
+                        if jac && tau_y > l {
+                            let src = &dy_prev[((tau_y - 1 - l) * no + s) * nv..][..nv];
+                            for (g, d) in out_grad.iter_mut().zip(src) {
+                                *g += d;
+                            }
+                        }
+                        self.ybuf[(tau_y - 1) * no + s]
+                    }
+                };
+                for (k, &(f0, f1)) in sys.term_ranges[t0..t1].iter().enumerate() {
+                    let factors = &sys.factors[f0..f1];
+                    let th = theta[k];
+                    let mut value = 1.0;
+                    for (i, f) in factors.iter().enumerate() {
+                        let x = factor_value(
+                            f, &self.ybuf, &self.ubuf, &self.ebuf, no, ni, tau_y, tau_u,
+                        );
+                        let p = f.power as i32;
+                        let xp = x.powi(p);
+                        self.vals[i] = xp;
+                        self.dscale[i] = if p == 1 {
+                            1.0
+                        } else {
+                            f64::from(f.power) * x.powi(p - 1)
+                        };
+                        value *= xp;
+                    }
+                    acc += th * value;
+                    if !jac {
+                        continue;
+                    }
+                    for (i, f) in factors.iter().enumerate() {
+                        // does this factor depend on the moves?
+                        let future = match f.kind {
+                            SignalKind::Output | SignalKind::OutputIncrement => tau_y - f.lag >= l,
+                            SignalKind::Input => tau_u - f.lag >= l,
+                            SignalKind::Error => false,
+                        };
+                        if !future {
+                            continue;
+                        }
+                        let mut coeff = th * self.dscale[i];
+                        for (m, v) in self.vals[..factors.len()].iter().enumerate() {
+                            if m != i {
+                                coeff *= v;
+                            }
+                        }
+                        match f.kind {
+                            SignalKind::Output => {
+                                let r = tau_y - f.lag - l;
+                                let src = &dy_prev[(r * no + f.channel) * nv..][..nv];
+                                axpy(out_grad, coeff, src);
+                            }
+                            SignalKind::OutputIncrement => {
+                                let r = tau_y - f.lag - l;
+                                let src = &dy_prev[(r * no + f.channel) * nv..][..nv];
+                                axpy(out_grad, coeff, src);
+                                if r >= 1 {
+                                    let src = &dy_prev[((r - 1) * no + f.channel) * nv..][..nv];
+                                    axpy(out_grad, -coeff, src);
+                                }
+                            }
+                            SignalKind::Input => {
+                                let r = tau_u - f.lag - l;
+                                let src = &self.du[(r * ni + f.channel) * nv..][..nv];
+                                axpy(out_grad, coeff, src);
+                            }
+                            SignalKind::Error => {}
+                        }
+                    }
+                }
+                self.ybuf[tau_y * no + s] = base + acc;
+            }
+        }
+    }
+}
+
+#[inline]
+fn axpy(out: &mut [f64], a: f64, x: &[f64]) {
+    for (o, v) in out.iter_mut().zip(x) {
+        *o += a * v;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
+    }
+
+    #[test]
+    fn parse_format_round_trip() {
+        for name in [
+            "1",
+            "y1[k-1]",
+            "y1[k-1]*u2[k-2]^2",
+            "dy2[k-3]^3*e1[k-1]",
+            "u1[k-1]*u1[k-1]",
+        ] {
+            let t = Term::parse(name).unwrap();
+            assert_eq!(t.to_string(), name);
+        }
+        let t = Term::parse(" y1 [k-1] * u2[k-2] ^ 2 ").unwrap();
+        assert_eq!(t.to_string(), "y1[k-1]*u2[k-2]^2");
+        assert_eq!(t.factors[1].channel, 1);
+        assert_eq!(t.factors[1].power, 2);
+        for bad in [
+            "",
+            "x1[k-1]",
+            "y0[k-1]",
+            "y1[k-0]",
+            "y1[k+1]",
+            "y1[k-1]^0",
+            "y1[k-1]^",
+            "y1*u1",
+            "y1[k-1]**u1[k-1]",
+            "y[k-1]",
+            "1*y1[k-1]",
+            "y1[k-1]x",
+        ] {
+            assert!(Term::parse(bad).is_err(), "{bad:?} should not parse");
+        }
+    }
+
+    #[test]
+    fn structure_validation() {
+        assert!(Structure::from_names(&["y3[k-1]"], 0, 2, 2, Target::Level).is_err());
+        assert!(Structure::from_names(&["u3[k-1]"], 0, 2, 2, Target::Level).is_err());
+        assert!(Structure::from_names(&["u1[k-1]"], 2, 2, 2, Target::Level).is_err());
+        let empty: [&str; 0] = [];
+        assert!(Structure::from_names(&empty, 0, 2, 2, Target::Level).is_err());
+        let s = Structure::from_names(&["dy1[k-2]", "u2[k-1]"], 0, 2, 2, Target::Level).unwrap();
+        assert_eq!(s.max_lag(), 3);
+        let s = Structure::from_names(&["1"], 0, 2, 2, Target::Increment).unwrap();
+        assert_eq!(s.max_lag(), 1);
+        let s = Structure::from_names(&["1"], 0, 2, 2, Target::Level).unwrap();
+        assert_eq!(s.max_lag(), 0);
+    }
+
+    #[test]
+    fn paper_preset() {
+        let s = Structure::paper(1, 2, 2, 1, 2, 2).unwrap();
+        // 2*ny + 2*nu*ni + 4*ny*nu*ni + ne
+        assert_eq!(s.n_params(), 4 + 8 + 32 + 1);
+        let names = s.term_names();
+        assert_eq!(
+            &names[..4],
+            ["y2[k-1]", "y2[k-1]^2", "y2[k-2]", "y2[k-2]^2"]
+        );
+        assert_eq!(
+            &names[4..8],
+            ["u1[k-1]", "u1[k-1]^2", "u1[k-2]", "u1[k-2]^2"]
+        );
+        assert_eq!(
+            &names[12..16],
+            [
+                "y2[k-1]*u1[k-1]",
+                "y2[k-1]^2*u1[k-1]",
+                "y2[k-1]*u1[k-1]^2",
+                "y2[k-1]^2*u1[k-1]^2"
+            ]
+        );
+        assert_eq!(names[16], "y2[k-1]*u1[k-2]");
+        assert_eq!(names[28], "y2[k-1]*u2[k-1]");
+        assert_eq!(names[44], "e2[k-1]");
+        assert_eq!(s.target(), Target::Level);
+        assert_eq!(s.max_lag(), 2);
+    }
+
+    #[test]
+    fn increment_preset() {
+        let s = Structure::increment(0, 2, 2, 0, false, true, 2, 2).unwrap();
+        assert_eq!(
+            s.term_names(),
+            [
+                "dy1[k-1]", "dy1[k-2]", "dy2[k-1]", "dy2[k-2]", "u1[k-1]", "u1[k-2]", "u2[k-1]",
+                "u2[k-2]"
+            ]
+        );
+        assert_eq!(s.max_lag(), 3);
+        let s = Structure::increment(1, 1, 1, 1, true, true, 3, 2).unwrap();
+        assert_eq!(
+            s.term_names(),
+            [
+                "dy2[k-1]",
+                "dy1[k-1]",
+                "dy3[k-1]",
+                "u1[k-1]",
+                "u2[k-1]",
+                "dy2[k-1]*u1[k-1]",
+                "u1[k-1]^2",
+                "dy2[k-1]*u2[k-1]",
+                "u2[k-1]^2",
+                "e2[k-1]"
+            ]
+        );
+        assert_eq!(s.target(), Target::Increment);
+    }
+
+    #[test]
+    fn regressor_hand_computed() {
+        let s = Structure::from_names(
+            &[
+                "1",
+                "y1[k-1]",
+                "y2[k-2]^2",
+                "dy1[k-1]",
+                "u2[k-1]*u1[k-2]",
+                "e1[k-2]",
+                "y1[k-3]^3",
+            ],
+            0,
+            2,
+            2,
+            Target::Level,
+        )
+        .unwrap();
+        // rows: t-3, t-2, t-1
+        let y = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let u = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6];
+        let e = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06];
+        let mut phi = [0.0; 7];
+        s.regressor(&y, &u, &e, 3, &mut phi).unwrap();
+        let want = [1.0, 5.0, 16.0, 2.0, 0.6 * 0.3, 0.03, 1.0];
+        for (a, b) in phi.iter().zip(want) {
+            assert!(close(*a, b, 1e-15), "{phi:?} vs {want:?}");
+        }
+        assert!(s.regressor(&y[..4], &u[..4], &e[..4], 2, &mut phi).is_err());
+        let mut yb = y;
+        yb[0] = f64::NAN;
+        assert!(matches!(
+            s.regressor(&yb, &u, &e, 3, &mut phi),
+            Err(CoreError::NonFinite(_))
+        ));
+    }
+
+    fn test_system() -> System {
+        let s0 = Structure::from_names(
+            &[
+                "dy1[k-1]",
+                "dy2[k-1]",
+                "u1[k-1]",
+                "u2[k-2]",
+                "dy1[k-1]*u1[k-1]",
+                "u1[k-1]^2",
+                "y2[k-1]^2*u2[k-1]",
+                "e1[k-1]",
+                "1",
+            ],
+            0,
+            2,
+            2,
+            Target::Increment,
+        )
+        .unwrap();
+        let s1 = Structure::paper(1, 2, 2, 1, 2, 2).unwrap();
+        System::new(vec![s0, s1]).unwrap()
+    }
+
+    fn thetas(sys: &System) -> Vec<Vec<f64>> {
+        sys.n_params()
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| {
+                (0..n)
+                    .map(|k| 0.05 * (((i * 7 + k * 13) % 11) as f64 - 5.0) / 5.0)
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn predict_matches_one_step_regressors() {
+        let sys = test_system();
+        let th = thetas(&sys);
+        let rows = 3;
+        let y = [0.1, 0.2, 0.15, 0.25, 0.18, 0.27];
+        let u = [0.3, -0.2, 0.1, 0.05, -0.1, 0.2];
+        let e = [0.01, -0.02, 0.0, 0.01, 0.02, 0.0];
+        let np = 4;
+        let uf = [0.2, 0.1, 0.0, -0.1, 0.3, 0.2, -0.2, 0.1];
+        let yhat = sys.predict(&th, &y, &u, &e, rows, &uf, np).unwrap();
+        // manual recursion with growing histories
+        let mut yh = y.to_vec();
+        let mut uh = u.to_vec();
+        let mut eh = e.to_vec();
+        for j in 0..np {
+            // regressor for time k+j+1: y, e end at k+j and so does u once u(k+j) is appended;
+            // u then has one row more than y, so its oldest row is dropped
+            uh.extend_from_slice(&uf[j * 2..j * 2 + 2]);
+            let n = yh.len() / 2;
+            let ushift = &uh[2..];
+            let mut next = [0.0; 2];
+            for (o, s) in sys.structures().iter().enumerate() {
+                let mut phi = vec![0.0; s.n_params()];
+                s.regressor(&yh, ushift, &eh, n, &mut phi).unwrap();
+                let v: f64 = phi.iter().zip(&th[o]).map(|(a, b)| a * b).sum();
+                next[o] = match s.target() {
+                    Target::Level => v,
+                    Target::Increment => yh[(n - 1) * 2 + o] + v,
+                };
+            }
+            yh.extend_from_slice(&next);
+            eh.extend_from_slice(&[0.0, 0.0]);
+            assert!(close(yhat[j * 2], next[0], 1e-14));
+            assert!(close(yhat[j * 2 + 1], next[1], 1e-14));
+        }
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences() {
+        let sys = test_system();
+        let th = thetas(&sys);
+        let rows = 3;
+        let y = [0.1, 0.2, 0.15, 0.25, 0.18, 0.27];
+        let u = [0.3, -0.2, 0.1, 0.05, -0.1, 0.2];
+        let e = [0.01, -0.02, 0.0, 0.01, 0.02, 0.0];
+        let np = 8;
+        let blocks = [1, 2, 3];
+        let du = [0.1, -0.05, 0.02, -0.1, 0.2, 0.05];
+        let (yhat, jac) = sys
+            .predict_moves(&th, &y, &u, &e, rows, &du, np, &blocks)
+            .unwrap();
+        assert_eq!(yhat.len(), np * 2);
+        assert_eq!(jac.len(), np * 2 * 6);
+        let h = 1e-6;
+        let mut worst: f64 = 0.0;
+        for v in 0..6 {
+            let mut dp = du;
+            dp[v] += h;
+            let mut dm = du;
+            dm[v] -= h;
+            let (yp, _) = sys
+                .predict_moves(&th, &y, &u, &e, rows, &dp, np, &blocks)
+                .unwrap();
+            let (ym, _) = sys
+                .predict_moves(&th, &y, &u, &e, rows, &dm, np, &blocks)
+                .unwrap();
+            for r in 0..np * 2 {
+                let fd = (yp[r] - ym[r]) / (2.0 * h);
+                let an = jac[r * 6 + v];
+                worst = worst.max((fd - an).abs() / (1.0 + an.abs()));
+            }
+        }
+        assert!(worst < 1e-7, "jacobian mismatch {worst}");
+        // some entries must be nonzero (the test must be able to fail)
+        assert!(jac.iter().any(|v| v.abs() > 1e-3));
+    }
+
+    #[test]
+    fn moves_define_the_input_trajectory() {
+        let sys = test_system();
+        let mut p = Predictor::new(&sys, 3, 7, Some(&[2, 1, 3])).unwrap();
+        let y = [0.0; 6];
+        let u = [0.0, 0.0, 0.0, 0.0, 1.0, 2.0];
+        p.load_history(&y, &u, &y);
+        p.set_moves(&[0.1, 0.2, 0.3, -1.0, -2.0, -3.0]);
+        let want0 = [1.1, 1.1, 1.3, 1.6, 1.6, 1.6, 1.6];
+        let want1 = [1.0, 1.0, -1.0, -4.0, -4.0, -4.0, -4.0];
+        for s in 0..7 {
+            assert!(close(p.future_input(s)[0], want0[s], 1e-15));
+            assert!(close(p.future_input(s)[1], want1[s], 1e-15));
+        }
+        assert!(Predictor::new(&sys, 3, 5, Some(&[2, 1, 3])).is_err());
+        assert!(Predictor::new(&sys, 3, 5, Some(&[])).is_err());
+        assert!(Predictor::new(&sys, 3, 5, Some(&[0, 1])).is_err());
+        assert!(Predictor::new(&sys, 1, 5, Some(&[1])).is_err());
+    }
+
+    #[test]
+    fn system_validation() {
+        let a = Structure::increment(0, 2, 2, 0, false, true, 2, 2).unwrap();
+        let b = Structure::increment(1, 2, 2, 0, false, true, 2, 2).unwrap();
+        assert!(System::new(vec![b.clone(), a.clone()]).is_err());
+        assert!(System::new(vec![a.clone()]).is_err());
+        let sys = System::new(vec![a, b]).unwrap();
+        assert_eq!(sys.max_lag(), 3);
+        let th = vec![vec![0.0; 8], vec![0.0; 7]];
+        let err = sys.check_thetas(&th).unwrap_err();
+        assert_eq!(
+            err,
+            CoreError::Shape("thetas[1] has length 7, expected 8".into())
+        );
+    }
+}
