@@ -401,6 +401,10 @@ def test_pd_on_real_plant_short_run():
     assert m["stable"] is True
     np.testing.assert_allclose(res.link_lengths, [0.202, 0.202])
     assert res.scenario["payload"] == 0.157
+    assert res.joint_angle is not None and np.all(np.isfinite(res.joint_angle))
+    # tip angle = joint angle + tip deflection / link length
+    np.testing.assert_allclose(res.tip_angle, res.joint_angle + res.tip_deflection / 0.202,
+                               atol=1e-9)
 
 
 @real
