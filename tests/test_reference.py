@@ -528,7 +528,7 @@ def _narx_data(lib, n, noise, seed=0):
 
 def test_rls_recovers_narx_parameters_noise_free(lib):
     _, phis, targets = _narx_data(lib, 600, noise=0.0)
-    rls = lib.Rls(len(NARX_THETA), forgetting=1.0, p0=1e8, trace_max=INF)
+    rls = lib.Rls(len(NARX_THETA), forgetting=1.0, p0=1e8, trace_max=1e300)
     for phi, y in zip(phis, targets):
         rls.update(phi, y)
     assert rls.n_updates == len(targets)
@@ -540,7 +540,7 @@ def test_rls_recovers_narx_parameters_noise_free(lib):
 
 def test_rls_recovers_narx_parameters_with_noise(lib):
     _, phis, targets = _narx_data(lib, 3000, noise=0.01, seed=1)
-    rls = lib.Rls(len(NARX_THETA), forgetting=0.9995, p0=1e4, trace_max=INF)
+    rls = lib.Rls(len(NARX_THETA), forgetting=0.9995, p0=1e4, trace_max=1e300)
     for phi, y in zip(phis, targets):
         rls.update(phi, y)
     np.testing.assert_allclose(rls.theta, NARX_THETA, rtol=0, atol=0.02)
@@ -595,10 +595,34 @@ def test_rls_constant_regressor_stays_bounded(which):
     assert np.all(np.isfinite(rls.theta))
     assert rls.n_updates == updates
     # the guard was really needed: without it the unexcited directions blow up
-    free = lib.Rls(n, forgetting=0.998, p0=100.0, trace_max=INF)
+    free = lib.Rls(n, forgetting=0.998, p0=100.0, trace_max=1e300)
     for _ in range(2000):
         free.update(phi, 1.5)
     assert np.trace(free.covariance) > 10 * rls.trace_max
+
+
+def test_trace_max_inf_switches_the_guard_off(lib):
+    rls = lib.Rls(3, forgetting=0.9, p0=1.0, trace_max=INF)
+    assert rls.trace_max == INF
+    for _ in range(10):
+        rls.update(np.array([1.0, 0.0, 0.0]), 0.0)
+    assert np.trace(rls.covariance) == pytest.approx(2 * 0.9**-10 + 0.1 / 1.0, rel=0.05)
+
+
+def test_structure_regressor_matrix(lib):
+    rng = np.random.default_rng(8)
+    s = lib.NarmaxStructure(HAND_TERMS, output=1, target="increment")
+    n = 9
+    y, u, e = rng.normal(size=(n, 2)), rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+    for start in (None, 5):
+        phi, target = s.regressor_matrix(y, u, e, start=start)
+        first = s.max_lag if start is None else start
+        assert phi.shape == (n - first, s.n_params)
+        for r, t in enumerate(range(first, n)):
+            np.testing.assert_allclose(phi[r], s.regressor(y[:t], u[:t], e[:t]), rtol=1e-15)
+            assert target[r] == pytest.approx(y[t, 1] - y[t - 1, 1], rel=1e-15)
+    with pytest.raises(SettingError):
+        s.regressor_matrix(y, u, e, start=s.max_lag - 1)
 
 
 def test_rejected_update_leaves_state_bit_identical(lib):

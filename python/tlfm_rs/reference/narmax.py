@@ -338,6 +338,53 @@ class NarmaxStructure:
             raise ShapeError(f"histories need at least max_lag = {self.max_lag} rows, got {y.shape[0]}")
         return self._phi(y, u, e)
 
+    def regressor_matrix(
+        self,
+        y: np.ndarray,
+        u: np.ndarray,
+        e: np.ndarray | None = None,
+        *,
+        start: int | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Stacked regressors and targets of a recorded run (this structure alone).
+
+        Parameters
+        ----------
+        y : ndarray, shape (N, n_outputs)
+            Outputs (rad), row t = time t.
+        u : ndarray, shape (N, n_inputs)
+            Inputs (N m), ``u[t]`` = u(t).
+        e : ndarray, shape (N, n_outputs), optional
+            Prediction errors (rad); zeros if omitted.
+        start : int, optional
+            First time index (default ``max_lag``; smaller is a ``SettingError``).
+
+        Returns
+        -------
+        phi : ndarray, shape (N - start, n_params)
+            Rows ``phi(t)``, t = start..N-1.
+        target : ndarray, shape (N - start,)
+            ``y_o(t)`` (level) or ``y_o(t) - y_o(t-1)`` (increment).
+        """
+        y = as_matrix("y", y, cols=self._n_outputs)
+        n = y.shape[0]
+        u = as_matrix("u", u, rows=n, cols=self._n_inputs)
+        e = np.zeros_like(y) if e is None else as_matrix("e", e, rows=n, cols=self._n_outputs)
+        if start is None:
+            start = self.max_lag
+        start = positive_int("start", start, minimum=0)
+        if start < self.max_lag:
+            raise SettingError(f"start must be >= max_lag = {self.max_lag}, got {start}")
+        times = range(start, n)
+        phi = np.array([self._phi(y[:t], u[:t], e[:t]) for t in times]).reshape(len(times), -1)
+        o = self._output
+        level = y[start:, o]
+        if self._target == "increment":
+            target = level - y[start - 1 : n - 1, o] if start < n else level
+        else:
+            target = level
+        return phi.reshape(len(times), self.n_params), target.copy()
+
     def _phi(self, y: np.ndarray, u: np.ndarray, e: np.ndarray) -> np.ndarray:
         """Regressor from windows whose last rows are time t-1 (lengths may differ)."""
         with np.errstate(all="ignore"):  # overflow gives inf, as in the compiled core
