@@ -91,6 +91,13 @@ class PlantParams:
     hub_damping1, hub_damping2 : float
         Viscous friction at the joints (N m s/rad).  Default 0: as in the paper, damping acts on
         the modal coordinates only.
+    elbow_inertia : {"relative", "absolute"}
+        How ``J_h2`` enters the kinetic energy.  ``"relative"`` (Quanser default): it is the
+        rotor inertia reflected through the elbow gearbox and turns with the joint rate
+        ``theta2'`` (the paper's eq. 14, ``J_h2 theta2'^2 / 2``).  ``"absolute"`` (De Luca &
+        Siciliano's direct-drive hub): it turns with link 2's base,
+        ``theta1' + theta2' + w1'(l1)'``.  The clamped-mass tip load of link 1 includes ``J_h2``
+        in both cases (the design brief's formula); it shapes the modal basis only.
 
     Raises
     ------
@@ -116,8 +123,14 @@ class PlantParams:
     damping_ratio: float = 0.02
     hub_damping1: float = 0.0
     hub_damping2: float = 0.0
+    elbow_inertia: str = "relative"
 
     def __post_init__(self) -> None:
+        if self.elbow_inertia not in ("relative", "absolute"):
+            raise SettingError(
+                "PlantParams.elbow_inertia must be 'relative' or 'absolute', "
+                f"got {self.elbow_inertia!r}"
+            )
         for name, low, inclusive in _BOUNDS:
             raw = getattr(self, name)
             try:
@@ -151,8 +164,9 @@ class PlantParams:
         """The reference arm of De Luca & Siciliano (1991), identical links.
 
         rho = 0.2 kg/m, l = 0.5 m, EI = 1 N m^2, m_h2 = 1 kg, Mp = 0.1 kg, J_h = 0.1 kg m^2,
-        Jp = 5e-4 kg m^2.  The torque constants (not given there) are 1 N m/A and the modal
-        damping ratio is 0 (the published model is undamped).
+        Jp = 5e-4 kg m^2.  The torque constants (not given there) are 1 N m/A, the modal
+        damping ratio is 0 (the published model is undamped) and the elbow hub is a direct-drive
+        body turning with link 2 (``elbow_inertia="absolute"``).
         """
         return cls(
             l1=0.5,
@@ -169,6 +183,7 @@ class PlantParams:
             Kt1=1.0,
             Kt2=1.0,
             damping_ratio=0.0,
+            elbow_inertia="absolute",
         )
 
     # ------------------------------------------------------------------ derived

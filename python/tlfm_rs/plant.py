@@ -349,9 +349,11 @@ class FlexibleArm:
 
     Notes
     -----
-    Link 1 is clamped to hub 1 (inertia ``J_h1``).  Its tip carries the elbow drive (mass
-    ``m_h2``, inertia ``J_h2``) whose frame turns with the tip slope of link 1; link 2 is
-    clamped to it and carries the payload (``Mp``, ``Jp``) at its tip.  Deflections are small
+    Link 1 is clamped to hub 1 (inertia ``J_h1``).  Its tip carries the elbow drive (point
+    mass ``m_h2``) whose frame turns with the tip slope of link 1; link 2 is clamped to it and
+    carries the payload (``Mp``, ``Jp``) at its tip.  The elbow inertia ``J_h2`` turns with the
+    joint rate ``theta2'`` (geared drive, reflected rotor) or with link 2's base (direct-drive
+    hub), see :attr:`PlantParams.elbow_inertia`.  Deflections are small
     (no foreshortening), but the kinematics are otherwise exact: the rotation by
     ``theta2 + w1'(l1)`` is not linearised and the quadratic deflection terms of the kinetic
     energy are kept.  Structural damping is modal, ``D = diag(b1, b2, 2 zeta omega_ij m_i)``.
@@ -435,7 +437,11 @@ class FlexibleArm:
         B0 += np.outer(e1, U1) + np.outer(U1, e1)
         B0[i1, i1] += Mphi1
         B0 += m_r * np.outer(bvec, bvec)
-        B0 += (I2 + p.J_h2) * np.outer(g, g)
+        e2 = vec(0.0, 1.0)
+        if p.elbow_inertia == "absolute":
+            B0 += (I2 + p.J_h2) * np.outer(g, g)
+        else:  # reflected rotor inertia on the joint rate theta2'
+            B0 += I2 * np.outer(g, g) + p.J_h2 * np.outer(e2, e2)
         B0 += np.outer(g, U2) + np.outer(U2, g)
         B0[i2, i2] += Mphi2
         B0 += Jp * np.outer(gp, gp)
@@ -715,7 +721,8 @@ class FlexibleArm:
         w2e = self._Phi2 @ d2
         tip = np.stack([r[0] + cg * p.l2 - sg * w2e, r[1] + sg * p.l2 + cg * w2e])
         ang_p = gam + self._dPhi2 @ d2
-        return pts1, pts2, r, tip, th1, gam, ang_p
+        ang_h2 = gam if p.elbow_inertia == "absolute" else q[1]
+        return pts1, pts2, r, tip, th1, ang_h2, ang_p
 
     def mass_matrix_quadrature(self, q: ArrayLike) -> np.ndarray:
         """``B(q)`` from the kinetic energy by Gauss quadrature along each link (test oracle).

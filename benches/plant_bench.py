@@ -1,0 +1,98 @@
+"""Timing of the assumed-modes plant (not a test).
+
+Measures one ``FlexibleArm.step`` at 1 ms (RK4, 4 dynamics evaluations) and an 8 s run
+(8000 steps) of the paper's quintic reference under a simple joint PD, each as the median of
+several repetitions.  Run with ``python benches/plant_bench.py [--repeat 7] [--modes 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+import timeit
+
+import numpy as np
+from tlfm_rs.params import PlantParams
+from tlfm_rs.plant import FlexibleArm, quintic_reference
+
+DT = 1e-3
+DURATION = 8.0
+#: simple decentralised joint PD (N m/rad, N m s/rad), joint 1 then joint 2
+KP = (2.0, 0.6)
+KD = (0.6, 0.12)
+
+
+def pd_run(arm: FlexibleArm, ref: tuple[np.ndarray, np.ndarray]) -> float:
+    """Run the 8 s PD tracking loop from rest; returns the wall time (s)."""
+    th_r, thd_r = ref
+    arm.reset()
+    kp1, kp2 = KP
+    kd1, kd2 = KD
+    n = arm.n_coords
+    steps = th_r.shape[0] - 1
+    t0 = time.perf_counter()
+    x = arm.state
+    for k in range(steps):
+        r1, r2 = th_r[k]
+        v1, v2 = thd_r[k]
+        tau = np.array(
+            [kp1 * (r1 - x[0]) + kd1 * (v1 - x[n]), kp2 * (r2 - x[1]) + kd2 * (v2 - x[n + 1])]
+        )
+        x = arm.step(tau, DT)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeat", type=int, default=7, help="repetitions (median reported)")
+    ap.add_argument("--modes", type=int, default=2, help="modes per link")
+    ap.add_argument("--payload", type=float, default=0.157, help="payload (kg)")
+    args = ap.parse_args()
+
+    arm = FlexibleArm(PlantParams.quanser_2dsfl(args.payload), args.modes)
+    print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
+    print(f"modes per link {args.modes}, payload {args.payload} kg, dt {DT * 1e3:g} ms")
+
+    # one step (state kept small so the numbers do not drift)
+    tau = np.array([0.01, 0.002])
+    arm.reset()
+    number = 2000
+    per_step = [
+        t / number * 1e6
+        for t in timeit.repeat(lambda: arm.step(tau, DT), number=number, repeat=args.repeat)
+    ]
+    x = arm.state
+    per_eval = [
+        t / number * 1e6
+        for t in timeit.repeat(
+            lambda: arm._deriv(x, 0.01, 0.002), number=number, repeat=args.repeat
+        )
+    ]
+    print(
+        f"one step (RK4):        median {statistics.median(per_step):7.1f} us "
+        f"(min {min(per_step):.1f})"
+    )
+    print(
+        f"one dynamics eval:     median {statistics.median(per_eval):7.1f} us "
+        f"(min {min(per_eval):.1f})"
+    )
+
+    t = np.arange(round(DURATION / DT) + 1) * DT
+    th_r, thd_r, _ = quintic_reference(t)
+    runs = [pd_run(arm, (th_r, thd_r)) for _ in range(args.repeat)]
+    med = statistics.median(runs)
+    print(
+        f"8 s PD run (8000 steps): median {med:.3f} s (min {min(runs):.3f}, "
+        f"max {max(runs):.3f}) -> {med / 8000 * 1e6:.1f} us/step incl. controller"
+    )
+    err = np.degrees(np.abs(arm.joint_angles() - th_r[-1]))
+    print(
+        f"final joint error {err[0]:.3f} / {err[1]:.3f} deg, "
+        f"link-2 tip deflection {arm.tip_deflections()[1] * 1e3:.4f} mm"
+    )
+
+
+if __name__ == "__main__":
+    main()
