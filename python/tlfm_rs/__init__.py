@@ -35,13 +35,24 @@ _LAZY = {
 }
 
 __all__ = [
-    "__version__",
-    "TlfmError",
-    "ShapeError",
+    "FlexibleArm",
+    "Nampc",
+    "NampcController",
+    "NampcSolution",
+    "NarmaxStructure",
+    "NarmaxSystem",
     "NonFiniteError",
+    "PlantParams",
+    "Rls",
+    "ScenarioResult",
     "SettingError",
+    "ShapeError",
     "SolverError",
-    *_LAZY,
+    "TlfmError",
+    "__version__",
+    "batch_least_squares",
+    "paper_reference",
+    "run_scenario",
 ]
 
 

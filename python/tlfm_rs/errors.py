@@ -8,11 +8,11 @@ callers who do not know this library.  The compiled core raises these same class
 from __future__ import annotations
 
 __all__ = [
-    "TlfmError",
-    "ShapeError",
     "NonFiniteError",
     "SettingError",
+    "ShapeError",
     "SolverError",
+    "TlfmError",
 ]
 
 
