@@ -1,0 +1,333 @@
+"""Property tests: every compiled kernel equals its numpy twin in :mod:`tlfm_rs.reference`.
+
+Random structures (term kinds, lags 1-3, powers 1-2, both targets), histories, parameter vectors,
+RLS sequences, NAMPC problems and controller tick sequences; agreement to ``rtol = 1e-9``.
+A test is skipped only while the Rust class it needs is not built yet.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from tlfm_rs import reference as ref
+from tlfm_rs.errors import TlfmError
+
+try:
+    core = importlib.import_module("tlfm_rs._core")
+except ImportError:  # pragma: no cover
+    core = None
+
+RTOL = 1e-9
+PROPERTY = settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+
+
+def rust(name: str):
+    """The compiled class ``name``; skip the test while it is missing."""
+    value = getattr(core, name, None)
+    if value is None:
+        pytest.skip(f"tlfm_rs._core.{name} is not built yet")
+    return value
+
+
+def assert_close(actual, expected, what: str, rtol: float = RTOL) -> None:
+    expected = np.asarray(expected, dtype=float)
+    actual = np.asarray(actual, dtype=float)
+    assert actual.shape == expected.shape, (what, actual.shape, expected.shape)
+    scale = 1.0 + (np.max(np.abs(expected)) if expected.size else 0.0)
+    np.testing.assert_allclose(actual, expected, rtol=rtol, atol=1e-12 * scale, err_msg=what)
+
+
+# ------------------------------------------------------------------ strategies
+N_OUT, N_IN = 2, 2
+
+
+@st.composite
+def factor_names(draw, n_outputs=N_OUT, n_inputs=N_IN):
+    kind = draw(st.sampled_from(["y", "dy", "u", "e"]))
+    channel = draw(st.integers(1, n_inputs if kind == "u" else n_outputs))
+    lag = draw(st.integers(1, 3))
+    power = draw(st.integers(1, 2))
+    name = f"{kind}{channel}[k-{lag}]"
+    return name if power == 1 else f"{name}^{power}"
+
+
+@st.composite
+def term_names(draw, n_outputs=N_OUT, n_inputs=N_IN):
+    factors = draw(st.lists(factor_names(n_outputs, n_inputs), min_size=0, max_size=3))
+    return "*".join(factors) if factors else "1"
+
+
+@st.composite
+def structure_specs(draw, output, n_outputs=N_OUT, n_inputs=N_IN, max_terms=7):
+    terms = draw(st.lists(term_names(n_outputs, n_inputs), min_size=1, max_size=max_terms, unique=True))
+    target = draw(st.sampled_from(["increment", "level"]))
+    return {"terms": terms, "output": output, "n_outputs": n_outputs, "n_inputs": n_inputs,
+            "target": target}  # fmt: skip
+
+
+def build(module, spec):
+    return module.NarmaxStructure(
+        spec["terms"], output=spec["output"], n_outputs=spec["n_outputs"],
+        n_inputs=spec["n_inputs"], target=spec["target"],
+    )  # fmt: skip
+
+
+system_specs = st.tuples(structure_specs(0), structure_specs(1))
+seeds = st.integers(0, 2**32 - 1)
+
+
+def small_thetas(rng, specs, scale=0.3):
+    return [rng.uniform(-scale, scale, len(s["terms"])) / len(s["terms"]) for s in specs]
+
+
+def histories(rng, rows, n_outputs=N_OUT, n_inputs=N_IN):
+    return (
+        rng.uniform(-1.0, 1.0, (rows, n_outputs)),
+        rng.uniform(-1.0, 1.0, (rows, n_inputs)),
+        rng.uniform(-0.2, 0.2, (rows, n_outputs)),
+    )
+
+
+# ------------------------------------------------------------------ NARMAX
+@PROPERTY
+@given(spec=structure_specs(0, n_outputs=3, n_inputs=2), seed=seeds, extra=st.integers(0, 3))
+def test_structure_and_regressor_match(spec, seed, extra):
+    rust("NarmaxStructure")
+    rs = build(core, spec)
+    py = build(ref, spec)
+    assert rs.term_names == py.term_names
+    assert (rs.n_params, rs.max_lag, rs.output, rs.target) == (
+        py.n_params, py.max_lag, py.output, py.target,
+    )  # fmt: skip
+    rng = np.random.default_rng(seed)
+    rows = max(py.max_lag, 1) + extra
+    y, u, e = histories(rng, rows, 3, 2)
+    assert_close(rs.regressor(y, u, e), py.regressor(y, u, e), "regressor")
+
+
+@PROPERTY
+@given(
+    output=st.integers(0, 1),
+    ny=st.integers(0, 3),
+    nu=st.integers(1, 3),
+    ne=st.integers(0, 2),
+    nonlinear=st.booleans(),
+    cross=st.booleans(),
+)
+def test_presets_match(output, ny, nu, ne, nonlinear, cross):
+    rs_s, py_s = rust("NarmaxStructure"), ref.NarmaxStructure
+    inc = {"ny": ny, "nu": nu, "ne": ne, "nonlinear": nonlinear, "cross": cross}
+    assume(ny + nu > 0)
+    assert rs_s.increment(output, **inc).term_names == py_s.increment(output, **inc).term_names
+    paper = {"ny": max(ny, 1), "nu": nu, "ne": ne}
+    assert rs_s.paper(output, **paper).term_names == py_s.paper(output, **paper).term_names
+
+
+@PROPERTY
+@given(specs=system_specs, seed=seeds, horizon=st.integers(1, 12), extra=st.integers(0, 2))
+def test_predict_matches(specs, seed, horizon, extra):
+    rs = rust("NarmaxSystem")([build(core, s) for s in specs])
+    py = ref.NarmaxSystem([build(ref, s) for s in specs])
+    assert rs.max_lag == py.max_lag
+    rng = np.random.default_rng(seed)
+    thetas = small_thetas(rng, specs)
+    y, u, e = histories(rng, max(py.max_lag, 1) + extra)
+    u_future = rng.uniform(-1.0, 1.0, (horizon, N_IN))
+    assert_close(
+        rs.predict(thetas, y, u, e, u_future), py.predict(thetas, y, u, e, u_future), "predict"
+    )
+
+
+@st.composite
+def move_plans(draw):
+    horizon = draw(st.integers(1, 12))
+    moves = draw(st.integers(1, min(horizon, 4)))
+    if draw(st.booleans()):
+        return horizon, moves, None
+    blocks = draw(st.lists(st.integers(1, 4), min_size=moves, max_size=moves))
+    assume(sum(blocks) <= horizon)
+    return horizon, moves, blocks
+
+
+@PROPERTY
+@given(specs=system_specs, seed=seeds, plan=move_plans())
+def test_predict_moves_and_jacobian_match(specs, seed, plan):
+    horizon, moves, blocks = plan
+    rs = rust("NarmaxSystem")([build(core, s) for s in specs])
+    py = ref.NarmaxSystem([build(ref, s) for s in specs])
+    rng = np.random.default_rng(seed)
+    thetas = small_thetas(rng, specs)
+    y, u, e = histories(rng, max(py.max_lag, 1))
+    du = rng.uniform(-0.5, 0.5, (N_IN, moves))
+    y_rs, j_rs = rs.predict_moves(thetas, y, u, e, du, horizon=horizon, blocks=blocks)
+    y_py, j_py = py.predict_moves(thetas, y, u, e, du, horizon=horizon, blocks=blocks)
+    assert_close(y_rs, y_py, "yhat")
+    assert_close(j_rs, j_py, "jacobian")
+
+
+@PROPERTY
+@given(spec=structure_specs(1), seed=seeds, n=st.integers(4, 20))
+def test_regressor_matrix_matches(spec, seed, n):
+    rust("NarmaxStructure")
+    rs = build(core, spec)
+    py = build(ref, spec)
+    assume(n > py.max_lag)
+    rng = np.random.default_rng(seed)
+    y, u, e = histories(rng, n)
+    phi_rs, t_rs = rs.regressor_matrix(y, u, e)
+    phi_py, t_py = py.regressor_matrix(y, u, e)
+    assert_close(phi_rs, phi_py, "phi")
+    assert_close(t_rs, t_py, "target")
+
+
+# ------------------------------------------------------------------ RLS
+@PROPERTY
+@given(
+    n=st.integers(1, 12),
+    forgetting=st.floats(0.9, 1.0),
+    p0=st.floats(0.01, 1e3),
+    trace_factor=st.sampled_from([None, 0.3, 1.0, 5.0]),
+    steps=st.integers(1, 60),
+    seed=seeds,
+    bad_every=st.sampled_from([0, 7]),
+)
+def test_rls_sequences_match(n, forgetting, p0, trace_factor, steps, seed, bad_every):
+    trace_max = None if trace_factor is None else trace_factor * n * p0
+    rng = np.random.default_rng(seed)
+    theta0 = rng.normal(size=n)
+    rs = rust("Rls")(n, forgetting=forgetting, p0=p0, trace_max=trace_max, theta0=theta0)
+    py = ref.Rls(n, forgetting=forgetting, p0=p0, trace_max=trace_max, theta0=theta0)
+    assert rs.trace_max == pytest.approx(py.trace_max, rel=1e-15)
+    for k in range(steps):
+        phi = rng.normal(size=n) * rng.choice([1.0, 1e-3, 10.0])
+        y = float(rng.normal())
+        if bad_every and k % bad_every == bad_every - 1:
+            phi[rng.integers(n)] = rng.choice([np.nan, np.inf])
+            with pytest.raises(TlfmError) as err_py:
+                py.update(phi, y)
+            with pytest.raises(type(err_py.value)):
+                rs.update(phi, y)
+            continue
+        assert_close(rs.update(phi, y), py.update(phi, y), f"eps at step {k}", rtol=1e-8)
+    assert rs.n_updates == py.n_updates
+    assert_close(rs.theta, py.theta, "theta", rtol=1e-8)
+    assert_close(rs.covariance, py.covariance, "P", rtol=1e-8)
+
+
+@PROPERTY
+@given(
+    rows=st.integers(1, 30),
+    cols=st.integers(1, 8),
+    ridge=st.sampled_from([0.0, 1e-6, 0.1, 10.0]),
+    seed=seeds,
+)
+def test_batch_least_squares_matches(rows, cols, ridge, seed):
+    rng = np.random.default_rng(seed)
+    phi = rng.normal(size=(rows, cols))
+    y = rng.normal(size=rows)
+    got = rust("batch_least_squares")(phi, y, ridge=ridge)
+    want = ref.batch_least_squares(phi, y, ridge=ridge)
+    cond = np.linalg.cond(phi.T @ phi + ridge * np.eye(cols)) if rows >= cols or ridge else 1.0
+    assume(cond < 1e8)
+    assert_close(got, want, "theta", rtol=1e-8)
+
+
+# ------------------------------------------------------------------ NAMPC
+@st.composite
+def nampc_settings(draw, horizon, moves, blocks):
+    q = draw(st.lists(st.floats(0.0, 5.0), min_size=2, max_size=2))
+    r_u = draw(st.lists(st.floats(0.01, 1.0), min_size=2, max_size=2))
+    r_du = draw(st.lists(st.sampled_from([0.0, 0.01, 0.5]), min_size=2, max_size=2))
+    u_bound = draw(st.lists(st.sampled_from([np.inf, 0.3, 1.0, 2.0]), min_size=2, max_size=2))
+    du_max = draw(st.lists(st.sampled_from([np.inf, 0.05, 0.2, 1.0]), min_size=2, max_size=2))
+    return {
+        "horizon": horizon, "moves": moves, "blocks": blocks, "q": q, "r_u": r_u, "r_du": r_du,
+        "u_min": [-b for b in u_bound], "u_max": u_bound, "du_max": du_max,
+        "gn_iterations": draw(st.integers(1, 3)),
+    }  # fmt: skip
+
+
+def _previous_input(rng, settings_):
+    """u(k-1) inside the box; sometimes exactly on a finite bound."""
+    u = rng.uniform(-1.0, 1.0, N_IN)
+    u = np.clip(u, np.asarray(settings_["u_min"]), np.asarray(settings_["u_max"]))
+    for j in range(N_IN):
+        if np.isfinite(settings_["u_max"][j]) and rng.random() < 0.2:
+            u[j] = settings_["u_max"][j]
+    return u
+
+
+def assert_same_solution(sol_rs, sol_py, what=""):
+    assert sol_rs.status == sol_py.status, what
+    assert sol_rs.iterations == sol_py.iterations, what
+    assert_close(sol_rs.du, sol_py.du, f"du {what}", rtol=1e-8)
+    assert_close(sol_rs.u, sol_py.u, f"u {what}", rtol=1e-8)
+    assert_close(sol_rs.predicted, sol_py.predicted, f"predicted {what}", rtol=1e-8)
+    assert_close(sol_rs.cost, sol_py.cost, f"cost {what}", rtol=1e-8)
+
+
+@PROPERTY
+@given(specs=system_specs, seed=seeds, plan=move_plans(), data=st.data())
+def test_nampc_step_matches(specs, seed, plan, data):
+    horizon, moves, blocks = plan
+    kw = data.draw(nampc_settings(horizon, moves, blocks))
+    rs_nampc = rust("Nampc")(rust("NarmaxSystem")([build(core, s) for s in specs]), **kw)
+    py_system = ref.NarmaxSystem([build(ref, s) for s in specs])
+    py_nampc = ref.Nampc(py_system, **kw)
+    rng = np.random.default_rng(seed)
+    thetas = small_thetas(rng, specs, scale=0.5)
+    y, u, e = histories(rng, max(py_system.max_lag, 1))
+    u[-1] = _previous_input(rng, kw)
+    reference = rng.uniform(-1.0, 1.0, (horizon, N_OUT))
+    sol_py = py_nampc.solve(thetas, y, u, e, reference)
+    sol_rs = rs_nampc.solve(thetas, y, u, e, reference)
+    assert_same_solution(sol_rs, sol_py)
+
+
+# ------------------------------------------------------------------ controller
+@st.composite
+def controller_cases(draw):
+    specs = draw(system_specs)
+    horizon = draw(st.integers(2, 10))
+    moves = draw(st.integers(1, min(horizon, 3)))
+    kw = draw(nampc_settings(horizon, moves, None))
+    kw["decimation"] = draw(st.integers(1, 3))
+    kw["forgetting"] = draw(st.floats(0.95, 1.0))
+    kw["p0"] = draw(st.sampled_from([0.1, 1.0, 100.0]))
+    kw["adapt"] = draw(st.booleans())
+    ticks = draw(st.integers(1, 15))
+    return specs, kw, ticks
+
+
+@PROPERTY
+@given(case=controller_cases(), seed=seeds)
+def test_controller_ticks_match(case, seed):
+    specs, kw, ticks = case
+    rng = np.random.default_rng(seed)
+    thetas = small_thetas(rng, specs, scale=0.5)
+    rs = rust("NampcController")([build(core, s) for s in specs], thetas, **kw)
+    py = ref.NampcController([build(ref, s) for s in specs], thetas, **kw)
+    y0 = rng.uniform(-0.5, 0.5, N_OUT)
+    u0 = _previous_input(rng, kw)
+    rs.reset(y0, u0)
+    py.reset(y0, u0)
+    y = y0.copy()
+    for k in range(ticks):
+        y = y + rng.normal(scale=0.02, size=N_OUT)
+        reference = np.tile(rng.uniform(-0.5, 0.5, N_OUT), (kw["horizon"], 1))
+        out_py = py.tick(y, reference)
+        out_rs = rs.tick(y, reference)
+        assert_close(out_rs, out_py, f"input at tick {k}", rtol=1e-7)
+        assert rs.counter == py.counter == k + 1
+    for a, b in zip(rs.thetas, py.thetas):
+        assert_close(a, b, "theta", rtol=1e-7)
+    for a, b in zip(rs.covariances, py.covariances):
+        assert_close(a, b, "P", rtol=1e-7)
+    if py.last_solution is not None:
+        assert_same_solution(rs.last_solution, py.last_solution, "last solution")
