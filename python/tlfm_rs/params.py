@@ -117,7 +117,7 @@ class PlantParams:
     J_h2: float = 0.0030
     m_h2: float = 1.37
     payload: float = 0.157
-    payload_inertia: float = 3.25e-5
+    payload_inertia: float = _block_inertia(0.157)  # 3.247e-5
     Kt1: float = 0.119
     Kt2: float = 0.0234
     damping_ratio: float = 0.02

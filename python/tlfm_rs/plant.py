@@ -574,6 +574,10 @@ class FlexibleArm:
         B = self._mass(S)
         _, qdd, info = self._lapack_posv(B, rhs)
         if info != 0:
+            if not np.all(np.isfinite(x)):
+                raise NonFiniteError(
+                    "the plant state became non-finite (step too large for the stiffest mode?)"
+                )
             raise SolverError(f"mass matrix not positive definite (LAPACK dposv info={info})")
         return np.concatenate((x[self._N :], qdd))
 
