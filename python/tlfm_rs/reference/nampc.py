@@ -24,7 +24,7 @@ from typing import Union
 
 import numpy as np
 
-from tlfm_rs.errors import SettingError
+from tlfm_rs.errors import NonFiniteError, SettingError
 from tlfm_rs.reference._checks import as_matrix, as_vector, per_channel, positive_int
 from tlfm_rs.reference.narmax import (
     NarmaxStructure,
@@ -526,7 +526,12 @@ class NampcController:
         for i, (s, rls) in enumerate(zip(self._system.structures, rls_next)):
             phi = s._phi(self._y, self._u, self._e)  # histories end at k-1
             target = y[i] - self._y[-1, i] if s.target == "increment" else y[i]
-            errors[i] = rls.update(phi, target) if self._adapt else target - rls.predict(phi)
+            if self._adapt:
+                errors[i] = rls.update(phi, target)  # raises, state untouched, if rejected
+            else:
+                errors[i] = target - rls.predict(phi)
+                if not np.isfinite(errors[i]):
+                    raise NonFiniteError(f"model {i}: the a-priori error is not finite")
         # 2. push y(k), e(k)
         y_hist = np.vstack([self._y[1:], y])
         e_hist = np.vstack([self._e[1:], errors])
