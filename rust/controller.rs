@@ -1,0 +1,481 @@
+//! The streaming NAMPC controller: one call per 1 ms tick, model/control update every
+//! `decimation` ticks (RLS on every model, then the NAMPC step), torque held in between.
+
+use crate::error::{check_finite, check_len, CoreError, Result};
+use crate::nampc::{Nampc, NampcSettings, Solution};
+use crate::narmax::{Structure, System, Target};
+use crate::rls::{check_forgetting, InitialCovariance, Rls, RlsCandidate};
+
+/// Settings beyond the NAMPC step's.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerSettings {
+    pub nampc: NampcSettings,
+    pub decimation: usize,
+    pub forgetting: f64,
+    /// One initial covariance per model.
+    pub p0: Vec<InitialCovariance>,
+    /// One trace bound per model (`None`: trace(P0)).
+    pub trace_max: Vec<Option<f64>>,
+    pub adapt: bool,
+}
+
+/// A fixed-capacity ring of rows (oldest first when linearised).
+#[derive(Clone, Debug)]
+struct Ring {
+    cap: usize,
+    width: usize,
+    head: usize,
+    data: Vec<f64>,
+}
+
+impl Ring {
+    fn new(cap: usize, width: usize) -> Self {
+        Ring {
+            cap,
+            width,
+            head: 0,
+            data: vec![0.0; cap * width],
+        }
+    }
+    fn fill(&mut self, row: &[f64]) {
+        for r in 0..self.cap {
+            self.data[r * self.width..(r + 1) * self.width].copy_from_slice(row);
+        }
+        self.head = 0;
+    }
+    /// Drop the oldest row, append `row` as the newest.
+    fn push(&mut self, row: &[f64]) {
+        if self.cap == 0 {
+            return;
+        }
+        let w = self.width;
+        self.data[self.head * w..(self.head + 1) * w].copy_from_slice(row);
+        self.head = (self.head + 1) % self.cap;
+    }
+    /// Row `i` counted from the oldest.
+    fn row(&self, i: usize) -> &[f64] {
+        let r = (self.head + i) % self.cap;
+        &self.data[r * self.width..(r + 1) * self.width]
+    }
+    /// Copy rows oldest..newest into `out` (cap * width), skipping the first `skip` rows and
+    /// leaving room for `extra` rows at the end.
+    fn copy_into(&self, out: &mut [f64], skip: usize) {
+        let w = self.width;
+        for i in skip..self.cap {
+            let dst = (i - skip) * w;
+            out[dst..dst + w].copy_from_slice(self.row(i));
+        }
+    }
+    fn newest(&self) -> &[f64] {
+        self.row(self.cap - 1)
+    }
+}
+
+/// The NAMPC controller with two (or n) RLS models.
+#[derive(Clone, Debug)]
+pub struct Controller {
+    nampc: Nampc,
+    rls: Vec<Rls>,
+    cands: Vec<RlsCandidate>,
+    settings: ControllerSettings,
+    rows: usize,
+    y_ring: Ring,
+    u_ring: Ring,
+    e_ring: Ring,
+    lin_y: Vec<f64>,
+    lin_u: Vec<f64>,
+    lin_e: Vec<f64>,
+    phi: Vec<Vec<f64>>,
+    eps: Vec<f64>,
+    held: Vec<f64>,
+    counter: u64,
+    solution: Solution,
+    has_solution: bool,
+}
+
+impl Controller {
+    /// A controller; `thetas` are the initial estimates (one per structure).
+    pub fn new<T: AsRef<[f64]>>(
+        structures: Vec<Structure>,
+        thetas: &[T],
+        settings: ControllerSettings,
+    ) -> Result<Controller> {
+        let system = System::new(structures)?;
+        let (no, ni) = (system.n_outputs(), system.n_inputs());
+        if settings.decimation == 0 {
+            return Err(CoreError::Setting("decimation is 0, expected >= 1".into()));
+        }
+        check_forgetting(settings.forgetting)?;
+        system.check_thetas(thetas)?;
+        if settings.p0.len() != no {
+            return Err(CoreError::Shape(format!(
+                "p0 has {} entries, expected {no} (one per model)",
+                settings.p0.len()
+            )));
+        }
+        if settings.trace_max.len() != no {
+            return Err(CoreError::Shape(format!(
+                "trace_max has {} entries, expected {no} (one per model)",
+                settings.trace_max.len()
+            )));
+        }
+        let mut rls = Vec::with_capacity(no);
+        for (i, s) in system.structures().iter().enumerate() {
+            let r = Rls::new(
+                s.n_params(),
+                settings.forgetting,
+                settings.p0[i].clone(),
+                settings.trace_max[i],
+                Some(thetas[i].as_ref().to_vec()),
+            )
+            .map_err(|e| prefix(e, &format!("model {i}: ")))?;
+            rls.push(r);
+        }
+        let cands = system
+            .structures()
+            .iter()
+            .map(|s| RlsCandidate::new(s.n_params()))
+            .collect();
+        let phi = system
+            .structures()
+            .iter()
+            .map(|s| vec![0.0; s.n_params()])
+            .collect();
+        let nampc = Nampc::new(system, settings.nampc.clone())?;
+        let rows = nampc.history_rows();
+        let solution = nampc.new_solution();
+        let mut c = Controller {
+            nampc,
+            rls,
+            cands,
+            settings,
+            rows,
+            y_ring: Ring::new(rows, no),
+            u_ring: Ring::new(rows, ni),
+            e_ring: Ring::new(rows, no),
+            lin_y: vec![0.0; rows * no],
+            lin_u: vec![0.0; rows * ni],
+            lin_e: vec![0.0; rows * no],
+            phi,
+            eps: vec![0.0; no],
+            held: vec![0.0; ni],
+            counter: 0,
+            solution,
+            has_solution: false,
+        };
+        c.reset(&vec![0.0; no], None)?;
+        Ok(c)
+    }
+
+    pub fn system(&self) -> &System {
+        self.nampc.system()
+    }
+    pub fn settings(&self) -> &ControllerSettings {
+        &self.settings
+    }
+    pub fn rls(&self) -> &[Rls] {
+        &self.rls
+    }
+    pub fn counter(&self) -> u64 {
+        self.counter
+    }
+    pub fn held_input(&self) -> &[f64] {
+        &self.held
+    }
+    pub fn adapt(&self) -> bool {
+        self.settings.adapt
+    }
+    pub fn set_adapt(&mut self, adapt: bool) {
+        self.settings.adapt = adapt;
+    }
+    pub fn last_solution(&self) -> Option<&Solution> {
+        self.has_solution.then_some(&self.solution)
+    }
+    /// History rows kept (the system's max_lag, at least 1).
+    pub fn history_rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Fill the history with `y0`, `u0` (default 0) and zero errors; zero the counter; hold `u0`.
+    pub fn reset(&mut self, y0: &[f64], u0: Option<&[f64]>) -> Result<()> {
+        let sys = self.nampc.system();
+        let (no, ni) = (sys.n_outputs(), sys.n_inputs());
+        check_len("y0", y0.len(), no)?;
+        check_finite("y0", y0)?;
+        let zeros = vec![0.0; ni];
+        let u0 = u0.unwrap_or(&zeros);
+        check_len("u0", u0.len(), ni)?;
+        check_finite("u0", u0)?;
+        self.nampc.check_u_prev(u0).map_err(|e| {
+            CoreError::Setting(format!("u0 outside [u_min, u_max]: {}", e.message()))
+        })?;
+        self.y_ring.fill(y0);
+        self.u_ring.fill(u0);
+        self.e_ring.fill(&vec![0.0; no]);
+        self.held.copy_from_slice(u0);
+        self.counter = 0;
+        self.has_solution = false;
+        Ok(())
+    }
+
+    /// Replace the parameter estimates (covariances kept unless `p0` is given).
+    pub fn set_thetas<T: AsRef<[f64]>>(
+        &mut self,
+        thetas: &[T],
+        p0: Option<Vec<InitialCovariance>>,
+    ) -> Result<()> {
+        self.nampc.system().check_thetas(thetas)?;
+        if let Some(p) = &p0 {
+            if p.len() != self.rls.len() {
+                return Err(CoreError::Shape(format!(
+                    "p0 has {} entries, expected {} (one per model)",
+                    p.len(),
+                    self.rls.len()
+                )));
+            }
+            // validate all before changing any
+            let mut trial = self.rls.clone();
+            for (i, (r, p)) in trial.iter_mut().zip(p).enumerate() {
+                r.set_covariance(p.clone())
+                    .map_err(|e| prefix(e, &format!("model {i}: ")))?;
+            }
+            for (r, t) in self.rls.iter_mut().zip(trial) {
+                *r = t;
+            }
+        }
+        for (r, t) in self.rls.iter_mut().zip(thetas) {
+            r.set_theta(t.as_ref())?;
+        }
+        Ok(())
+    }
+
+    /// One 1 ms tick: `y` (n_outputs) measured, `reference` `Np x n_outputs`. Returns the held
+    /// input. Atomic: on error nothing changes.
+    pub fn tick(&mut self, y: &[f64], reference: &[f64]) -> Result<&[f64]> {
+        let no = self.nampc.system().n_outputs();
+        check_len("y", y.len(), no)?;
+        check_finite("y", y)?;
+        let np = self.settings.nampc.horizon;
+        if reference.len() != np * no {
+            return Err(CoreError::Shape(format!(
+                "reference has {} values, expected horizon x n_outputs = {np} x {no}",
+                reference.len()
+            )));
+        }
+        check_finite("reference", reference)?;
+        if self.counter % self.settings.decimation as u64 == 0 {
+            self.control_step(y, reference)?;
+        }
+        self.counter += 1;
+        Ok(&self.held)
+    }
+
+    fn control_step(&mut self, y: &[f64], reference: &[f64]) -> Result<()> {
+        let l = self.rows;
+        let no = self.y_ring.width;
+        let ni = self.u_ring.width;
+        // 1. regressors from the history ending at k-1; a-priori errors; candidate updates
+        self.y_ring.copy_into(&mut self.lin_y, 0);
+        self.u_ring.copy_into(&mut self.lin_u, 0);
+        self.e_ring.copy_into(&mut self.lin_e, 0);
+        let y_prev = self.y_ring.newest();
+        for (i, s) in self.nampc.system().structures().iter().enumerate() {
+            let phi = &mut self.phi[i];
+            s.regressor(&self.lin_y, &self.lin_u, &self.lin_e, l, phi)?;
+            let target = match s.target() {
+                Target::Level => y[i],
+                Target::Increment => y[i] - y_prev[i],
+            };
+            self.eps[i] = if self.settings.adapt {
+                self.rls[i]
+                    .prepare(phi, target, &mut self.cands[i])
+                    .map_err(|e| prefix(e, &format!("model {i}: ")))?
+            } else {
+                let eps = self.rls[i]
+                    .error(phi, target)
+                    .map_err(|e| prefix(e, &format!("model {i}: ")))?;
+                if !eps.is_finite() {
+                    return Err(CoreError::NonFinite(format!(
+                        "model {i}: a-priori error is not finite"
+                    )));
+                }
+                eps
+            };
+        }
+        // 2. the NAMPC history: y, e end at k (with the new row), u ends at k-1
+        {
+            let (yb, ub, eb) = self.nampc.history_mut();
+            if l > 0 {
+                self.y_ring.copy_into(yb, 1);
+                yb[(l - 1) * no..l * no].copy_from_slice(y);
+                self.e_ring.copy_into(eb, 1);
+                eb[(l - 1) * no..l * no].copy_from_slice(&self.eps);
+                ub[..l * ni].copy_from_slice(&self.lin_u);
+            }
+        }
+        // 3. solve with the updated estimates, then commit everything
+        if self.settings.adapt {
+            self.nampc
+                .solve_loaded(&self.cands, reference, &mut self.solution);
+            for (r, c) in self.rls.iter_mut().zip(self.cands.iter_mut()) {
+                r.commit(c);
+            }
+        } else {
+            self.nampc
+                .solve_loaded(&self.rls, reference, &mut self.solution);
+        }
+        self.has_solution = true;
+        self.y_ring.push(y);
+        self.e_ring.push(&self.eps);
+        self.u_ring.push(&self.solution.u);
+        self.held.copy_from_slice(&self.solution.u);
+        Ok(())
+    }
+}
+
+fn prefix(e: CoreError, p: &str) -> CoreError {
+    match e {
+        CoreError::Shape(m) => CoreError::Shape(format!("{p}{m}")),
+        CoreError::NonFinite(m) => CoreError::NonFinite(format!("{p}{m}")),
+        CoreError::Setting(m) => CoreError::Setting(format!("{p}{m}")),
+        CoreError::Solver(m) => CoreError::Solver(format!("{p}{m}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nampc::Status;
+
+    fn default_controller(decimation: usize) -> Controller {
+        let s0 = Structure::increment(0, 2, 2, 0, false, true, 2, 2).unwrap();
+        let s1 = Structure::increment(1, 2, 2, 0, false, true, 2, 2).unwrap();
+        let th0 = vec![0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0];
+        let th1 = vec![0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1];
+        let mut nampc = NampcSettings::defaults(2, 2);
+        nampc.u_min = vec![-1.0, -1.0];
+        nampc.u_max = vec![1.0, 1.0];
+        let settings = ControllerSettings {
+            nampc,
+            decimation,
+            forgetting: 0.998,
+            p0: vec![InitialCovariance::Scalar(1.0); 2],
+            trace_max: vec![None; 2],
+            adapt: true,
+        };
+        Controller::new(vec![s0, s1], &[th0, th1], settings).unwrap()
+    }
+
+    /// The plant is the model itself (a linear increment ARX), so the loop should track.
+    fn plant_step(y: &mut [f64; 2], dy: &mut [[f64; 2]; 2], u: &[[f64; 2]; 2]) {
+        // u[0] = u(k-1), u[1] = u(k-2); dy[0] = dy(k-1), dy[1] = dy(k-2)
+        let d0 = 0.5 * dy[0][0] - 0.1 * dy[1][0]
+            + 0.02 * dy[0][1]
+            + 0.3 * u[0][0]
+            + 0.1 * u[1][0]
+            + 0.05 * u[0][1];
+        let d1 = 0.4 * dy[0][1] - 0.1 * dy[1][1]
+            + 0.01 * dy[0][0]
+            + 0.05 * u[0][0]
+            + 0.4 * u[0][1]
+            + 0.1 * u[1][1];
+        dy[1] = dy[0];
+        dy[0] = [d0, d1];
+        y[0] += d0;
+        y[1] += d1;
+    }
+
+    #[test]
+    fn tracks_a_step_on_its_own_model_and_decimates() {
+        let m = 5;
+        let mut c = default_controller(m);
+        let np = 30;
+        let target = [0.3, -0.2];
+        let reference: Vec<f64> = (0..np).flat_map(|_| target).collect();
+        let mut y = [0.0; 2];
+        let mut dy = [[0.0; 2]; 2];
+        let mut u = [[0.0; 2]; 2];
+        for k in 0..400 * m {
+            let held = c.tick(&y, &reference).unwrap().to_vec();
+            assert!(held.iter().all(|v| v.abs() <= 1.0 + 1e-12));
+            if k % m == 0 {
+                // one model step per control period
+                u[1] = u[0];
+                u[0] = [held[0], held[1]];
+                plant_step(&mut y, &mut dy, &u);
+            } else {
+                assert_eq!(held, c.last_solution().unwrap().u);
+            }
+        }
+        assert_eq!(c.counter(), 400 * m as u64);
+        assert!((y[0] - target[0]).abs() < 0.02, "{y:?}");
+        assert!((y[1] - target[1]).abs() < 0.02, "{y:?}");
+        assert!(c.rls()[0].n_updates() == 400);
+        assert_ne!(c.last_solution().unwrap().status, Status::Fallback);
+    }
+
+    #[test]
+    fn rejected_tick_changes_nothing() {
+        let mut c = default_controller(1);
+        let r = vec![0.1; 60];
+        c.tick(&[0.01, 0.02], &r).unwrap();
+        let th: Vec<Vec<f64>> = c.rls().iter().map(|r| r.theta().to_vec()).collect();
+        let p: Vec<Vec<f64>> = c.rls().iter().map(|r| r.covariance().to_vec()).collect();
+        let counter = c.counter();
+        let held = c.held_input().to_vec();
+        assert!(matches!(
+            c.tick(&[f64::NAN, 0.0], &r),
+            Err(CoreError::NonFinite(_))
+        ));
+        assert!(matches!(c.tick(&[0.0], &r), Err(CoreError::Shape(_))));
+        assert!(matches!(
+            c.tick(&[0.0, 0.0], &r[..58]),
+            Err(CoreError::Shape(_))
+        ));
+        assert_eq!(c.counter(), counter);
+        assert_eq!(c.held_input(), &held[..]);
+        for i in 0..2 {
+            assert_eq!(c.rls()[i].theta(), &th[i][..]);
+            assert_eq!(c.rls()[i].covariance(), &p[i][..]);
+        }
+        // the next valid tick matches a fresh controller fed the same data
+        let mut d = default_controller(1);
+        d.tick(&[0.01, 0.02], &r).unwrap();
+        let a = c.tick(&[0.02, 0.01], &r).unwrap().to_vec();
+        let b = d.tick(&[0.02, 0.01], &r).unwrap().to_vec();
+        assert_eq!(a, b);
+
+        // finite measurements whose RLS update overflows are rejected atomically
+        let mut c = default_controller(1);
+        c.tick(&[1e300, -1e300], &r).unwrap();
+        let th: Vec<Vec<f64>> = c.rls().iter().map(|r| r.theta().to_vec()).collect();
+        let counter = c.counter();
+        let held = c.held_input().to_vec();
+        assert!(matches!(
+            c.tick(&[-1e300, 1e300], &r),
+            Err(CoreError::NonFinite(_))
+        ));
+        assert_eq!(c.counter(), counter);
+        assert_eq!(c.held_input(), &held[..]);
+        for i in 0..2 {
+            assert_eq!(c.rls()[i].theta(), &th[i][..]);
+        }
+    }
+
+    #[test]
+    fn reset_validates_and_keeps_estimates() {
+        let mut c = default_controller(2);
+        let r = vec![0.1; 60];
+        for _ in 0..6 {
+            c.tick(&[0.01, 0.02], &r).unwrap();
+        }
+        let th = c.rls()[0].theta().to_vec();
+        assert!(c.reset(&[0.0, 0.0], Some(&[2.0, 0.0])).is_err());
+        assert!(c.reset(&[0.0], None).is_err());
+        c.reset(&[0.1, 0.2], Some(&[0.5, -0.5])).unwrap();
+        assert_eq!(c.counter(), 0);
+        assert_eq!(c.held_input(), &[0.5, -0.5]);
+        assert_eq!(c.rls()[0].theta(), &th[..]);
+        assert!(c.last_solution().is_none());
+    }
+}

@@ -1,0 +1,686 @@
+//! The NAMPC step: Gauss-Newton on the tracking cost over blocked input moves of all inputs at
+//! once (one MIMO problem), each iteration a small box-constrained QP.
+
+use crate::error::{check_finite, check_len, CoreError, Result};
+use crate::narmax::{move_starts, Predictor, System};
+use crate::qp::{QpSolver, QpStatus};
+
+/// Settings of the NAMPC step (per-output `q`, per-input everything else).
+#[derive(Clone, Debug, PartialEq)]
+pub struct NampcSettings {
+    pub horizon: usize,
+    pub blocks: Vec<usize>,
+    pub q: Vec<f64>,
+    pub r_u: Vec<f64>,
+    pub r_du: Vec<f64>,
+    pub u_min: Vec<f64>,
+    pub u_max: Vec<f64>,
+    pub du_max: Vec<f64>,
+    pub gn_iterations: usize,
+}
+
+impl NampcSettings {
+    /// The defaults of the Python API for `n_outputs` / `n_inputs`: Np = 30, Nc = 3, Q = 1,
+    /// R_u = 0.3, R_du = 0, no limits, one Gauss-Newton iteration.
+    pub fn defaults(n_outputs: usize, n_inputs: usize) -> Self {
+        NampcSettings {
+            horizon: 30,
+            blocks: vec![1; 3],
+            q: vec![1.0; n_outputs],
+            r_u: vec![0.3; n_inputs],
+            r_du: vec![0.0; n_inputs],
+            u_min: vec![f64::NEG_INFINITY; n_inputs],
+            u_max: vec![f64::INFINITY; n_inputs],
+            du_max: vec![f64::INFINITY; n_inputs],
+            gn_iterations: 1,
+        }
+    }
+
+    pub fn moves(&self) -> usize {
+        self.blocks.len()
+    }
+
+    /// Check every setting against the system's sizes.
+    pub fn validate(&self, n_outputs: usize, n_inputs: usize) -> Result<()> {
+        if self.horizon == 0 {
+            return Err(CoreError::Setting(
+                "horizon (Np) is 0, expected >= 1".into(),
+            ));
+        }
+        if self.blocks.len() > self.horizon {
+            return Err(CoreError::Setting(format!(
+                "moves (Nc) is {}, expected <= horizon (Np) = {}",
+                self.blocks.len(),
+                self.horizon
+            )));
+        }
+        move_starts(&self.blocks, self.horizon)?;
+        if self.gn_iterations == 0 {
+            return Err(CoreError::Setting(
+                "gn_iterations is 0, expected >= 1".into(),
+            ));
+        }
+        check_len("q", self.q.len(), n_outputs)?;
+        for (name, v) in [
+            ("r_u", &self.r_u),
+            ("r_du", &self.r_du),
+            ("u_min", &self.u_min),
+        ] {
+            check_len(name, v.len(), n_inputs)?;
+        }
+        check_len("u_max", self.u_max.len(), n_inputs)?;
+        check_len("du_max", self.du_max.len(), n_inputs)?;
+        for (name, v) in [("q", &self.q), ("r_u", &self.r_u), ("r_du", &self.r_du)] {
+            for (i, &w) in v.iter().enumerate() {
+                if !(w.is_finite() && w >= 0.0) {
+                    return Err(CoreError::Setting(format!(
+                        "{name}[{i}] is {w}, expected a finite weight >= 0"
+                    )));
+                }
+            }
+        }
+        for j in 0..n_inputs {
+            let (lo, hi, d) = (self.u_min[j], self.u_max[j], self.du_max[j]);
+            if lo.is_nan() || hi.is_nan() || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
+                return Err(CoreError::Setting(format!(
+                    "u_min[{j}] = {lo}, u_max[{j}] = {hi}: expected u_min < inf, u_max > -inf"
+                )));
+            }
+            if lo > hi {
+                return Err(CoreError::Setting(format!(
+                    "u_min[{j}] = {lo} exceeds u_max[{j}] = {hi}"
+                )));
+            }
+            if !(d > 0.0) {
+                return Err(CoreError::Setting(format!(
+                    "du_max[{j}] is {d}, expected > 0 (inf for no limit)"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How a step ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Status {
+    Optimal,
+    Constrained,
+    IterationLimit,
+    Fallback,
+}
+
+impl Status {
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Optimal => "optimal",
+            Status::Constrained => "constrained",
+            Status::IterationLimit => "iteration_limit",
+            Status::Fallback => "fallback",
+        }
+    }
+}
+
+/// Result of one NAMPC step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Solution {
+    /// Moves, input-major `n_inputs x Nc`.
+    pub du: Vec<f64>,
+    /// The first move's input `u(k)`.
+    pub u: Vec<f64>,
+    /// Predictions at the final moves, `Np x n_outputs`.
+    pub predicted: Vec<f64>,
+    pub cost: f64,
+    pub status: Status,
+    pub iterations: usize,
+}
+
+impl Solution {
+    pub fn empty(ni: usize, nc: usize, np: usize, no: usize) -> Self {
+        Solution {
+            du: vec![0.0; ni * nc],
+            u: vec![0.0; ni],
+            predicted: vec![0.0; np * no],
+            cost: 0.0,
+            status: Status::Optimal,
+            iterations: 0,
+        }
+    }
+}
+
+/// One constraint row in the QP: kind and the (input, move) it belongs to.
+#[derive(Clone, Copy, Debug)]
+enum Limit {
+    DuUpper,
+    DuLower,
+    UUpper,
+    ULower,
+}
+
+/// The NAMPC step with its preallocated workspace.
+#[derive(Clone, Debug)]
+pub struct Nampc {
+    system: System,
+    settings: NampcSettings,
+    predictor: Predictor,
+    qp: QpSolver,
+    // constraint layout (fixed by the settings) and data
+    limits: Vec<(Limit, usize, usize)>,
+    a: Vec<f64>,
+    b: Vec<f64>,
+    h: Vec<f64>,
+    g: Vec<f64>,
+    x: Vec<f64>,
+    du: Vec<f64>,
+    u_prev: Vec<f64>,
+}
+
+impl Nampc {
+    pub fn new(system: System, settings: NampcSettings) -> Result<Nampc> {
+        let (no, ni) = (system.n_outputs(), system.n_inputs());
+        settings.validate(no, ni)?;
+        let rows = system.max_lag().max(1);
+        let predictor = Predictor::new(&system, rows, settings.horizon, Some(&settings.blocks))?;
+        let nc = settings.moves();
+        let nv = ni * nc;
+        let mut limits = Vec::new();
+        for j in 0..ni {
+            for m in 0..nc {
+                if settings.du_max[j].is_finite() {
+                    limits.push((Limit::DuUpper, j, m));
+                    limits.push((Limit::DuLower, j, m));
+                }
+                if settings.u_max[j].is_finite() {
+                    limits.push((Limit::UUpper, j, m));
+                }
+                if settings.u_min[j].is_finite() {
+                    limits.push((Limit::ULower, j, m));
+                }
+            }
+        }
+        let mut a = vec![0.0; limits.len() * nv];
+        for (r, &(kind, j, m)) in limits.iter().enumerate() {
+            let row = &mut a[r * nv..(r + 1) * nv];
+            match kind {
+                Limit::DuUpper => row[j * nc + m] = 1.0,
+                Limit::DuLower => row[j * nc + m] = -1.0,
+                Limit::UUpper => row[j * nc..=j * nc + m].fill(1.0),
+                Limit::ULower => row[j * nc..=j * nc + m].fill(-1.0),
+            }
+        }
+        let nlim = limits.len();
+        Ok(Nampc {
+            system,
+            settings,
+            predictor,
+            qp: QpSolver::new(nv),
+            limits,
+            a,
+            b: vec![0.0; nlim],
+            h: vec![0.0; nv * nv],
+            g: vec![0.0; nv],
+            x: vec![0.0; nv],
+            du: vec![0.0; nv],
+            u_prev: vec![0.0; ni],
+        })
+    }
+
+    pub fn system(&self) -> &System {
+        &self.system
+    }
+    pub fn settings(&self) -> &NampcSettings {
+        &self.settings
+    }
+    pub fn history_rows(&self) -> usize {
+        self.predictor.rows()
+    }
+
+    /// A fresh solution buffer of the right sizes.
+    pub fn new_solution(&self) -> Solution {
+        Solution::empty(
+            self.system.n_inputs(),
+            self.settings.moves(),
+            self.settings.horizon,
+            self.system.n_outputs(),
+        )
+    }
+
+    /// Validate and solve. Histories: `y`, `e` end at k, `u` ends at k-1 (`rows` rows each);
+    /// `reference` is `Np x n_outputs` (`r(k+1) .. r(k+Np)`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve<T: AsRef<[f64]>>(
+        &mut self,
+        thetas: &[T],
+        y: &[f64],
+        u: &[f64],
+        e: &[f64],
+        rows: usize,
+        reference: &[f64],
+        out: &mut Solution,
+    ) -> Result<()> {
+        let (no, ni) = (self.system.n_outputs(), self.system.n_inputs());
+        self.system.check_thetas(thetas)?;
+        self.system.check_history(y, u, e, rows)?;
+        if rows == 0 {
+            return Err(CoreError::Shape(
+                "histories have 0 rows, expected at least 1 (u_hist[-1] is u(k-1))".into(),
+            ));
+        }
+        check_len("reference", reference.len(), self.settings.horizon * no)?;
+        check_finite("reference", reference)?;
+        let u_prev = &u[(rows - 1) * ni..rows * ni];
+        self.check_u_prev(u_prev)?;
+        if rows != self.predictor.rows() {
+            self.predictor = Predictor::new(
+                &self.system,
+                rows,
+                self.settings.horizon,
+                Some(&self.settings.blocks),
+            )?;
+        }
+        self.predictor.load_history(y, u, e);
+        *out = self.new_solution();
+        self.solve_loaded(thetas, reference, out);
+        Ok(())
+    }
+
+    /// `u_prev` within `[u_min, u_max]`.
+    pub fn check_u_prev(&self, u_prev: &[f64]) -> Result<()> {
+        for (j, &v) in u_prev.iter().enumerate() {
+            let (lo, hi) = (self.settings.u_min[j], self.settings.u_max[j]);
+            if !(v >= lo && v <= hi) {
+                return Err(CoreError::Setting(format!(
+                    "u_prev (the last row of u_hist) input {j} is {v}, outside [u_min, u_max] = [{lo}, {hi}]"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Access to the predictor's history buffers (`rows = history_rows()`), for callers that
+    /// fill them in place before [`Nampc::solve_loaded`].
+    pub fn history_mut(&mut self) -> (&mut [f64], &mut [f64], &mut [f64]) {
+        self.predictor.history_mut()
+    }
+
+    /// Solve with the history already loaded into the predictor; inputs are trusted (validated
+    /// by the caller): thetas of the right lengths, finite reference of `Np x n_outputs`, `u_prev`
+    /// within limits. Never fails: numerical trouble gives `Status::Fallback`.
+    pub fn solve_loaded<T: AsRef<[f64]>>(
+        &mut self,
+        thetas: &[T],
+        reference: &[f64],
+        out: &mut Solution,
+    ) {
+        let (no, ni) = (self.system.n_outputs(), self.system.n_inputs());
+        let nc = self.settings.moves();
+        let nv = ni * nc;
+        let np = self.settings.horizon;
+        self.predictor.clear_future_errors();
+        self.u_prev.copy_from_slice(self.predictor.u_prev());
+        // constraint right-hand sides (x = 0 is feasible since u_prev is within limits)
+        for (r, &(kind, j, _)) in self.limits.iter().enumerate() {
+            let s = &self.settings;
+            self.b[r] = match kind {
+                Limit::DuUpper | Limit::DuLower => s.du_max[j],
+                Limit::UUpper => s.u_max[j] - self.u_prev[j],
+                Limit::ULower => self.u_prev[j] - s.u_min[j],
+            };
+        }
+        self.du.fill(0.0);
+        let mut iterations = 0;
+        let mut hit_limit = false;
+        let mut active = 0;
+        let mut failed = false;
+        for _ in 0..self.settings.gn_iterations {
+            self.predictor.set_moves(&self.du);
+            self.predictor.run(&self.system, thetas, true);
+            let yhat = self.predictor.predictions();
+            let jac = self.predictor.jacobian();
+            if !yhat.iter().chain(jac.iter()).all(|v| v.is_finite()) {
+                failed = true;
+                break;
+            }
+            // H = J^T Q J + T^T Ru T + Rdu ;  g = J^T Q (r - yhat + J du) - T^T Ru u_prev
+            self.h.fill(0.0);
+            self.g.fill(0.0);
+            for jo in 0..np * no {
+                let qo = self.settings.q[jo % no];
+                if qo == 0.0 {
+                    continue;
+                }
+                let row = &jac[jo * nv..(jo + 1) * nv];
+                let lin: f64 = row.iter().zip(&self.du).map(|(a, b)| a * b).sum();
+                let resid = qo * (reference[jo] - yhat[jo] + lin);
+                for a in 0..nv {
+                    let ra = qo * row[a];
+                    if ra == 0.0 {
+                        continue;
+                    }
+                    for b in a..nv {
+                        self.h[a * nv + b] += ra * row[b];
+                    }
+                }
+                for a in 0..nv {
+                    self.g[a] += row[a] * resid;
+                }
+            }
+            for j in 0..ni {
+                let (ru, rdu, up) = (self.settings.r_u[j], self.settings.r_du[j], self.u_prev[j]);
+                for a in 0..nc {
+                    let ia = j * nc + a;
+                    for b in a..nc {
+                        self.h[ia * nv + j * nc + b] += ru * (nc - b) as f64;
+                    }
+                    self.h[ia * nv + ia] += rdu;
+                    self.g[ia] -= ru * up * (nc - a) as f64;
+                }
+            }
+            for a in 0..nv {
+                for b in 0..a {
+                    self.h[a * nv + b] = self.h[b * nv + a];
+                }
+            }
+            let outcome = self
+                .qp
+                .solve(&self.h, &self.g, &self.a, &self.b, &mut self.x);
+            iterations += 1;
+            match outcome.status {
+                QpStatus::Failed => {
+                    failed = true;
+                    iterations -= 1;
+                    break;
+                }
+                QpStatus::IterationLimit => hit_limit = true,
+                QpStatus::Optimal => {}
+            }
+            if !self.x.iter().all(|v| v.is_finite()) {
+                failed = true;
+                iterations -= 1;
+                break;
+            }
+            active = outcome.active;
+            self.du.copy_from_slice(&self.x);
+        }
+        if !failed {
+            self.predictor.set_moves(&self.du);
+            self.predictor.run(&self.system, thetas, false);
+            failed = !self.predictor.predictions().iter().all(|v| v.is_finite());
+        }
+        if failed {
+            self.du.fill(0.0);
+            self.predictor.set_moves(&self.du);
+            self.predictor.run(&self.system, thetas, false);
+        }
+        out.status = if failed {
+            Status::Fallback
+        } else if hit_limit {
+            Status::IterationLimit
+        } else if active > 0 {
+            Status::Constrained
+        } else {
+            Status::Optimal
+        };
+        out.iterations = iterations;
+        out.du.copy_from_slice(&self.du);
+        for j in 0..ni {
+            out.u[j] = self.u_prev[j] + self.du[j * nc];
+        }
+        out.predicted.copy_from_slice(self.predictor.predictions());
+        out.cost = self.cost(reference);
+    }
+
+    /// The cost at the current moves with the predictor's (nonlinear) predictions.
+    fn cost(&self, reference: &[f64]) -> f64 {
+        let no = self.system.n_outputs();
+        let ni = self.system.n_inputs();
+        let nc = self.settings.moves();
+        let yhat = self.predictor.predictions();
+        let mut j = 0.0;
+        for (i, (r, y)) in reference.iter().zip(yhat).enumerate() {
+            let d = r - y;
+            j += self.settings.q[i % no] * d * d;
+        }
+        for jn in 0..ni {
+            let mut level = self.u_prev[jn];
+            for m in 0..nc {
+                let d = self.du[jn * nc + m];
+                level += d;
+                j += self.settings.r_u[jn] * level * level + self.settings.r_du[jn] * d * d;
+            }
+        }
+        j
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::narmax::{Structure, Target};
+    use nalgebra::{DMatrix, DVector};
+
+    /// A linear ARX model in level form for two outputs and two inputs.
+    fn arx() -> (System, Vec<Vec<f64>>) {
+        let names0 = [
+            "y1[k-1]", "y1[k-2]", "y2[k-1]", "u1[k-1]", "u1[k-2]", "u2[k-1]",
+        ];
+        let names1 = [
+            "y2[k-1]", "y2[k-2]", "y1[k-1]", "u2[k-1]", "u2[k-2]", "u1[k-1]",
+        ];
+        let s0 = Structure::from_names(&names0, 0, 2, 2, Target::Level).unwrap();
+        let s1 = Structure::from_names(&names1, 1, 2, 2, Target::Level).unwrap();
+        let th0 = vec![1.2, -0.35, 0.05, 0.4, 0.1, 0.08];
+        let th1 = vec![1.1, -0.3, -0.04, 0.5, 0.05, 0.1];
+        (System::new(vec![s0, s1]).unwrap(), vec![th0, th1])
+    }
+
+    fn history() -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let y = vec![0.1, 0.05, 0.12, 0.07];
+        let u = vec![0.2, -0.1, 0.25, -0.05];
+        let e = vec![0.0; 4];
+        (y, u, e)
+    }
+
+    fn reference(np: usize) -> Vec<f64> {
+        (0..np)
+            .flat_map(|j| [0.5 + 0.01 * j as f64, -0.3 + 0.005 * j as f64])
+            .collect()
+    }
+
+    #[test]
+    fn unconstrained_step_equals_the_closed_form() {
+        let (sys, th) = arx();
+        let mut st = NampcSettings::defaults(2, 2);
+        st.horizon = 12;
+        st.blocks = vec![1, 2, 3];
+        st.q = vec![1.0, 2.0];
+        st.r_u = vec![0.3, 0.2];
+        st.r_du = vec![0.1, 0.05];
+        let (y, u, e) = history();
+        let np = st.horizon;
+        let r = reference(np);
+        let mut mpc = Nampc::new(sys.clone(), st.clone()).unwrap();
+        let mut sol = mpc.new_solution();
+        mpc.solve(&th, &y, &u, &e, 2, &r, &mut sol).unwrap();
+        assert_eq!(sol.status, Status::Optimal);
+        assert_eq!(sol.iterations, 1);
+
+        // closed form from the linear model: build K by unit moves (exact for a linear model)
+        let nv = 6;
+        let free = sys
+            .predict_moves(&th, &y, &u, &e, 2, &[0.0; 6], np, &st.blocks)
+            .unwrap()
+            .0;
+        let mut k = DMatrix::zeros(np * 2, nv);
+        for v in 0..nv {
+            let mut d = [0.0; 6];
+            d[v] = 1.0;
+            let yv = sys
+                .predict_moves(&th, &y, &u, &e, 2, &d, np, &st.blocks)
+                .unwrap()
+                .0;
+            for i in 0..np * 2 {
+                k[(i, v)] = yv[i] - free[i];
+            }
+        }
+        let q = DMatrix::from_diagonal(&DVector::from_iterator(
+            np * 2,
+            (0..np * 2).map(|i| st.q[i % 2]),
+        ));
+        let mut t = DMatrix::zeros(nv, nv);
+        for j in 0..2 {
+            for a in 0..3 {
+                for b in 0..=a {
+                    t[(j * 3 + a, j * 3 + b)] = 1.0;
+                }
+            }
+        }
+        let ru =
+            DMatrix::from_diagonal(&DVector::from_iterator(nv, (0..nv).map(|i| st.r_u[i / 3])));
+        let rdu =
+            DMatrix::from_diagonal(&DVector::from_iterator(nv, (0..nv).map(|i| st.r_du[i / 3])));
+        let uprev = DVector::from_iterator(nv, (0..nv).map(|i| u[2 + i / 3]));
+        let rr = DVector::from_column_slice(&r);
+        let yf = DVector::from_column_slice(&free);
+        let lhs = k.transpose() * &q * &k + t.transpose() * &ru * &t + &rdu;
+        let rhs = k.transpose() * &q * (rr - yf) - t.transpose() * &ru * &uprev;
+        let want = lhs.lu().solve(&rhs).unwrap();
+        for v in 0..nv {
+            assert!(
+                (sol.du[v] - want[v]).abs() < 1e-10 * (1.0 + want[v].abs()),
+                "{:?} vs {want}",
+                sol.du
+            );
+        }
+        assert!((sol.u[0] - (u[2] + sol.du[0])).abs() < 1e-15);
+        assert!((sol.u[1] - (u[3] + sol.du[3])).abs() < 1e-15);
+        // the reported cost is the cost of the reported moves
+        let yhat = DVector::from_column_slice(&sol.predicted);
+        let dvec = DVector::from_column_slice(&sol.du);
+        let umoves = &uprev + &t * &dvec;
+        let resid = DVector::from_column_slice(&r) - yhat;
+        let want_cost = (resid.transpose() * &q * &resid)[0]
+            + (umoves.transpose() * &ru * &umoves)[0]
+            + (dvec.transpose() * &rdu * &dvec)[0];
+        assert!((sol.cost - want_cost).abs() < 1e-12 * (1.0 + want_cost));
+    }
+
+    #[test]
+    fn limits_hold() {
+        let (sys, th) = arx();
+        let (y, u, e) = history();
+        let mut st = NampcSettings::defaults(2, 2);
+        st.horizon = 15;
+        st.blocks = vec![2, 3, 4];
+        st.r_u = vec![0.01, 0.01];
+        st.u_min = vec![-0.3, -0.2];
+        st.u_max = vec![0.4, 0.3];
+        st.du_max = vec![0.1, 0.08];
+        st.gn_iterations = 3;
+        let r = reference(15);
+        let mut mpc = Nampc::new(sys, st.clone()).unwrap();
+        let mut sol = mpc.new_solution();
+        mpc.solve(&th, &y, &u, &e, 2, &r, &mut sol).unwrap();
+        assert_eq!(sol.status, Status::Constrained);
+        for j in 0..2 {
+            let mut level = u[2 + j];
+            for m in 0..3 {
+                let d = sol.du[j * 3 + m];
+                assert!(d.abs() <= st.du_max[j] + 1e-12, "{:?}", sol.du);
+                level += d;
+                assert!(level <= st.u_max[j] + 1e-12 && level >= st.u_min[j] - 1e-12);
+            }
+        }
+        // u_prev outside the limits is a setting error
+        let bad_u = vec![0.2, -0.1, 0.5, -0.05];
+        assert!(matches!(
+            mpc.solve(&th, &y, &bad_u, &e, 2, &r, &mut sol),
+            Err(CoreError::Setting(_))
+        ));
+    }
+
+    #[test]
+    fn settings_are_validated() {
+        let (sys, _) = arx();
+        let base = NampcSettings::defaults(2, 2);
+        let mut bad = Vec::new();
+        let mut s = base.clone();
+        s.horizon = 2;
+        bad.push(s);
+        let mut s = base.clone();
+        s.blocks = vec![];
+        bad.push(s);
+        let mut s = base.clone();
+        s.blocks = vec![10, 10, 11];
+        bad.push(s);
+        let mut s = base.clone();
+        s.q = vec![1.0, -1.0];
+        bad.push(s);
+        let mut s = base.clone();
+        s.r_u = vec![1.0];
+        bad.push(s);
+        let mut s = base.clone();
+        s.u_min = vec![1.0, 0.0];
+        s.u_max = vec![0.0, 0.0];
+        bad.push(s);
+        let mut s = base.clone();
+        s.du_max = vec![0.0, 1.0];
+        bad.push(s);
+        let mut s = base.clone();
+        s.gn_iterations = 0;
+        bad.push(s);
+        for s in bad {
+            assert!(Nampc::new(sys.clone(), s.clone()).is_err(), "{s:?}");
+        }
+        assert!(Nampc::new(sys, base).is_ok());
+    }
+
+    #[test]
+    fn gauss_newton_reduces_the_cost_on_a_nonlinear_model() {
+        let s0 = Structure::increment(0, 2, 2, 0, true, true, 2, 2).unwrap();
+        let s1 = Structure::increment(1, 2, 2, 0, true, true, 2, 2).unwrap();
+        let sys = System::new(vec![s0, s1]).unwrap();
+        let th0 = vec![
+            0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0, 0.8, 0.2, 0.1, -0.1,
+        ];
+        let th1 = vec![
+            0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1, 0.1, -0.2, 0.6, 0.3,
+        ];
+        let th = vec![th0, th1];
+        let y = vec![0.0, 0.0, 0.01, 0.0, 0.02, 0.01];
+        let u = vec![0.0, 0.0, 0.1, 0.05, 0.1, 0.05];
+        let e = vec![0.0; 6];
+        let r = reference(20);
+        let mut costs = Vec::new();
+        for gn in [1, 2, 5] {
+            let mut st = NampcSettings::defaults(2, 2);
+            st.horizon = 20;
+            st.gn_iterations = gn;
+            let mut mpc = Nampc::new(sys.clone(), st).unwrap();
+            let mut sol = mpc.new_solution();
+            mpc.solve(&th, &y, &u, &e, 3, &r, &mut sol).unwrap();
+            assert_ne!(sol.status, Status::Fallback);
+            assert_eq!(sol.iterations, gn);
+            costs.push(sol.cost);
+        }
+        assert!(costs[2] <= costs[0] + 1e-12, "{costs:?}");
+    }
+
+    #[test]
+    fn non_finite_predictions_fall_back() {
+        let s0 = Structure::from_names(&["y1[k-1]^9"], 0, 1, 1, Target::Level).unwrap();
+        let sys = System::new(vec![s0]).unwrap();
+        let th = vec![vec![1e300]];
+        let mut st = NampcSettings::defaults(1, 1);
+        st.horizon = 5;
+        st.blocks = vec![1];
+        let mut mpc = Nampc::new(sys, st).unwrap();
+        let mut sol = mpc.new_solution();
+        mpc.solve(&th, &[10.0], &[0.5], &[0.0], 1, &[0.0; 5], &mut sol)
+            .unwrap();
+        assert_eq!(sol.status, Status::Fallback);
+        assert_eq!(sol.du, vec![0.0]);
+        assert_eq!(sol.u, vec![0.5]);
+        assert_eq!(sol.iterations, 0);
+    }
+}
