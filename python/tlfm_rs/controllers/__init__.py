@@ -96,6 +96,10 @@ def identify(*, payload_hint: float | None = None, seed: int = 0, dt: float = 1e
     return provider(payload_hint=payload_hint, seed=seed, dt=dt)
 
 
+#: The shared identified model: excitation experiment + least-squares fit (tlfm_rs.identification).
+set_model_provider(lazy("tlfm_rs.identification:identify_model"))
+
+
 def available() -> list[str]:
     """Registered controller names, sorted."""
     return sorted(CONTROLLERS)
