@@ -8,6 +8,7 @@ several repetitions.  Run with ``python benches/plant_bench.py [--repeat 7] [--m
 from __future__ import annotations
 
 import argparse
+import math
 import platform
 import statistics
 import time
@@ -24,7 +25,7 @@ KP = (2.0, 0.6)
 KD = (0.6, 0.12)
 
 
-def pd_run(arm: FlexibleArm, ref: tuple[np.ndarray, np.ndarray]) -> float:
+def pd_run(arm: FlexibleArm, ref: tuple[np.ndarray, np.ndarray], sub: int = 1) -> float:
     """Run the 8 s PD tracking loop from rest; returns the wall time (s)."""
     th_r, thd_r = ref
     arm.reset()
@@ -40,7 +41,7 @@ def pd_run(arm: FlexibleArm, ref: tuple[np.ndarray, np.ndarray]) -> float:
         tau = np.array(
             [kp1 * (r1 - x[0]) + kd1 * (v1 - x[n]), kp2 * (r2 - x[1]) + kd2 * (v2 - x[n + 1])]
         )
-        x = arm.step(tau, DT)
+        x = arm.step(tau, DT, sub)
     return time.perf_counter() - t0
 
 
@@ -49,11 +50,17 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=7, help="repetitions (median reported)")
     ap.add_argument("--modes", type=int, default=2, help="modes per link")
     ap.add_argument("--payload", type=float, default=0.157, help="payload (kg)")
+    ap.add_argument("--substeps", type=int, default=0, help="RK4 sub-steps (0: automatic)")
     args = ap.parse_args()
 
     arm = FlexibleArm(PlantParams.quanser_2dsfl(args.payload), args.modes)
+    sub = args.substeps or max(1, math.ceil(DT / (0.5 * arm.max_stable_step())))
+    f_max = arm.natural_frequencies()[-1]
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
-    print(f"modes per link {args.modes}, payload {args.payload} kg, dt {DT * 1e3:g} ms")
+    print(
+        f"modes per link {args.modes}, payload {args.payload} kg, dt {DT * 1e3:g} ms, "
+        f"{sub} RK4 sub-step(s) (stiffest free mode {f_max:.0f} Hz)"
+    )
 
     # one step (state kept small so the numbers do not drift)
     tau = np.array([0.01, 0.002])
@@ -61,7 +68,7 @@ def main() -> None:
     number = 2000
     per_step = [
         t / number * 1e6
-        for t in timeit.repeat(lambda: arm.step(tau, DT), number=number, repeat=args.repeat)
+        for t in timeit.repeat(lambda: arm.step(tau, DT, sub), number=number, repeat=args.repeat)
     ]
     x = arm.state
     per_eval = [
@@ -81,7 +88,7 @@ def main() -> None:
 
     t = np.arange(round(DURATION / DT) + 1) * DT
     th_r, thd_r, _ = quintic_reference(t)
-    runs = [pd_run(arm, (th_r, thd_r)) for _ in range(args.repeat)]
+    runs = [pd_run(arm, (th_r, thd_r), sub) for _ in range(args.repeat)]
     med = statistics.median(runs)
     print(
         f"8 s PD run (8000 steps): median {med:.3f} s (min {min(runs):.3f}, "

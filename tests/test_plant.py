@@ -475,3 +475,16 @@ def test_openloop_experiment_writes_figures(tmp_path):
     assert len(res.files) == 5 and all(f.stat().st_size > 1000 for f in res.files)
     summary = res.summary()
     assert summary["theta1_max_deg"] > 0 and summary["d2_max_abs_mm"] > 0
+
+
+def test_natural_frequencies_scale_with_stiffness_and_step_limit():
+    p = PlantParams.quanser_2dsfl()
+    base = FlexibleArm(p).natural_frequencies()
+    stiff = FlexibleArm(PlantParams(**{**p.__dict__, "EI1": p.EI1 * 4, "EI2": p.EI2 * 4}))
+    np.testing.assert_allclose(stiff.natural_frequencies(), 2 * base, rtol=1e-10)
+    arm = FlexibleArm(p, 3)
+    assert arm.max_stable_step() < 1e-3  # the third modes need sub-steps at 1 ms
+    arm.reset(np.r_[0, 0, 0, 0, 1e-5, 0, 0, 0], None)
+    for _ in range(200):
+        arm.step((0.0, 0.0), 1e-3, substeps=2)
+    assert np.all(np.abs(arm.q[2:]) < 1e-3)

@@ -627,6 +627,24 @@ class FlexibleArm:
         """Clamped-mass natural frequencies (Hz), shape (2, modes_per_link)."""
         return np.vstack([m.frequencies_hz for m in self._modes])
 
+    def natural_frequencies(self, q: ArrayLike | None = None) -> np.ndarray:
+        """Frequencies (Hz) of the undamped arm linearised at ``q`` with both joints free.
+
+        Eigenvalues of ``B(q)^-1 K``, ascending, without the two rigid-body zeros; shape (2n,).
+        The largest sets the RK4 step limit (see :meth:`max_stable_step`).  Default: current q.
+        """
+        qq = self._x[: self._N] if q is None else self._check_q(q)
+        lam = np.linalg.eigvals(np.linalg.solve(self.mass_matrix(qq), self._K)).real
+        return np.sqrt(np.sort(np.clip(lam, 0.0, None))[2:]) / (2.0 * math.pi)
+
+    def max_stable_step(self, q: ArrayLike | None = None) -> float:
+        """Largest RK4 step (s) that keeps the stiffest free mode stable: ``2.83 / omega_max``.
+
+        RK4's stability interval on the imaginary axis is ``|omega h| < 2 sqrt(2)``; steps near
+        the limit damp that mode numerically, so stay well below it (or use ``substeps``).
+        """
+        return 2.0 * math.sqrt(2.0) / (2.0 * math.pi * float(self.natural_frequencies(q)[-1]))
+
     @property
     def K(self) -> np.ndarray:
         """Stiffness matrix (N/m on the modal coordinates), shape (N, N)."""
