@@ -488,3 +488,13 @@ def test_natural_frequencies_scale_with_stiffness_and_step_limit():
     for _ in range(200):
         arm.step((0.0, 0.0), 1e-3, substeps=2)
     assert np.all(np.abs(arm.q[2:]) < 1e-3)
+
+
+def test_divergence_raises_non_finite_error():
+    """Above the RK4 limit the run diverges; the plant says so with NonFiniteError."""
+    arm = FlexibleArm(QUANSER, 3)
+    assert arm.max_stable_step() < 1e-3
+    arm.reset(np.r_[0, 0, 0, 0, 1e-5, 0, 0, 0], None)
+    with pytest.raises(NonFiniteError):
+        for _ in range(5000):
+            arm.step((0.0, 0.0), 1e-3)

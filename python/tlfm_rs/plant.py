@@ -574,11 +574,12 @@ class FlexibleArm:
         B = self._mass(S)
         _, qdd, info = self._lapack_posv(B, rhs)
         if info != 0:
-            if not np.all(np.isfinite(x)):
-                raise NonFiniteError(
-                    "the plant state became non-finite (step too large for the stiffest mode?)"
-                )
-            raise SolverError(f"mass matrix not positive definite (LAPACK dposv info={info})")
+            # B(q) is positive definite for every finite q of sane size (it is a kinetic
+            # energy), so this only happens once the integration has diverged.
+            raise NonFiniteError(
+                f"plant integration diverged (mass matrix lost positive definiteness, LAPACK "
+                f"dposv info={info}); is the step above max_stable_step()?"
+            )
         return np.concatenate((x[self._N :], qdd))
 
     # ------------------------------------------------------------------ helpers
