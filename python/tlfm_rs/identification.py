@@ -16,7 +16,8 @@ The workflow follows what the feasibility study found to work (``DESIGN.md`` sec
 2. **Sampling.**  The tip angles are sampled at the start of each model period; the applied
    (total) torque of that period is the input sample.
 3. **Fit.**  Each output gets a MISO polynomial NARMAX structure (default: the increment form
-   with ``ny`` own and cross output increments and ``nu`` lags of both torques, ``ny = nu = 4``);
+   with ``ny`` own and cross output increments and ``nu`` lags of both torques, ``ny = 8``,
+   ``nu = 6``: enough order to carry the first flexible mode of each link at a 10 ms period);
    the first ``1 - holdout`` of the record is stacked with ``regressor_matrix`` and solved by
    ridge least squares (``batch_least_squares``).
 4. **Validation** on the held-out tail: the one-step RMS error of each model and the RMS /
@@ -122,8 +123,9 @@ class IdentifiedModel:
 
     Attributes
     ----------
-    terms : list of list of str
-        Term names of the structure of each output (``terms[i]`` predicts output ``i``).
+    structures : list of list of str
+        Term names of the structure of each output (``structures[i]`` predicts output ``i``).
+        Note ``dt`` below is the *model period*; the loop tick is ``tick``.
     targets : list of str
         ``"increment"`` or ``"level"`` per output.
     thetas : list of numpy.ndarray
@@ -138,8 +140,8 @@ class IdentifiedModel:
         Payload on the arm during the experiment (kg).
     seed : int
         Seed of the random part of the excitation.
-    structure : str
-        Name of the structure family (``"increment"`` or ``"paper"``).
+    family : str
+        Structure family (``"increment"``, ``"increment-nonlinear"`` or ``"paper"``).
     diagnostics : dict
         ``one_step_rms_mrad`` (per output), ``free_run_rms_mrad``, ``free_run_max_mrad``
         (``validation_horizon``-step predictions, per output), ``validation_horizon`` (model
@@ -152,7 +154,7 @@ class IdentifiedModel:
         Channel counts (2 and 2 for the arm).
     """
 
-    terms: list[list[str]]
+    structures: list[list[str]]
     targets: list[str]
     thetas: list[np.ndarray]
     decimation: int
@@ -160,7 +162,7 @@ class IdentifiedModel:
     dt: float
     payload: float
     seed: int = 0
-    structure: str = "increment"
+    family: str = "increment"
     diagnostics: dict[str, Any] = field(default_factory=dict)
     y_data: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     u_data: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
@@ -177,7 +179,7 @@ class IdentifiedModel:
                 n_inputs=self.n_inputs,
                 target=target,
             )
-            for i, (names, target) in enumerate(zip(self.terms, self.targets))
+            for i, (names, target) in enumerate(zip(self.structures, self.targets))
         ]
 
     def structures_core(self) -> list[Any]:
@@ -236,7 +238,7 @@ class IdentifiedModel:
         other: list[str] = []
         increment = self.targets[i] == "increment"
         own_kind = "dy" if increment else "y"
-        for name, value in zip(self.terms[i], np.asarray(self.thetas[i], dtype=float)):
+        for name, value in zip(self.structures[i], np.asarray(self.thetas[i], dtype=float)):
             match = _FACTOR.match(name.replace(" ", ""))
             if match is None:
                 other.append(name)
@@ -486,7 +488,7 @@ def _identify_cached(
     n = y.shape[0]
     n_train = round((1.0 - holdout) * n)
     model = IdentifiedModel(
-        terms=terms,
+        structures=terms,
         targets=targets,
         thetas=[],
         decimation=decimation,
@@ -494,7 +496,7 @@ def _identify_cached(
         dt=decimation * dt,
         payload=payload,
         seed=seed,
-        structure=structure,
+        family=structure,
         y_data=y,
         u_data=u,
     )
@@ -528,8 +530,8 @@ def identify_model(
     dt: float = 1e-3,
     decimation: int = 10,
     structure: str = "increment",
-    ny: int = 4,
-    nu: int = 4,
+    ny: int = 8,
+    nu: int = 6,
     duration: float = 20.0,
     holdout: float = 0.25,
     ridge: float = 1e-9,

@@ -77,6 +77,7 @@ def make_pd(*, payload_hint: float | None = None, model: Any = None, **options: 
 CONTROLLERS: dict[str, ControllerFactory] = {
     "pd": make_pd,
 }
+CONTROLLERS["nampc"] = lazy("tlfm_rs.controllers.nampc:make_nampc")
 
 _model_provider: list[ModelProvider | None] = [None]
 
