@@ -78,6 +78,7 @@ CONTROLLERS: dict[str, ControllerFactory] = {
     "pd": make_pd,
 }
 CONTROLLERS["nampc"] = lazy("tlfm_rs.controllers.nampc:make_nampc")
+CONTROLLERS["stc"] = lazy("tlfm_rs.controllers.stc:make_stc")
 
 _model_provider: list[ModelProvider | None] = [None]
 

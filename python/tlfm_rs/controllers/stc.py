@@ -1,0 +1,601 @@
+"""Self-tuning PID controller (STC) from the identified model, with online RLS.
+
+The baseline of Pradhan & Subudhi 2014, section IV-B (eqs. 45-61), engineered so that it works
+on the flexible arm (DESIGN §5; ``docs/baselines.md`` lists every departure from the paper).
+Everything runs at the identified model's period (``decimation`` loop ticks; the torque is held
+in between).
+
+**Model.**  The paper's STC needs, per link ``i``, a second-order ``A_i(z⁻¹)`` and a short
+``B_i(z⁻¹)`` (eq. 45).  The shared identified model has higher orders, so the STC *reduces* it:
+it fits, to the identification record the model carries (``y_data``, ``u_data``), the MISO
+model of the same increment family with one lagged increment and two lags of both torques::
+
+    Δy_i(t) = α_i Δy_i(t−1) + Σ_j (β_ij1 u_j(t−1) + β_ij2 u_j(t−2))
+
+i.e. ``A_i = Δ(1 − α_i z⁻¹)`` (the paper's second-order ``A``) and ``B_ij = β_ij1 z⁻¹ + β_ij2 z⁻²``.
+Both models are then adapted online by RLS (Rust :class:`tlfm_rs._core.Rls`, forgetting
+``λ``, small initial covariance, trace bound).
+
+**Decoupling (MIMO-aware).**  The arm is strongly coupled: joint 2's torque moves link 1's tip
+about as much as joint 1's own torque.  A static decoupler ``D = B(1)⁻¹ diag B(1)`` built from
+the adapted low-frequency (acceleration) gain matrix ``B(1) = [B_ij(1)]`` maps the two PID
+outputs ``v`` to torques ``u = D v``; each loop then sees its own acceleration gain only, and
+the other joint's remaining (dynamic) coupling is a disturbance the integral action rejects.
+The loop of link ``i`` is designed on ``B_i,eff = Σ_j B_ij D_ji``.
+
+**Design (every model tick).**  Solve the pole-placement Diophantine equation
+
+    ``Δ A_i X_i + B_i,eff Y_i = P_i``  (``Δ = 1 − z⁻¹``, general Sylvester solver)
+
+with ``deg Y_i = 2`` — the PID polynomial ``L(z⁻¹)`` of eq. 48, converted to ``K``, ``T_I``,
+``T_D`` by :func:`tlfm_rs.diophantine.pid_gains` (``v = 1``) — and ``X_i = 1 + x1 z⁻¹``, a
+first-order filter on the PID increment.  ``P_i`` (:func:`design_polynomial`) has a dominant pair
+of natural frequency ``bandwidth_hz`` and damping ``damping`` and its other poles real at
+``exp(−α ω T)``: no pole at ``z = 0`` (the paper's ``E = 1`` minimum-variance choice is
+deadbeat and unstable on this arm).  ``B``'s zeros (the sampled non-minimum-phase zero of the
+tip-angle output) are not cancelled.
+
+**Control law** (velocity form, reference through the integral and proportional paths, never
+through the derivative: no derivative kick)::
+
+    X_i Δv_i(t) = Y_i(1)·r_i(t+1) + b·K_i·Δr_i(t+1) − Y_i(z⁻¹) y_i(t)
+    u(t) = sat(u(t−1) + D Δv(t))
+
+``r(t+1)`` (from the preview) makes up for the model's one-sample input delay.  Saturating the
+accumulated torque makes the velocity form its own anti-windup.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Union
+
+import numpy as np
+
+from tlfm_rs import _core
+from tlfm_rs.diophantine import DELTA, PidGains, pid_gains, poly_mul, solve_diophantine
+from tlfm_rs.errors import SettingError, ShapeError, SolverError
+
+__all__ = [
+    "DEFAULT_BANDWIDTH_HZ",
+    "DEFAULT_DAMPING",
+    "DEFAULT_EXTRA_POLE_FACTOR",
+    "ModelTracker",
+    "ModelView",
+    "StcController",
+    "decoupler",
+    "design_polynomial",
+    "make_stc",
+    "model_view",
+    "reduced_model",
+    "stc_design",
+]
+
+#: Common tuning target of the three controllers (docs/baselines.md): natural frequency of the
+#: dominant closed-loop pole pair, Hz.  About a third of the arm's lowest flexible mode (3-5 Hz).
+DEFAULT_BANDWIDTH_HZ = 1.0
+#: Damping ratio of the dominant closed-loop pole pair.
+DEFAULT_DAMPING = 0.8
+#: The STC's other two closed-loop poles sit at ``exp(−1.5 ω T)``: faster ones (2-3 ω) ask for
+#: more derivative gain and excite link 2's first mode at 0.157 kg (docs/baselines.md).
+DEFAULT_EXTRA_POLE_FACTOR = 1.5
+
+Limits = Union[float, Sequence[float]]
+
+
+# --------------------------------------------------------------------------------------------
+# The identified model, seen from the baselines
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ModelView:
+    """What the STC and NAC take from an identified model.
+
+    Attributes
+    ----------
+    structures : list of tlfm_rs._core.NarmaxStructure
+        One per output (tip angle), inputs = both joint torques.
+    thetas : list of numpy.ndarray
+        Parameters per output, in the structure's term order.
+    decimation : int
+        Model period in loop ticks.
+    tick : float
+        Loop tick the model was identified for, s.
+    y_data, u_data : numpy.ndarray
+        The identification record at the model period (rad, N m), shape ``(N, 2)``; may be
+        empty.
+    """
+
+    structures: list[Any]
+    thetas: list[np.ndarray]
+    decimation: int
+    tick: float
+    y_data: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    u_data: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of modelled outputs."""
+        return len(self.structures)
+
+    @property
+    def max_lag(self) -> int:
+        """History length (model samples) every structure needs."""
+        return max(int(s.max_lag) for s in self.structures)
+
+    @property
+    def period(self) -> float:
+        """Model sample period, s."""
+        return self.decimation * self.tick
+
+
+def model_view(model: Any) -> ModelView:
+    """Read an identified model (:class:`tlfm_rs.identification.IdentifiedModel`).
+
+    Parameters
+    ----------
+    model : IdentifiedModel or ModelView
+        Needs ``structures`` (term names per output; ``terms`` is also read), ``targets``, ``thetas``, ``decimation`` and
+        ``tick`` (s); ``y_data`` / ``u_data`` are used when present.
+
+    Raises
+    ------
+    SettingError
+        If ``model`` is None or lacks one of these.
+    """
+    if model is None:
+        raise SettingError(
+            "STC/NAC need the identified model (model=...): see "
+            "tlfm_rs.identification.identify_model"
+        )
+    if isinstance(model, ModelView):
+        return model
+    terms = getattr(model, "structures", None)
+    if terms is None:
+        terms = getattr(model, "terms", None)
+    try:
+        targets, thetas = model.targets, model.thetas
+        decimation, tick = int(model.decimation), float(model.tick)
+    except AttributeError as exc:
+        raise SettingError(f"not an identified model: {exc}") from None
+    if terms is None:
+        raise SettingError("not an identified model: no term structures")
+    terms = [list(getattr(t, "term_names", t)) for t in terms]
+    n_out = len(terms)
+    structures = [
+        _core.NarmaxStructure(list(names), output=i, n_outputs=n_out, n_inputs=2, target=tgt)
+        for i, (names, tgt) in enumerate(zip(terms, targets))
+    ]
+    th = [np.asarray(t, dtype=float).copy() for t in thetas]
+    if len(th) != n_out or any(t.size != s.n_params for t, s in zip(th, structures)):
+        raise SettingError("identified model: one theta per structure, one entry per term")
+    if decimation < 1 or not (np.isfinite(tick) and tick > 0):
+        raise SettingError("identified model: decimation >= 1 and tick > 0 required")
+    y_data = np.asarray(getattr(model, "y_data", np.zeros((0, 2))), float).reshape(-1, 2)
+    u_data = np.asarray(getattr(model, "u_data", np.zeros((0, 2))), float).reshape(-1, 2)
+    return ModelView(structures, th, decimation, tick, y_data, u_data)
+
+
+def reduced_model(view: ModelView) -> ModelView:
+    """The STC's low-order MISO models, fitted to the identification record of ``view``.
+
+    Per output ``i``: increment target, terms ``dy_i[k-1]``, ``u1[k-1]``, ``u1[k-2]``,
+    ``u2[k-1]``, ``u2[k-2]`` (the paper's second-order ``A`` and two-tap ``B`` per torque), by
+    batch least squares on ``view.y_data`` / ``view.u_data``.
+
+    Raises
+    ------
+    SettingError
+        If the model carries no identification record long enough for the fit.
+    """
+    n_out = view.n_outputs
+    structures, thetas = [], []
+    for i in range(n_out):
+        names = [f"dy{i + 1}[k-1]"] + [f"u{j + 1}[k-{b}]" for j in range(2) for b in (1, 2)]
+        s = _core.NarmaxStructure(names, output=i, n_outputs=n_out, n_inputs=2, target="increment")
+        if view.y_data.shape[0] < 10 * s.n_params:
+            raise SettingError("the identified model carries no identification record to reduce")
+        phi, target = s.regressor_matrix(view.y_data, view.u_data)
+        thetas.append(np.asarray(_core.batch_least_squares(phi, target), float))
+        structures.append(s)
+    return ModelView(structures, thetas, view.decimation, view.tick, view.y_data, view.u_data)
+
+
+def _reduced_polys(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``A = Δ(1 − α z⁻¹)`` and ``B`` rows ``[0, β_j1, β_j2]`` of a reduced model's theta."""
+    alpha = float(theta[0])
+    a = poly_mul(DELTA, [1.0, -alpha])
+    b = np.zeros((2, 3))
+    b[0, 1:], b[1, 1:] = theta[1:3], theta[3:5]
+    return a, b
+
+
+def decoupler(b_gain: np.ndarray) -> np.ndarray:
+    """Static decoupler ``D = G⁻¹ diag(G)`` of a 2×2 low-frequency gain matrix ``G``.
+
+    ``G D = diag(G)``: loop ``i``'s virtual input drives only output ``i`` at low frequency.
+
+    Raises
+    ------
+    SolverError
+        If ``G`` is (numerically) singular or a diagonal entry is not positive.
+    """
+    g = np.asarray(b_gain, float)
+    if g.shape != (2, 2) or not np.all(np.isfinite(g)):
+        raise SolverError("gain matrix must be a finite 2x2 array")
+    det = float(np.linalg.det(g))
+    if np.any(np.diag(g) <= 0) or abs(det) < 1e-6 * abs(g[0, 0] * g[1, 1]) or det <= 0:
+        raise SolverError("gain matrix not decouplable (singular or wrong-signed)")
+    return np.linalg.solve(g, np.diag(np.diag(g)))
+
+
+# --------------------------------------------------------------------------------------------
+# Pole placement
+# --------------------------------------------------------------------------------------------
+
+
+def design_polynomial(
+    degree: int,
+    *,
+    period: float,
+    bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ,
+    damping: float = DEFAULT_DAMPING,
+    extra_pole_factor: float = 3.0,
+) -> np.ndarray:
+    """Desired closed-loop characteristic polynomial ``P(z⁻¹)`` (monic).
+
+    A dominant pair from ``s² + 2ζω s + ω²`` (``ω = 2π·bandwidth_hz``) mapped by ``z = exp(sT)``,
+    and ``degree − 2`` real poles at ``exp(−extra_pole_factor·ω·T)``: no pole at ``z = 0`` for
+    any finite bandwidth, so no deadbeat behaviour.
+
+    Parameters
+    ----------
+    degree : int
+        Degree of ``P`` (``≥ 2``).
+    period : float
+        Controller sample period ``T``, s.
+    bandwidth_hz : float
+        Natural frequency of the dominant pair, Hz.
+    damping : float
+        Its damping ratio ``ζ > 0`` (``ζ ≥ 1``: two real poles).
+    extra_pole_factor : float
+        Speed of the other (real) poles relative to ``ω``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``[1, p1, …, p_degree]``.
+    """
+    if int(degree) != degree or int(degree) < 2:
+        raise SettingError(f"degree must be an integer >= 2, got {degree!r}")
+    for nm, v in (
+        ("period", period),
+        ("bandwidth_hz", bandwidth_hz),
+        ("damping", damping),
+        ("extra_pole_factor", extra_pole_factor),
+    ):
+        if not (np.isfinite(v) and v > 0):
+            raise SettingError(f"{nm} must be finite and > 0, got {v!r}")
+    w = 2 * math.pi * bandwidth_hz
+    s = np.roots([1.0, 2 * damping * w, w * w])
+    poles = list(np.exp(s * period))
+    poles += [math.exp(-extra_pole_factor * w * period)] * (int(degree) - 2)
+    return np.real(np.poly(poles))
+
+
+def stc_design(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Controller polynomials of the self-tuning PID from ``Δ A X + B Y = P``.
+
+    Parameters
+    ----------
+    a : array_like
+        ``A(z⁻¹)`` of the link (level form, monic).
+    b : array_like
+        ``B(z⁻¹)`` of its (decoupled) input, ``b[0] = 0``, rad/(N m).
+    p : array_like
+        Desired characteristic polynomial, degree ``≤ deg ΔA + deg B − 1``.
+
+    Returns
+    -------
+    x : numpy.ndarray
+        ``X(z⁻¹)`` (``deg X = max(deg B − 1, deg P − deg ΔA)``; monic for a monic ``P`` and
+        ``b[0] = 0``).
+    y : numpy.ndarray
+        ``Y(z⁻¹)``, N m/rad, ``deg Y = deg ΔA − 1``; the law is ``X Δu = T r − Y y``.
+
+    Raises
+    ------
+    SolverError
+        If ``ΔA`` and ``B`` share a factor (e.g. ``B(1) = 0``).
+    """
+    return solve_diophantine(poly_mul(DELTA, a), b, p, minimal="y")
+
+
+def _limits(value: Limits, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(2, float(arr))
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise SettingError(f"{name} must be a positive number or two, got {value!r}")
+    return arr
+
+
+# --------------------------------------------------------------------------------------------
+# Online model: histories at the model rate + one RLS per output
+# --------------------------------------------------------------------------------------------
+
+
+class ModelTracker:
+    """Histories at the model rate and one Rust RLS per output, started from a model.
+
+    Parameters
+    ----------
+    view : ModelView
+        Structures and initial parameters.
+    forgetting : float
+        RLS forgetting factor ``λ`` in ``(0, 1]``.
+    p0 : float
+        Initial covariance ``P0 = p0·I`` (small: the offline fit is trusted).
+    trace_max : float, optional
+        Trace bound of ``P`` (default ``trace(P0)``).
+    adapt : bool
+        Run RLS (False: the model stays as identified).
+    """
+
+    def __init__(
+        self,
+        view: ModelView,
+        *,
+        forgetting: float = 0.998,
+        p0: float = 1e-2,
+        trace_max: float | None = None,
+        adapt: bool = True,
+    ) -> None:
+        if not (0 < forgetting <= 1):
+            raise SettingError(f"forgetting must be in (0, 1], got {forgetting!r}")
+        if not (np.isfinite(p0) and p0 > 0):
+            raise SettingError(f"p0 must be finite and > 0, got {p0!r}")
+        self.view = view
+        self.adapt = bool(adapt)
+        self.rls = [
+            _core.Rls(
+                s.n_params,
+                forgetting=float(forgetting),
+                p0=float(p0),
+                trace_max=float(trace_max) if trace_max is not None else float(p0) * s.n_params,
+                theta0=np.asarray(th, float),
+            )
+            for s, th in zip(view.structures, view.thetas)
+        ]
+        self.rejected = 0
+        self.reset(np.zeros(view.n_outputs))
+
+    @property
+    def thetas(self) -> list[np.ndarray]:
+        """Current (adapted) parameters per output."""
+        return [np.asarray(r.theta, float) for r in self.rls]
+
+    def reset(self, y0: np.ndarray, u0: np.ndarray | None = None) -> None:
+        """Fill the histories with ``y0`` (rad), ``u0`` (N m, default 0) and zero errors."""
+        n = self.view.max_lag + 1
+        self.y_hist = np.tile(np.asarray(y0, float), (n, 1))
+        self.u_hist = np.tile(np.zeros(2) if u0 is None else np.asarray(u0, float), (n, 1))
+        self.e_hist = np.zeros((n, self.view.n_outputs))
+
+    def measure(self, y: np.ndarray) -> np.ndarray:
+        """Take the new sample ``y(t)`` (rad): RLS update, then push ``y(t)`` and the errors.
+
+        Returns
+        -------
+        numpy.ndarray
+            The a-priori one-step prediction errors (rad).
+        """
+        y = np.asarray(y, float)
+        eps = np.zeros(self.view.n_outputs)
+        for i, (s, r) in enumerate(zip(self.view.structures, self.rls)):
+            phi = np.asarray(s.regressor(self.y_hist, self.u_hist, self.e_hist), float)
+            target = y[i] - self.y_hist[-1, i] if s.target == "increment" else y[i]
+            if self.adapt:
+                try:
+                    eps[i] = float(r.update(phi, float(target)))
+                    continue
+                except ValueError:
+                    self.rejected += 1
+            eps[i] = float(target - r.predict(phi))
+        if not np.all(np.isfinite(eps)):
+            eps = np.zeros_like(eps)
+        self.y_hist = np.vstack([self.y_hist[1:], y])
+        self.e_hist = np.vstack([self.e_hist[1:], eps])
+        return eps
+
+    def apply(self, u: np.ndarray) -> None:
+        """Record the input ``u(t)`` (N m) chosen after :meth:`measure`."""
+        self.u_hist = np.vstack([self.u_hist[1:], np.asarray(u, float)])
+
+
+# --------------------------------------------------------------------------------------------
+# The controller
+# --------------------------------------------------------------------------------------------
+
+
+class StcController:
+    """Decoupled self-tuning PID per link from the adapted reduced models (module docstring).
+
+    Parameters
+    ----------
+    model : IdentifiedModel or ModelView
+        The identified model shared by the comparison (its record is reduced, see
+        :func:`reduced_model`).
+    bandwidth_hz : float or (2,) sequence
+        Dominant closed-loop natural frequency per link, Hz (the common tuning target).
+    damping : float
+        Dominant closed-loop damping ratio.
+    extra_pole_factor : float
+        The other closed-loop poles sit at ``exp(−extra_pole_factor·ω·T)``.
+    setpoint_weight : float
+        ``b`` in ``[0, 1]``: share of the reference in the proportional path.
+    derivative_weight : float
+        ``c`` in ``[0, 1]``: share of the reference in the derivative path (default 0: no
+        derivative kick for step references).  Default 1, the paper's eq. 46 (the PID acts on
+        the error): the paper's reference is a smooth quintic, so there is no kick, and the
+        reference's rate and acceleration drive the loop ahead of the error (docs/baselines.md).
+    decouple : bool
+        Use the static decoupler ``D`` (False: ``D = I``, fully decentralised).
+    forgetting, p0, trace_max : float
+        RLS settings, see :class:`ModelTracker`.
+    adapt : bool
+        Adapt the models and redesign online (False: fixed design from the identified model).
+    torque_limit : float or (2,) sequence
+        Input limits, N m.
+    name : str
+        Label in results.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        *,
+        bandwidth_hz: Limits = DEFAULT_BANDWIDTH_HZ,
+        damping: float = DEFAULT_DAMPING,
+        extra_pole_factor: float = DEFAULT_EXTRA_POLE_FACTOR,
+        setpoint_weight: float = 1.0,
+        derivative_weight: float = 1.0,
+        decouple: bool = True,
+        forgetting: float = 0.998,
+        p0: float = 1e-2,
+        trace_max: float | None = None,
+        adapt: bool = True,
+        torque_limit: Limits = 2.0,
+        name: str = "stc",
+    ) -> None:
+        self.view = reduced_model(model_view(model))
+        self.bandwidth_hz = _limits(bandwidth_hz, "bandwidth_hz")
+        if not (np.isfinite(damping) and damping > 0):
+            raise SettingError(f"damping must be finite and > 0, got {damping!r}")
+        if not (np.isfinite(extra_pole_factor) and extra_pole_factor > 0):
+            raise SettingError(f"extra_pole_factor must be > 0, got {extra_pole_factor!r}")
+        if not (0.0 <= setpoint_weight <= 1.0):
+            raise SettingError(f"setpoint_weight must be in [0, 1], got {setpoint_weight!r}")
+        self.damping = float(damping)
+        self.extra_pole_factor = float(extra_pole_factor)
+        self.setpoint_weight = float(setpoint_weight)
+        if not (0.0 <= derivative_weight <= 1.0):
+            raise SettingError(f"derivative_weight must be in [0, 1], got {derivative_weight!r}")
+        self.derivative_weight = float(derivative_weight)
+        self.decouple = bool(decouple)
+        self.torque_limit = _limits(torque_limit, "torque_limit")
+        self.name = str(name)
+        self._rls = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max, "adapt": adapt}
+        self.tracker = ModelTracker(self.view, **self._rls)
+        self.preview = self.view.decimation
+        self._start(np.zeros(2))
+
+    def _start(self, y0: np.ndarray) -> None:
+        self._y = np.tile(np.asarray(y0, float), (3, 1))  # y(t-2), y(t-1), y(t)
+        self._r = np.tile(np.asarray(y0, float), (3, 1))  # r(t-1), r(t), r(t+1)
+        self._dv = np.zeros((2, 2))  # Δv(t-2), Δv(t-1)
+        self._u = np.zeros(2)
+        self.d = np.eye(2)
+        self._x = [np.ones(2), np.ones(2)]
+        self._yp = [np.zeros(3), np.zeros(3)]
+        self.gains: list[PidGains | None] = [None, None]
+        self.design_failures = 0
+
+    def reset(self, y0: np.ndarray, *, dt: float) -> None:
+        """Start a run from tip angles ``y0`` (rad) with loop tick ``dt`` (s)."""
+        y0 = np.asarray(y0, dtype=float)
+        if y0.shape != (2,):
+            raise ShapeError(f"y0 must have shape (2,), got {y0.shape}")
+        if not (np.isfinite(dt) and dt > 0):
+            raise SettingError(f"dt must be finite and > 0, got {dt!r}")
+        if not math.isclose(dt, self.view.tick, rel_tol=1e-9):
+            raise SettingError(f"the model was identified at dt={self.view.tick} s, run has {dt}")
+        self.tracker = ModelTracker(self.view, **self._rls)
+        self.tracker.reset(y0)
+        self._start(y0)
+        if not self._redesign():
+            raise SolverError("STC: no stabilising design from the identified model")
+
+    def _redesign(self) -> bool:
+        """Decoupler and PID design from the current models; keep the old ones on failure."""
+        polys = [_reduced_polys(th) for th in self.tracker.thetas]
+        try:
+            alphas = [th[0] for th in self.tracker.thetas]
+            if not all(-1.0 < a < 1.0 for a in alphas):
+                raise SolverError("reduced model pole outside the unit circle")
+            b_gain = np.array([[polys[i][1][j].sum() for j in range(2)] for i in range(2)])
+            d = decoupler(b_gain) if self.decouple else np.eye(2)
+            designs = []
+            for i in range(2):
+                a, b = polys[i]
+                b_eff = b[0] * d[0, i] + b[1] * d[1, i]
+                if not np.sum(b_eff) > 0:
+                    raise SolverError("decoupled gain not positive")
+                p = design_polynomial(
+                    4,
+                    period=self.view.period,
+                    bandwidth_hz=float(self.bandwidth_hz[i]),
+                    damping=self.damping,
+                    extra_pole_factor=self.extra_pole_factor,
+                )
+                x, yp = stc_design(a, b_eff, p)
+                if not (np.all(np.isfinite(x)) and np.all(np.isfinite(yp))) or abs(x[0]) < 1e-9:
+                    raise SolverError("non-finite design")
+                designs.append((x / x[0], yp / x[0]))
+        except SolverError:
+            self.design_failures += 1
+            return False
+        self.d = d
+        for i, (x, yp) in enumerate(designs):
+            self._x[i], self._yp[i] = x, yp
+            try:
+                self.gains[i] = pid_gains(yp, t=self.view.period, v=1.0)
+            except SolverError:
+                self.gains[i] = None
+        return True
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """Joint torques (N m) for tick ``k``: recomputed every model period, held between."""
+        ref = np.asarray(reference, dtype=float)
+        if ref.ndim != 2 or ref.shape[0] < self.preview or ref.shape[1] != 2:
+            raise ShapeError(f"reference must have shape (>={self.preview}, 2), got {ref.shape}")
+        if k % self.view.decimation != 0:
+            return self._u.copy()
+        y = np.asarray(y, dtype=float)
+        if k > 0:
+            self.tracker.measure(y)
+            if self.tracker.adapt:
+                self._redesign()
+        self._y = np.vstack([self._y[1:], y])
+        self._r = np.vstack([self._r[1:], ref[self.view.decimation - 1]])
+        dv = np.empty(2)
+        for i in range(2):
+            x, yp = self._x[i], self._yp[i]
+            kp = -(yp[1] + 2 * yp[2])  # the Δ coefficient of Y: the proportional gain K
+            ri = self._r[::-1, i]  # r(t+1), r(t), r(t-1)
+            yi = self._y[::-1, i]  # y(t), y(t-1), y(t-2)
+            drive = (
+                yp.sum() * ri[0]
+                + self.setpoint_weight * kp * (ri[0] - ri[1])
+                + self.derivative_weight * yp[2] * (ri[0] - 2 * ri[1] + ri[2])
+            )
+            dv[i] = drive - float(yp @ yi) - float(x[1:] @ self._dv[::-1, i][: x.size - 1])
+        u = np.clip(self._u + self.d @ dv, -self.torque_limit, self.torque_limit)
+        applied = np.linalg.solve(self.d, u - self._u)
+        self._dv = np.vstack([self._dv[1:], applied])
+        self._u = u
+        self.tracker.apply(u)
+        return u.copy()
+
+
+def make_stc(
+    *, payload_hint: float | None = None, model: Any = None, **options: Any
+) -> StcController:
+    """Factory of the self-tuning PID (registry name ``"stc"``); needs the identified ``model``.
+
+    ``payload_hint`` is not used: the STC follows the payload through its online RLS.
+    """
+    return StcController(model, **options)
