@@ -4,6 +4,9 @@
 //! `python.rs` (feature `python`) wraps them thinly as `tlfm_rs._core`. Semantics are fixed by
 //! `docs/core-spec.md`.
 
+// Dense linear algebra on flat row-major buffers reads best with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 pub mod controller;
 pub mod error;
 pub mod nampc;

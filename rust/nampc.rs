@@ -91,7 +91,7 @@ impl NampcSettings {
                     "u_min[{j}] = {lo} exceeds u_max[{j}] = {hi}"
                 )));
             }
-            if !(d > 0.0) {
+            if d.is_nan() || d <= 0.0 {
                 return Err(CoreError::Setting(format!(
                     "du_max[{j}] is {d}, expected > 0 (inf for no limit)"
                 )));

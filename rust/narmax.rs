@@ -557,7 +557,12 @@ fn term_value(
 ) -> f64 {
     let mut v = 1.0;
     for f in factors {
-        v *= factor_value(f, y, u, e, no, ni, tau_y, tau_u).powi(f.power as i32);
+        let x = factor_value(f, y, u, e, no, ni, tau_y, tau_u);
+        v *= match f.power {
+            1 => x,
+            2 => x * x,
+            p => x.powi(p as i32),
+        };
     }
     v
 }
@@ -963,19 +968,35 @@ impl Predictor {
                 for (k, &(f0, f1)) in sys.term_ranges[t0..t1].iter().enumerate() {
                     let factors = &sys.factors[f0..f1];
                     let th = theta[k];
+                    if f1 - f0 == 1 {
+                        // single-factor terms (the common case): no product rule needed
+                        let f = &factors[0];
+                        let x = factor_value(
+                            f, &self.ybuf, &self.ubuf, &self.ebuf, no, ni, tau_y, tau_u,
+                        );
+                        let (xp, ds) = match f.power {
+                            1 => (x, 1.0),
+                            2 => (x * x, 2.0 * x),
+                            p => (x.powi(p as i32), f64::from(p) * x.powi(p as i32 - 1)),
+                        };
+                        acc += th * xp;
+                        if jac {
+                            factor_grad(f, th * ds, j, (no, ni, nv), &self.du, dy_prev, out_grad);
+                        }
+                        continue;
+                    }
                     let mut value = 1.0;
                     for (i, f) in factors.iter().enumerate() {
                         let x = factor_value(
                             f, &self.ybuf, &self.ubuf, &self.ebuf, no, ni, tau_y, tau_u,
                         );
-                        let p = f.power as i32;
-                        let xp = x.powi(p);
-                        self.vals[i] = xp;
-                        self.dscale[i] = if p == 1 {
-                            1.0
-                        } else {
-                            f64::from(f.power) * x.powi(p - 1)
+                        let (xp, ds) = match f.power {
+                            1 => (x, 1.0),
+                            2 => (x * x, 2.0 * x),
+                            p => (x.powi(p as i32), f64::from(p) * x.powi(p as i32 - 1)),
                         };
+                        self.vals[i] = xp;
+                        self.dscale[i] = ds;
                         value *= xp;
                     }
                     acc += th * value;
@@ -984,9 +1005,11 @@ impl Predictor {
                     }
                     for (i, f) in factors.iter().enumerate() {
                         // does this factor depend on the moves?
+                        // y/dy at row tau_y - lag is predicted iff j >= lag; u at
+                        // tau_u - lag = l + j + 1 - lag is a future input iff j + 1 >= lag
                         let future = match f.kind {
-                            SignalKind::Output | SignalKind::OutputIncrement => tau_y - f.lag >= l,
-                            SignalKind::Input => tau_u - f.lag >= l,
+                            SignalKind::Output | SignalKind::OutputIncrement => j >= f.lag,
+                            SignalKind::Input => j + 1 >= f.lag,
                             SignalKind::Error => false,
                         };
                         if !future {
@@ -998,32 +1021,55 @@ impl Predictor {
                                 coeff *= v;
                             }
                         }
-                        match f.kind {
-                            SignalKind::Output => {
-                                let r = tau_y - f.lag - l;
-                                let src = &dy_prev[(r * no + f.channel) * nv..][..nv];
-                                axpy(out_grad, coeff, src);
-                            }
-                            SignalKind::OutputIncrement => {
-                                let r = tau_y - f.lag - l;
-                                let src = &dy_prev[(r * no + f.channel) * nv..][..nv];
-                                axpy(out_grad, coeff, src);
-                                if r >= 1 {
-                                    let src = &dy_prev[((r - 1) * no + f.channel) * nv..][..nv];
-                                    axpy(out_grad, -coeff, src);
-                                }
-                            }
-                            SignalKind::Input => {
-                                let r = tau_u - f.lag - l;
-                                let src = &self.du[(r * ni + f.channel) * nv..][..nv];
-                                axpy(out_grad, coeff, src);
-                            }
-                            SignalKind::Error => {}
-                        }
+                        factor_grad(f, coeff, j, (no, ni, nv), &self.du, dy_prev, out_grad);
                     }
                 }
                 self.ybuf[tau_y * no + s] = base + acc;
             }
+        }
+    }
+}
+
+/// `out_grad += coeff * d signal / d dU` for one factor's signal at prediction step j
+/// (`du` = d u(k+s) / d dU, `dy_prev` = d yhat / d dU of the steps before j).
+#[inline]
+fn factor_grad(
+    f: &Factor,
+    coeff: f64,
+    j: usize,
+    (no, ni, nv): (usize, usize, usize),
+    du: &[f64],
+    dy_prev: &[f64],
+    out_grad: &mut [f64],
+) {
+    {
+        match f.kind {
+            SignalKind::Output => {
+                if j >= f.lag {
+                    let r = j - f.lag;
+                    axpy(out_grad, coeff, &dy_prev[(r * no + f.channel) * nv..][..nv]);
+                }
+            }
+            SignalKind::OutputIncrement => {
+                if j >= f.lag {
+                    let r = j - f.lag;
+                    axpy(out_grad, coeff, &dy_prev[(r * no + f.channel) * nv..][..nv]);
+                    if r >= 1 {
+                        axpy(
+                            out_grad,
+                            -coeff,
+                            &dy_prev[((r - 1) * no + f.channel) * nv..][..nv],
+                        );
+                    }
+                }
+            }
+            SignalKind::Input => {
+                if j + 1 >= f.lag {
+                    let r = j + 1 - f.lag;
+                    axpy(out_grad, coeff, &du[(r * ni + f.channel) * nv..][..nv]);
+                }
+            }
+            SignalKind::Error => {}
         }
     }
 }

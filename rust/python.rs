@@ -10,7 +10,9 @@ use pyo3::prelude::*;
 use pyo3::sync::GILOnceCell;
 use pyo3::types::{PyDict, PyList, PyTuple, PyType};
 
+use crate::controller::{Controller, ControllerSettings};
 use crate::error::CoreError;
+use crate::nampc::{Nampc, NampcSettings, Solution};
 use crate::narmax::{Structure, System, Target};
 use crate::rls::{batch_least_squares, InitialCovariance, Rls};
 
@@ -185,7 +187,6 @@ fn arr2(
 }
 
 /// A float or a sequence of `n` floats.
-#[allow(dead_code)]
 fn per_channel(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
     if let Ok(v) = obj.extract::<f64>() {
         return Ok(vec![v; n]);
@@ -689,6 +690,507 @@ fn py_batch_least_squares<'py>(
     Ok(out1(py, &th))
 }
 
+// ---------------------------------------------------------------- Nampc
+
+/// Read the NAMPC keyword settings (per-channel values: a float or a sequence).
+#[allow(clippy::too_many_arguments)]
+fn nampc_settings(
+    no: usize,
+    ni: usize,
+    horizon: i64,
+    moves: i64,
+    blocks: Option<Vec<i64>>,
+    q: Option<&Bound<'_, PyAny>>,
+    r_u: Option<&Bound<'_, PyAny>>,
+    r_du: Option<&Bound<'_, PyAny>>,
+    u_min: Option<&Bound<'_, PyAny>>,
+    u_max: Option<&Bound<'_, PyAny>>,
+    du_max: Option<&Bound<'_, PyAny>>,
+    gn_iterations: i64,
+) -> PyResult<NampcSettings> {
+    let mut s = NampcSettings::defaults(no, ni);
+    s.horizon = nonneg(horizon, "horizon")?;
+    let moves = nonneg(moves, "moves")?;
+    s.blocks = blocks_arg(blocks, moves)?;
+    if s.blocks.len() != moves {
+        return Err(setting_err(format!(
+            "blocks has {} entries, expected moves = {moves}",
+            s.blocks.len()
+        )));
+    }
+    let pick = |o: Option<&Bound<'_, PyAny>>, name: &str, n: usize, dflt: &Vec<f64>| match o {
+        Some(v) => per_channel(v, name, n),
+        None => Ok(dflt.clone()),
+    };
+    s.q = pick(q, "q", no, &s.q)?;
+    s.r_u = pick(r_u, "r_u", ni, &s.r_u)?;
+    s.r_du = pick(r_du, "r_du", ni, &s.r_du)?;
+    s.u_min = pick(u_min, "u_min", ni, &s.u_min)?;
+    s.u_max = pick(u_max, "u_max", ni, &s.u_max)?;
+    s.du_max = pick(du_max, "du_max", ni, &s.du_max)?;
+    s.gn_iterations = nonneg(gn_iterations, "gn_iterations")?;
+    s.validate(no, ni).py()?;
+    Ok(s)
+}
+
+/// Result of one NAMPC step.
+#[pyclass(name = "NampcSolution", module = "tlfm_rs._core", frozen)]
+pub struct PySolution {
+    inner: Solution,
+    n_inputs: usize,
+    n_outputs: usize,
+}
+
+#[pymethods]
+impl PySolution {
+    /// Moves (n_inputs, Nc).
+    #[getter]
+    fn du<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let nc = self.inner.du.len() / self.n_inputs.max(1);
+        out2(py, &self.inner.du, self.n_inputs, nc)
+    }
+    /// u(k), the input of the first move (n_inputs,).
+    #[getter]
+    fn u<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        out1(py, &self.inner.u)
+    }
+    /// Predictions at the final moves (Np, n_outputs).
+    #[getter]
+    fn predicted<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let np = self.inner.predicted.len() / self.n_outputs.max(1);
+        out2(py, &self.inner.predicted, np, self.n_outputs)
+    }
+    #[getter]
+    fn cost(&self) -> f64 {
+        self.inner.cost
+    }
+    #[getter]
+    fn status(&self) -> &'static str {
+        self.inner.status.name()
+    }
+    #[getter]
+    fn iterations(&self) -> usize {
+        self.inner.iterations
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "NampcSolution(status={:?}, u={:?}, cost={}, iterations={})",
+            self.inner.status.name(),
+            self.inner.u,
+            self.inner.cost,
+            self.inner.iterations
+        )
+    }
+}
+
+fn solution_obj(py: Python<'_>, sol: &Solution, ni: usize, no: usize) -> PyResult<Py<PySolution>> {
+    Py::new(
+        py,
+        PySolution {
+            inner: sol.clone(),
+            n_inputs: ni,
+            n_outputs: no,
+        },
+    )
+}
+
+/// The NAMPC step on a NarmaxSystem.
+#[pyclass(name = "Nampc", module = "tlfm_rs._core")]
+pub struct PyNampc {
+    inner: Nampc,
+    solution: Solution,
+}
+
+#[pymethods]
+impl PyNampc {
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (system, *, horizon = 30, moves = 3, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = 1))]
+    fn new(
+        system: &Bound<'_, PySystem>,
+        horizon: i64,
+        moves: i64,
+        blocks: Option<Vec<i64>>,
+        q: Option<&Bound<'_, PyAny>>,
+        r_u: Option<&Bound<'_, PyAny>>,
+        r_du: Option<&Bound<'_, PyAny>>,
+        u_min: Option<&Bound<'_, PyAny>>,
+        u_max: Option<&Bound<'_, PyAny>>,
+        du_max: Option<&Bound<'_, PyAny>>,
+        gn_iterations: i64,
+    ) -> PyResult<Self> {
+        let sys = system.get().inner.clone();
+        let settings = nampc_settings(
+            sys.n_outputs(),
+            sys.n_inputs(),
+            horizon,
+            moves,
+            blocks,
+            q,
+            r_u,
+            r_du,
+            u_min,
+            u_max,
+            du_max,
+            gn_iterations,
+        )?;
+        let inner = Nampc::new(sys, settings).py()?;
+        let solution = inner.new_solution();
+        Ok(PyNampc { inner, solution })
+    }
+
+    /// One NAMPC step: y_hist, e_hist end at k, u_hist at k-1; reference (Np, n_outputs).
+    fn solve(
+        &mut self,
+        py: Python<'_>,
+        thetas: &Bound<'_, PyAny>,
+        y_hist: &Bound<'_, PyAny>,
+        u_hist: &Bound<'_, PyAny>,
+        e_hist: &Bound<'_, PyAny>,
+        reference: &Bound<'_, PyAny>,
+    ) -> PyResult<Py<PySolution>> {
+        let (no, ni) = (
+            self.inner.system().n_outputs(),
+            self.inner.system().n_inputs(),
+        );
+        let np = self.inner.settings().horizon;
+        let th = thetas_arg(thetas, "thetas")?;
+        let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, no, ni)?;
+        let (r, _, _) = arr2(reference, "reference", Some(np), Some(no))?;
+        let inner = &mut self.inner;
+        let solution = &mut self.solution;
+        py.allow_threads(|| inner.solve(&th, &y, &u, &e, rows, &r, solution))
+            .py()?;
+        solution_obj(py, &self.solution, ni, no)
+    }
+
+    #[getter]
+    fn system(&self) -> PySystem {
+        PySystem {
+            inner: self.inner.system().clone(),
+        }
+    }
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.inner.settings().horizon
+    }
+    #[getter]
+    fn moves(&self) -> usize {
+        self.inner.settings().moves()
+    }
+    #[getter]
+    fn blocks(&self) -> Vec<usize> {
+        self.inner.settings().blocks.clone()
+    }
+    #[getter]
+    fn q(&self) -> Vec<f64> {
+        self.inner.settings().q.clone()
+    }
+    #[getter]
+    fn r_u(&self) -> Vec<f64> {
+        self.inner.settings().r_u.clone()
+    }
+    #[getter]
+    fn r_du(&self) -> Vec<f64> {
+        self.inner.settings().r_du.clone()
+    }
+    #[getter]
+    fn u_min(&self) -> Vec<f64> {
+        self.inner.settings().u_min.clone()
+    }
+    #[getter]
+    fn u_max(&self) -> Vec<f64> {
+        self.inner.settings().u_max.clone()
+    }
+    #[getter]
+    fn du_max(&self) -> Vec<f64> {
+        self.inner.settings().du_max.clone()
+    }
+    #[getter]
+    fn gn_iterations(&self) -> usize {
+        self.inner.settings().gn_iterations
+    }
+    fn __repr__(&self) -> String {
+        let s = self.inner.settings();
+        format!(
+            "Nampc(horizon={}, moves={}, blocks={:?}, q={:?}, r_u={:?}, r_du={:?}, gn_iterations={})",
+            s.horizon,
+            s.moves(),
+            s.blocks,
+            s.q,
+            s.r_u,
+            s.r_du,
+            s.gn_iterations
+        )
+    }
+}
+
+// ---------------------------------------------------------------- NampcController
+
+/// p0: a float, or a list with one float or (n, n) array per model.
+fn p0_list(obj: Option<&Bound<'_, PyAny>>, sizes: &[usize]) -> PyResult<Vec<InitialCovariance>> {
+    let Some(obj) = obj else {
+        return Ok(vec![InitialCovariance::Scalar(100.0); sizes.len()]);
+    };
+    if let Ok(v) = obj.extract::<f64>() {
+        return Ok(vec![InitialCovariance::Scalar(v); sizes.len()]);
+    }
+    let items: Vec<Bound<'_, PyAny>> = obj
+        .try_iter()
+        .map_err(|_| PyTypeError::new_err("p0 must be a float or a list (one entry per model)"))?
+        .collect::<PyResult<_>>()?;
+    if items.len() != sizes.len() {
+        return Err(shape_err(format!(
+            "p0 has {} entries, expected {} (one per model)",
+            items.len(),
+            sizes.len()
+        )));
+    }
+    items
+        .iter()
+        .zip(sizes)
+        .enumerate()
+        .map(|(i, (it, &n))| {
+            if let Ok(v) = it.extract::<f64>() {
+                Ok(InitialCovariance::Scalar(v))
+            } else {
+                let (m, _, _) = arr2(it, &format!("p0[{i}]"), Some(n), Some(n))?;
+                Ok(InitialCovariance::Matrix(m))
+            }
+        })
+        .collect()
+}
+
+fn trace_max_list(obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Option<f64>>> {
+    let Some(obj) = obj else {
+        return Ok(vec![None; n]);
+    };
+    if obj.is_none() {
+        return Ok(vec![None; n]);
+    }
+    if let Ok(v) = obj.extract::<f64>() {
+        return Ok(vec![Some(v); n]);
+    }
+    let v: Vec<Option<f64>> = obj.extract().map_err(|_| {
+        PyTypeError::new_err("trace_max must be None, a float or a list of floats/None")
+    })?;
+    if v.len() != n {
+        return Err(shape_err(format!(
+            "trace_max has {} entries, expected {n} (one per model)",
+            v.len()
+        )));
+    }
+    Ok(v)
+}
+
+/// The streaming NAMPC controller (RLS + NAMPC, decimated, input held in between).
+#[pyclass(name = "NampcController", module = "tlfm_rs._core")]
+pub struct PyController {
+    inner: Controller,
+    y: Vec<f64>,
+    reference: Vec<f64>,
+}
+
+impl PyController {
+    fn dims(&self) -> (usize, usize) {
+        let s = self.inner.system();
+        (s.n_outputs(), s.n_inputs())
+    }
+}
+
+#[pymethods]
+impl PyController {
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (structures, thetas, *, horizon = 30, moves = 3, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = 1, decimation = 10, forgetting = 0.998, p0 = None, trace_max = None, adapt = true))]
+    fn new(
+        structures: &Bound<'_, PyAny>,
+        thetas: &Bound<'_, PyAny>,
+        horizon: i64,
+        moves: i64,
+        blocks: Option<Vec<i64>>,
+        q: Option<&Bound<'_, PyAny>>,
+        r_u: Option<&Bound<'_, PyAny>>,
+        r_du: Option<&Bound<'_, PyAny>>,
+        u_min: Option<&Bound<'_, PyAny>>,
+        u_max: Option<&Bound<'_, PyAny>>,
+        du_max: Option<&Bound<'_, PyAny>>,
+        gn_iterations: i64,
+        decimation: i64,
+        forgetting: f64,
+        p0: Option<&Bound<'_, PyAny>>,
+        trace_max: Option<&Bound<'_, PyAny>>,
+        adapt: bool,
+    ) -> PyResult<Self> {
+        let structs = structures_arg(structures)?;
+        let first = structs
+            .first()
+            .ok_or_else(|| setting_err("structures is empty".into()))?;
+        let (no, ni) = (first.n_outputs(), first.n_inputs());
+        let sizes: Vec<usize> = structs.iter().map(Structure::n_params).collect();
+        let th = thetas_arg(thetas, "thetas")?;
+        let nampc = nampc_settings(
+            no,
+            ni,
+            horizon,
+            moves,
+            blocks,
+            q,
+            r_u,
+            r_du,
+            u_min,
+            u_max,
+            du_max,
+            gn_iterations,
+        )?;
+        let settings = ControllerSettings {
+            nampc,
+            decimation: nonneg(decimation, "decimation")?,
+            forgetting,
+            p0: p0_list(p0, &sizes)?,
+            trace_max: trace_max_list(trace_max, sizes.len())?,
+            adapt,
+        };
+        let inner = Controller::new(structs, &th, settings).py()?;
+        Ok(PyController {
+            inner,
+            y: Vec::with_capacity(no),
+            reference: Vec::new(),
+        })
+    }
+
+    /// Fill the history with y0 / u0 (default 0), zero errors; counter = 0; hold u0.
+    #[pyo3(signature = (y0, u0 = None))]
+    fn reset(&mut self, y0: &Bound<'_, PyAny>, u0: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let (no, ni) = self.dims();
+        let y0 = arr1(y0, "y0", Some(no))?;
+        let u0 = u0.map(|u| arr1(u, "u0", Some(ni))).transpose()?;
+        self.inner.reset(&y0, u0.as_deref()).py()
+    }
+
+    /// One 1 ms tick: y (n_outputs,), reference (Np, n_outputs). Returns the held input.
+    fn tick<'py>(
+        &mut self,
+        py: Python<'py>,
+        y: &Bound<'py, PyAny>,
+        reference: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (no, _) = self.dims();
+        let np = self.inner.settings().nampc.horizon;
+        let shape = read_array(y, "y", &mut self.y)?;
+        if shape.len() != 1 || shape[0] != no {
+            return Err(shape_err(format!(
+                "y has shape {}, expected ({no},)",
+                fmt_shape(&shape)
+            )));
+        }
+        let shape = read_array(reference, "reference", &mut self.reference)?;
+        if shape.len() != 2 || shape[0] != np || shape[1] != no {
+            return Err(shape_err(format!(
+                "reference has shape {}, expected ({np}, {no})",
+                fmt_shape(&shape)
+            )));
+        }
+        let held = self.inner.tick(&self.y, &self.reference).py()?;
+        Ok(out1(py, held))
+    }
+
+    /// Replace the parameter estimates; optionally also the covariances.
+    #[pyo3(signature = (thetas, *, p0 = None))]
+    fn set_thetas(
+        &mut self,
+        thetas: &Bound<'_, PyAny>,
+        p0: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<()> {
+        let th = thetas_arg(thetas, "thetas")?;
+        let sizes = self.inner.system().n_params();
+        let p0 = match p0 {
+            Some(p) => Some(p0_list(Some(p), &sizes)?),
+            None => None,
+        };
+        self.inner.set_thetas(&th, p0).py()
+    }
+
+    #[getter]
+    fn thetas<'py>(&self, py: Python<'py>) -> Vec<Bound<'py, PyArray1<f64>>> {
+        self.inner
+            .rls()
+            .iter()
+            .map(|r| out1(py, r.theta()))
+            .collect()
+    }
+    #[getter]
+    fn covariances<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
+        self.inner
+            .rls()
+            .iter()
+            .map(|r| out2(py, r.covariance(), r.n_params(), r.n_params()))
+            .collect()
+    }
+    #[getter]
+    fn last_solution(&self, py: Python<'_>) -> PyResult<Option<Py<PySolution>>> {
+        let (no, ni) = self.dims();
+        self.inner
+            .last_solution()
+            .map(|s| solution_obj(py, s, ni, no))
+            .transpose()
+    }
+    #[getter]
+    fn counter(&self) -> u64 {
+        self.inner.counter()
+    }
+    #[getter]
+    fn decimation(&self) -> usize {
+        self.inner.settings().decimation
+    }
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.inner.settings().nampc.horizon
+    }
+    #[getter]
+    fn moves(&self) -> usize {
+        self.inner.settings().nampc.moves()
+    }
+    #[getter]
+    fn held_input<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        out1(py, self.inner.held_input())
+    }
+    #[getter]
+    fn adapt(&self) -> bool {
+        self.inner.adapt()
+    }
+    #[setter]
+    fn set_adapt(&mut self, adapt: bool) {
+        self.inner.set_adapt(adapt);
+    }
+    #[getter]
+    fn n_outputs(&self) -> usize {
+        self.dims().0
+    }
+    #[getter]
+    fn n_inputs(&self) -> usize {
+        self.dims().1
+    }
+    #[getter]
+    fn system(&self) -> PySystem {
+        PySystem {
+            inner: self.inner.system().clone(),
+        }
+    }
+    fn __repr__(&self) -> String {
+        let s = self.inner.settings();
+        format!(
+            "NampcController(horizon={}, moves={}, decimation={}, forgetting={}, adapt={}, counter={})",
+            s.nampc.horizon,
+            s.nampc.moves(),
+            s.decimation,
+            s.forgetting,
+            s.adapt,
+            self.inner.counter()
+        )
+    }
+}
+
 // ---------------------------------------------------------------- module
 
 #[pymodule]
@@ -698,5 +1200,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySystem>()?;
     m.add_class::<PyRls>()?;
     m.add_function(wrap_pyfunction!(py_batch_least_squares, m)?)?;
+    m.add_class::<PyNampc>()?;
+    m.add_class::<PySolution>()?;
+    m.add_class::<PyController>()?;
     Ok(())
 }

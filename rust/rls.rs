@@ -210,9 +210,13 @@ impl Rls {
         }
         let lam = self.forgetting;
         let eps = y - dot(phi, &self.theta);
-        // P phi (P symmetric, row-major)
-        for i in 0..n {
-            cand.pphi[i] = dot(&self.p[i * n..(i + 1) * n], phi);
+        // P phi = sum_j phi_j P[j, :] (P symmetric; contiguous rows vectorise)
+        cand.pphi.fill(0.0);
+        for (j, &pj) in phi.iter().enumerate() {
+            let row = &self.p[j * n..(j + 1) * n];
+            for (acc, v) in cand.pphi.iter_mut().zip(row) {
+                *acc += pj * v;
+            }
         }
         let denom = lam + dot(phi, &cand.pphi);
         let inv = 1.0 / denom;
@@ -223,26 +227,26 @@ impl Rls {
             cand.theta[i] = t;
             bad |= !t.is_finite();
         }
+        // P <- (P - g (P phi)^T) / lam, symmetrised. With h = P phi, g h^T = h h^T / denom;
+        // computing (h_i h_j) / denom makes the result exactly symmetric (P is), which is
+        // the symmetrised update up to rounding.
         let inv_lam = 1.0 / lam;
+        let h = &cand.pphi;
         let mut trace = 0.0;
+        let mut nonfinite = 0u64;
         for i in 0..n {
-            let gi = cand.pphi[i] * inv;
-            let hi = cand.pphi[i];
-            let pii = (self.p[i * n + i] - gi * hi) * inv_lam;
-            cand.p[i * n + i] = pii;
-            trace += pii;
-            for j in (i + 1)..n {
-                let gj = cand.pphi[j] * inv;
-                let hj = cand.pphi[j];
-                let a = (self.p[i * n + j] - gi * hj) * inv_lam;
-                let b = (self.p[j * n + i] - gj * hi) * inv_lam;
-                let s = 0.5 * (a + b);
-                cand.p[i * n + j] = s;
-                cand.p[j * n + i] = s;
-                bad |= !s.is_finite();
+            let hi = h[i];
+            let src = &self.p[i * n..(i + 1) * n];
+            let dst = &mut cand.p[i * n..(i + 1) * n];
+            for ((d, &pv), &hj) in dst.iter_mut().zip(src).zip(h.iter()) {
+                let v = (pv - (hi * hj) * inv) * inv_lam;
+                *d = v;
+                // exponent bits all ones <=> inf or NaN (integer OR vectorises)
+                nonfinite |= u64::from(v.to_bits() & EXP_MASK == EXP_MASK);
             }
+            trace += dst[i];
         }
-        bad |= !trace.is_finite();
+        bad |= nonfinite != 0 || !trace.is_finite();
         if trace > self.trace_max {
             let scale = self.trace_max / trace;
             for v in cand.p.iter_mut() {
@@ -303,6 +307,8 @@ fn check_spd(name: &str, m: Vec<f64>, n: usize) -> Result<Vec<f64>> {
     }
     Ok(s)
 }
+
+const EXP_MASK: u64 = 0x7ff0_0000_0000_0000;
 
 #[inline]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
