@@ -1,0 +1,249 @@
+"""Nonlinear adaptive controller (NAC): extended-horizon inverse of the identified NARMAX models.
+
+The regressor-based NAC of Pradhan & Subudhi 2014 chooses the torque by certainty equivalence:
+the input that makes the adapted model's prediction meet the reference.  Its one-step form
+(``ŷ(t+1) = r(t+1)``, solved for ``u(t)``) inverts the model's input polynomial and therefore
+cancels its zeros; on this arm link 1's sampled tip-angle model has a zero outside the unit
+circle (near −3 to −6), so the one-step inverse is unstable (DESIGN §5).  This NAC is the
+*extended-horizon* inverse instead (Ydstie 1984): at model tick ``t`` it chooses one torque
+pair ``u(t)``, held over ``N`` model periods, such that the nonlinear MIMO prediction ``N``
+steps ahead meets the reference::
+
+    ŷ(t+N | u(t) = … = u(t+N−1)) = r(t+N)        (both links at once)
+
+A constant input held over a long horizon does not invert the fast zeros: for a rigid double
+integrator this law is a PD with ``ω_n = √2/(N T)`` and ``ζ = 1/√2``, so ``N`` follows from the
+common bandwidth target (``N = round(√2 / (2π f_b T))``, docs/baselines.md).
+
+The prediction is the identified polynomial NARMAX system (Rust
+:class:`tlfm_rs._core.NarmaxSystem`), which is exact in its inputs' powers; the equation in
+``Δu = u(t) − u(t−1)`` is solved by Newton's method with the exact Jacobian from
+``predict_moves`` (one iteration for a model linear in ``u``), with a small Tikhonov (input-move)
+weight ``ρ`` for a well-posed solve.  Both joints' torques are solved together (the MISO
+models see both torques: the coupling is inverted, not ignored).  The models adapt online by
+RLS (Rust :class:`tlfm_rs._core.Rls`), as in the STC; torques are clipped to the input limits.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from tlfm_rs import _core
+from tlfm_rs.controllers.stc import (
+    DEFAULT_BANDWIDTH_HZ,
+    Limits,
+    ModelTracker,
+    _limits,
+    model_view,
+)
+from tlfm_rs.errors import SettingError, ShapeError
+
+__all__ = ["NacController", "horizon_for_bandwidth", "make_nac", "solve_inverse"]
+
+
+def horizon_for_bandwidth(bandwidth_hz: float, period: float) -> int:
+    """Extended horizon ``N`` (model periods) giving natural frequency ``bandwidth_hz``.
+
+    For a double integrator under the held-input ``N``-step inverse, ``ω_n = √2/(N T)``.
+
+    Parameters
+    ----------
+    bandwidth_hz : float
+        Target natural frequency, Hz.
+    period : float
+        Model period ``T``, s.
+
+    Returns
+    -------
+    int
+        ``max(2, round(√2 / (2π·bandwidth_hz·T)))``.
+    """
+    if not (np.isfinite(bandwidth_hz) and bandwidth_hz > 0 and np.isfinite(period) and period > 0):
+        raise SettingError("bandwidth_hz and period must be finite and > 0")
+    return max(2, round(math.sqrt(2.0) / (2 * math.pi * bandwidth_hz * period)))
+
+
+def solve_inverse(
+    system: Any,
+    thetas: list[np.ndarray],
+    y_hist: np.ndarray,
+    u_hist: np.ndarray,
+    e_hist: np.ndarray,
+    target: np.ndarray,
+    *,
+    horizon: int,
+    rho: float = 1e-3,
+    iterations: int = 3,
+    tol: float = 1e-9,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Held input move ``Δu`` whose ``horizon``-step prediction meets ``target``.
+
+    Minimises ``‖target − ŷ(t+N)‖² + ρ̄ ‖Δu‖²`` with ``ρ̄ = ρ·trace(JᵀJ)/n_inputs`` by Newton
+    (Gauss-Newton) steps on the exact polynomial predictions.
+
+    Parameters
+    ----------
+    system : tlfm_rs._core.NarmaxSystem
+        The model.
+    thetas : list of numpy.ndarray
+        Its parameters per output.
+    y_hist, u_hist, e_hist : numpy.ndarray
+        Histories as for ``NarmaxSystem.predict_moves``: ``y_hist``, ``e_hist`` end at ``y(t)``
+        (rad), ``u_hist`` at ``u(t−1)`` (N m); equal row counts.
+    target : numpy.ndarray
+        ``r(t+N)``, rad, shape ``(n_outputs,)``.
+    horizon : int
+        ``N`` (model periods).
+    rho : float
+        Relative move weight (``≥ 0``).
+    iterations : int
+        Newton iterations (``≥ 1``).
+    tol : float
+        Stop when the step is below this (N m).
+
+    Returns
+    -------
+    du : numpy.ndarray
+        The move (N m), shape ``(n_inputs,)``: ``u(t) = u(t−1) + du``.
+    predicted : numpy.ndarray
+        ``ŷ(t+N)`` at ``du`` (rad).
+    """
+    n_in = int(system.n_inputs)
+    du = np.zeros(n_in)
+    pred_n = None
+    for _ in range(max(1, int(iterations))):
+        pred, jac = system.predict_moves(
+            thetas, y_hist, u_hist, e_hist, du.reshape(n_in, 1), horizon=horizon, blocks=[horizon]
+        )
+        pred_n = np.asarray(pred, float)[-1]
+        j = np.asarray(jac, float)[-1]  # (n_outputs, n_inputs)
+        if not (np.all(np.isfinite(pred_n)) and np.all(np.isfinite(j))):
+            return np.zeros(n_in), np.full(len(target), np.nan)
+        reg = rho * float(np.trace(j.T @ j)) / n_in
+        h = j.T @ j + reg * np.eye(n_in)
+        g = j.T @ (np.asarray(target, float) - pred_n) - reg * du
+        try:
+            step = np.linalg.solve(h, g)
+        except np.linalg.LinAlgError:
+            break
+        du = du + step
+        if np.max(np.abs(step)) < tol:
+            break
+    return du, pred_n
+
+
+class NacController:
+    """Extended-horizon certainty-equivalence inverse of the adapted NARMAX models.
+
+    Parameters
+    ----------
+    model : IdentifiedModel or ModelView
+        The identified model shared by the comparison.
+    bandwidth_hz : float
+        Common bandwidth target, Hz; sets ``horizon`` when that is None.
+    horizon : int, optional
+        Extended horizon ``N`` in model periods (default from ``bandwidth_hz``).
+    rho : float
+        Relative input-move weight of the solve (regularisation, ``≥ 0``).
+    iterations : int
+        Newton iterations per model tick.
+    forgetting, p0, trace_max : float
+        RLS settings (see :class:`tlfm_rs.controllers.stc.ModelTracker`).
+    adapt : bool
+        Adapt the models online.
+    torque_limit : float or (2,) sequence
+        Input limits, N m.
+    name : str
+        Label in results.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        *,
+        bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ,
+        horizon: int | None = None,
+        rho: float = 1e-3,
+        iterations: int = 2,
+        forgetting: float = 0.998,
+        p0: float = 1e-2,
+        trace_max: float | None = None,
+        adapt: bool = True,
+        torque_limit: Limits = 2.0,
+        name: str = "nac",
+    ) -> None:
+        self.view = model_view(model)
+        if horizon is None:
+            horizon = horizon_for_bandwidth(bandwidth_hz, self.view.period)
+        if int(horizon) != horizon or horizon < 1:
+            raise SettingError(f"horizon must be an integer >= 1, got {horizon!r}")
+        if not (np.isfinite(rho) and rho >= 0):
+            raise SettingError(f"rho must be finite and >= 0, got {rho!r}")
+        if int(iterations) != iterations or iterations < 1:
+            raise SettingError(f"iterations must be an integer >= 1, got {iterations!r}")
+        self.horizon = int(horizon)
+        self.rho = float(rho)
+        self.iterations = int(iterations)
+        self.torque_limit = _limits(torque_limit, "torque_limit")
+        self.name = str(name)
+        self._rls = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max, "adapt": adapt}
+        self.system = _core.NarmaxSystem(self.view.structures)
+        self.tracker = ModelTracker(self.view, **self._rls)
+        self.preview = self.horizon * self.view.decimation
+        self._u = np.zeros(2)
+        self.fallbacks = 0
+
+    def reset(self, y0: np.ndarray, *, dt: float) -> None:
+        """Start a run from tip angles ``y0`` (rad) with loop tick ``dt`` (s)."""
+        y0 = np.asarray(y0, dtype=float)
+        if y0.shape != (2,):
+            raise ShapeError(f"y0 must have shape (2,), got {y0.shape}")
+        if not (np.isfinite(dt) and dt > 0):
+            raise SettingError(f"dt must be finite and > 0, got {dt!r}")
+        if not math.isclose(dt, self.view.tick, rel_tol=1e-9):
+            raise SettingError(f"the model was identified at dt={self.view.tick} s, run has {dt}")
+        self.tracker = ModelTracker(self.view, **self._rls)
+        self.tracker.reset(y0)
+        self._u = np.zeros(2)
+        self.fallbacks = 0
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """Joint torques (N m) for tick ``k``: recomputed every model period, held between."""
+        ref = np.asarray(reference, dtype=float)
+        if ref.ndim != 2 or ref.shape[0] < self.preview or ref.shape[1] != 2:
+            raise ShapeError(f"reference must have shape (>={self.preview}, 2), got {ref.shape}")
+        if k % self.view.decimation != 0:
+            return self._u.copy()
+        tr = self.tracker
+        if k > 0:
+            tr.measure(np.asarray(y, dtype=float))
+        du, pred = solve_inverse(
+            self.system,
+            tr.thetas,
+            tr.y_hist,
+            tr.u_hist,
+            tr.e_hist,
+            ref[self.preview - 1],
+            horizon=self.horizon,
+            rho=self.rho,
+            iterations=self.iterations,
+        )
+        if not np.all(np.isfinite(pred)):
+            self.fallbacks += 1
+            du = np.zeros(2)
+        self._u = np.clip(self._u + du, -self.torque_limit, self.torque_limit)
+        tr.apply(self._u)
+        return self._u.copy()
+
+
+def make_nac(
+    *, payload_hint: float | None = None, model: Any = None, **options: Any
+) -> NacController:
+    """Factory of the NAC (registry name ``"nac"``); needs the identified ``model``.
+
+    ``payload_hint`` is not used: the NAC follows the payload through its online RLS.
+    """
+    return NacController(model, **options)
