@@ -79,6 +79,7 @@ CONTROLLERS: dict[str, ControllerFactory] = {
 }
 CONTROLLERS["nampc"] = lazy("tlfm_rs.controllers.nampc:make_nampc")
 CONTROLLERS["stc"] = lazy("tlfm_rs.controllers.stc:make_stc")
+CONTROLLERS["nac"] = lazy("tlfm_rs.controllers.nac:make_nac")
 
 _model_provider: list[ModelProvider | None] = [None]
 
