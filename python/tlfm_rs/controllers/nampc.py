@@ -35,17 +35,17 @@ Weights = Union[float, Sequence[float]]
 #: Default NAMPC settings (see ``docs/nampc.md`` for how they were tuned).
 DEFAULT_SETTINGS: dict[str, Any] = {
     "horizon": 30,
-    "moves": 3,
+    "moves": 5,
     "blocks": None,
     "q": (1.0, 1.0),
-    "r_u": (0.3, 0.3),
+    "r_u": (1e-3, 1e-3),
     "r_du": (0.0, 0.0),
     "u_min": (-2.0, -2.0),
     "u_max": (2.0, 2.0),
     "du_max": (math.inf, math.inf),
     "gn_iterations": 1,
     "forgetting": 0.998,
-    "p0": 1e-4,
+    "p0": 100.0,
     "trace_max": None,
     "adapt": True,
 }
@@ -105,7 +105,9 @@ class NampcLoop:
     forgetting : float
         RLS forgetting factor λ.
     p0 : float
-        Initial RLS covariance ``p0 · I`` (small: the identified parameters are trusted).
+        Initial RLS covariance ``p0 · I``.  The regressors are small numbers (increments of
+        ~1e-3 rad, torques of ~0.05 N m), so ``p0 = 100`` still moves the identified parameters
+        only gently; with noisy measurements use ``adapt=False`` or a tiny ``p0``.
     trace_max : float, optional
         RLS covariance trace bound (default ``trace(P0)``).
     adapt : bool
