@@ -1,0 +1,130 @@
+"""NAMPC closed loop on the plant: acceptance scenarios and the Controller-protocol wrapper."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from tlfm_rs import reference, run_scenario
+from tlfm_rs.controllers import make_controller
+from tlfm_rs.controllers.nampc import NampcLoop, kernel_module, make_nampc
+from tlfm_rs.errors import SettingError, ShapeError
+from tlfm_rs.identification import IdentifiedModel, identify_model
+
+
+@pytest.fixture(scope="module")
+def model() -> IdentifiedModel:
+    return identify_model(payload_hint=0.157)
+
+
+SCENARIOS = {
+    "0.157kg": {"payload": 0.157},
+    "0.457kg": {"payload": 0.457},
+    "switch": {"payload": 0.157, "payload_switch": (4.0, 0.457)},
+}
+
+
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+def test_acceptance(scenario: str) -> None:
+    kwargs = SCENARIOS[scenario]
+    # the model is identified at the payload the scenario starts with (never told of a switch)
+    m = identify_model(payload_hint=kwargs["payload"])
+    controller = make_controller("nampc", payload_hint=kwargs["payload"], model=m)
+    result = run_scenario(controller, **kwargs)
+    metrics = result.metrics()
+    assert metrics["stable"]
+    assert result.stopped_at is None
+    assert max(metrics["final_tracking_error_mrad"]) < 5.0
+    # NAMPC's claim in the paper: a small link-2 tracking error at modest torque
+    assert metrics["max_tracking_error_mrad"][1] < 5.0
+    assert max(metrics["max_torque_nm"]) < 1.0
+
+
+def test_payload_mismatch_is_stable(model: IdentifiedModel) -> None:
+    """Model identified at 0.157 kg, arm carrying 0.457 kg from the start: RLS copes."""
+    result = run_scenario(NampcLoop(model), payload=0.457)
+    metrics = result.metrics()
+    assert metrics["stable"]
+    assert max(metrics["final_tracking_error_mrad"]) < 5.0
+
+
+def test_preview_subsampled_at_the_model_rate(model: IdentifiedModel) -> None:
+    """The wrapper feeds the kernel r(k + (j+1) m) for j = 0..Np-1, and holds between."""
+    loop = NampcLoop(model, backend="reference", horizon=5)
+    m = model.decimation
+    assert loop.preview == 5 * m
+    kernel = reference.NampcController(
+        model.structures_reference(),
+        model.thetas,
+        horizon=5,
+        moves=loop.settings["moves"],
+        q=loop.settings["q"],
+        r_u=loop.settings["r_u"],
+        u_min=loop.settings["u_min"],
+        u_max=loop.settings["u_max"],
+        decimation=m,
+        forgetting=loop.rls_settings["forgetting"],
+        p0=loop.rls_settings["p0"],
+    )
+    y0 = np.array([0.001, -0.002])
+    loop.reset(y0, dt=1e-3)
+    kernel.reset(y0)
+    rng = np.random.default_rng(3)
+    ticks = np.arange(200)
+    r_all = 0.05 * np.sin(np.stack([ticks, 0.5 * ticks], axis=1) * 1e-2)
+    for k in range(3 * m):
+        y = y0 + 1e-4 * rng.standard_normal(2)
+        window = r_all[k + 1 : k + 1 + loop.preview]
+        u_loop = loop.step(k, y, window)
+        u_ref = kernel.tick(y, window[m - 1 :: m])
+        np.testing.assert_allclose(u_loop, u_ref, rtol=1e-12, atol=1e-15)
+
+
+def test_reset_restarts_from_the_identified_model(model: IdentifiedModel) -> None:
+    loop = NampcLoop(model)
+    a = run_scenario(loop, duration=1.0)
+    adapted = [t.copy() for t in loop.thetas]
+    b = run_scenario(loop, duration=1.0)
+    np.testing.assert_array_equal(a.torque, b.torque)
+    assert any(not np.array_equal(x, y) for x, y in zip(adapted, model.thetas))
+
+
+def test_core_backend_used_when_available(model: IdentifiedModel) -> None:
+    from tlfm_rs import _core
+
+    loop = NampcLoop(model)
+    if hasattr(_core, "NampcController"):
+        assert loop.backend == "core"
+        assert kernel_module() is _core
+    else:  # pragma: no cover - extension built without the controller
+        assert loop.backend == "reference"
+    assert NampcLoop(model, backend="reference").backend == "reference"
+
+
+def test_settings_validated(model: IdentifiedModel) -> None:
+    with pytest.raises(SettingError):
+        NampcLoop(model, horizon=3, moves=5)
+    with pytest.raises(SettingError):
+        NampcLoop(model, u_min=1.0, u_max=-1.0)
+    with pytest.raises(SettingError):
+        NampcLoop(model, backend="fortran")
+    with pytest.raises(SettingError):
+        NampcLoop(object())
+
+
+def test_dt_must_match_the_model(model: IdentifiedModel) -> None:
+    loop = NampcLoop(model)
+    with pytest.raises(SettingError):
+        loop.reset(np.zeros(2), dt=2e-3)
+
+
+def test_short_preview_rejected(model: IdentifiedModel) -> None:
+    loop = NampcLoop(model)
+    loop.reset(np.zeros(2), dt=1e-3)
+    with pytest.raises(ShapeError):
+        loop.step(0, np.zeros(2), np.zeros((loop.preview - 1, 2)))
+
+
+def test_factory_identifies_when_no_model_given() -> None:
+    loop = make_nampc(payload_hint=0.157, horizon=20)
+    assert loop.preview == 20 * loop.decimation
+    assert loop.model.payload == 0.157
