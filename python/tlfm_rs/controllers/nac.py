@@ -113,7 +113,6 @@ def solve_inverse(
     """
     n_in = int(system.n_inputs)
     du = np.zeros(n_in)
-    pred_n = None
     for _ in range(max(1, int(iterations))):
         pred, jac = system.predict_moves(
             thetas, y_hist, u_hist, e_hist, du.reshape(n_in, 1), horizon=horizon, blocks=[horizon]
@@ -132,7 +131,10 @@ def solve_inverse(
         du = du + step
         if np.max(np.abs(step)) < tol:
             break
-    return du, pred_n
+    pred, _ = system.predict_moves(
+        thetas, y_hist, u_hist, e_hist, du.reshape(n_in, 1), horizon=horizon, blocks=[horizon]
+    )
+    return du, np.asarray(pred, float)[-1]
 
 
 class NacController:

@@ -544,6 +544,10 @@ class StcController:
                 x, yp = stc_design(a, b_eff, p)
                 if not (np.all(np.isfinite(x)) and np.all(np.isfinite(yp))) or abs(x[0]) < 1e-9:
                     raise SolverError("non-finite design")
+                # α = 0 drops a degree of ΔA: pad to the PID's three and X's ≤ 3 coefficients
+                if yp.size > 3 or x.size > 3:
+                    raise SolverError("design outside the PID form")
+                yp = np.concatenate([yp, np.zeros(3 - yp.size)])
                 designs.append((x / x[0], yp / x[0]))
         except SolverError:
             self.design_failures += 1
