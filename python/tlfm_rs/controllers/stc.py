@@ -78,9 +78,10 @@ __all__ = [
 DEFAULT_BANDWIDTH_HZ = 1.0
 #: Damping ratio of the dominant closed-loop pole pair.
 DEFAULT_DAMPING = 0.8
-#: The STC's other two closed-loop poles sit at ``exp(−1.5 ω T)``: faster ones (2-3 ω) ask for
-#: more derivative gain and excite link 2's first mode at 0.157 kg (docs/baselines.md).
-DEFAULT_EXTRA_POLE_FACTOR = 1.5
+#: The STC's other two closed-loop poles sit at ``exp(−1.2 ω T)``.  Faster ones ask for more
+#: derivative gain: at 1.5 ω link 2's first mode rings (0.99 mm at 0.157 kg), at 2-3 ω it
+#: diverges (docs/baselines.md).
+DEFAULT_EXTRA_POLE_FACTOR = 1.2
 
 Limits = Union[float, Sequence[float]]
 
