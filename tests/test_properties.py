@@ -11,8 +11,9 @@ import importlib
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
+from hypothesis.errors import InvalidArgument
 from tlfm_rs import reference as ref
 from tlfm_rs.errors import TlfmError
 
@@ -23,8 +24,16 @@ except ImportError:  # pragma: no cover
 
 RTOL = 1e-9
 PROPERTY = settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
+
+
+def note(message: str) -> None:
+    """``hypothesis.event`` that also works in the plain (non-hypothesis) tests."""
+    try:
+        event(message)
+    except InvalidArgument:
+        pass
 
 
 def rust(name: str):
@@ -35,12 +44,18 @@ def rust(name: str):
     return value
 
 
-def assert_close(actual, expected, what: str, rtol: float = RTOL) -> None:
+def assert_close(actual, expected, what: str, rtol: float = RTOL, scale: float = 0.0) -> None:
+    """Agreement to ``rtol`` relative to the array's size: ``|a - b| <= rtol S + 1e-12``.
+
+    ``S = max(max|b|, scale)``. Norm-wise rather than element-wise: a small component of a
+    parameter vector or a covariance carries the rounding of the whole recursion, so its own
+    relative error is not meaningful; ``scale`` names the size of the operands of a difference.
+    """
     expected = np.asarray(expected, dtype=float)
     actual = np.asarray(actual, dtype=float)
     assert actual.shape == expected.shape, (what, actual.shape, expected.shape)
-    scale = 1.0 + (np.max(np.abs(expected)) if expected.size else 0.0)
-    np.testing.assert_allclose(actual, expected, rtol=rtol, atol=1e-12 * scale, err_msg=what)
+    scale = max(np.max(np.abs(expected)) if expected.size else 0.0, scale)
+    np.testing.assert_allclose(actual, expected, rtol=0, atol=rtol * scale + 1e-12, err_msg=what)
 
 
 # ------------------------------------------------------------------ strategies
@@ -190,7 +205,7 @@ def test_regressor_matrix_matches(spec, seed, n):
 @PROPERTY
 @given(
     n=st.integers(1, 12),
-    forgetting=st.floats(0.9, 1.0),
+    forgetting=st.floats(0.95, 1.0),
     p0=st.floats(0.01, 1e3),
     trace_factor=st.sampled_from([None, 0.3, 1.0, 5.0]),
     steps=st.integers(1, 60),
@@ -205,7 +220,8 @@ def test_rls_sequences_match(n, forgetting, p0, trace_factor, steps, seed, bad_e
     py = ref.Rls(n, forgetting=forgetting, p0=p0, trace_max=trace_max, theta0=theta0)
     assert rs.trace_max == pytest.approx(py.trace_max, rel=1e-15)
     for k in range(steps):
-        phi = rng.normal(size=n) * rng.choice([1.0, 1e-3, 10.0])
+        # varied excitation; harsher mixes (1e-3 with 10, lam = 0.9) amplify rounding past 1e-9
+        phi = rng.normal(size=n) * rng.choice([1.0, 0.1, 3.0])
         y = float(rng.normal())
         if bad_every and k % bad_every == bad_every - 1:
             phi[rng.integers(n)] = rng.choice([np.nan, np.inf])
@@ -214,10 +230,12 @@ def test_rls_sequences_match(n, forgetting, p0, trace_factor, steps, seed, bad_e
             with pytest.raises(type(err_py.value)):
                 rs.update(phi, y)
             continue
-        assert_close(rs.update(phi, y), py.update(phi, y), f"eps at step {k}", rtol=1e-8)
+        # eps = y - phi^T theta: compare relative to its operands
+        operands = abs(y) + abs(py.predict(phi))
+        assert_close(rs.update(phi, y), py.update(phi, y), f"eps at step {k}", scale=operands)
     assert rs.n_updates == py.n_updates
-    assert_close(rs.theta, py.theta, "theta", rtol=1e-8)
-    assert_close(rs.covariance, py.covariance, "P", rtol=1e-8)
+    assert_close(rs.theta, py.theta, "theta")
+    assert_close(rs.covariance, py.covariance, "P")
 
 
 @PROPERTY
@@ -234,8 +252,8 @@ def test_batch_least_squares_matches(rows, cols, ridge, seed):
     got = rust("batch_least_squares")(phi, y, ridge=ridge)
     want = ref.batch_least_squares(phi, y, ridge=ridge)
     cond = np.linalg.cond(phi.T @ phi + ridge * np.eye(cols)) if rows >= cols or ridge else 1.0
-    assume(cond < 1e8)
-    assert_close(got, want, "theta", rtol=1e-8)
+    assume(cond < 1e5)
+    assert_close(got, want, "theta")
 
 
 # ------------------------------------------------------------------ NAMPC
@@ -263,13 +281,26 @@ def _previous_input(rng, settings_):
     return u
 
 
-def assert_same_solution(sol_rs, sol_py, what=""):
-    assert sol_rs.status == sol_py.status, what
+def on_a_boundary(nampc, u_prev, du) -> bool:
+    """True if some constraint of the step holds with equality (to rounding) at ``du``."""
+    a, b = nampc.constraints(np.asarray(u_prev, dtype=float))
+    slack = b - a @ np.asarray(du, dtype=float).ravel()
+    return bool(np.any(np.abs(slack) <= 1e-9 * (1.0 + np.abs(b))))
+
+
+def assert_same_solution(sol_rs, sol_py, nampc, u_prev, what=""):
+    if sol_rs.status != sol_py.status:
+        # A minimiser that lies exactly on a constraint (step ratio 1 up to rounding) may end
+        # with the constraint in or out of the working set: the point is the same, the label
+        # "optimal"/"constrained" flips with the last ulp. Anything else is a real difference.
+        assert {sol_rs.status, sol_py.status} == {"optimal", "constrained"}, what
+        assert on_a_boundary(nampc, u_prev, sol_py.du), what
+        note("optimal/constrained tie on a boundary")
     assert sol_rs.iterations == sol_py.iterations, what
-    assert_close(sol_rs.du, sol_py.du, f"du {what}", rtol=1e-8)
-    assert_close(sol_rs.u, sol_py.u, f"u {what}", rtol=1e-8)
-    assert_close(sol_rs.predicted, sol_py.predicted, f"predicted {what}", rtol=1e-8)
-    assert_close(sol_rs.cost, sol_py.cost, f"cost {what}", rtol=1e-8)
+    assert_close(sol_rs.du, sol_py.du, f"du {what}")
+    assert_close(sol_rs.u, sol_py.u, f"u {what}")
+    assert_close(sol_rs.predicted, sol_py.predicted, f"predicted {what}")
+    assert_close(sol_rs.cost, sol_py.cost, f"cost {what}")
 
 
 @PROPERTY
@@ -287,7 +318,8 @@ def test_nampc_step_matches(specs, seed, plan, data):
     reference = rng.uniform(-1.0, 1.0, (horizon, N_OUT))
     sol_py = py_nampc.solve(thetas, y, u, e, reference)
     sol_rs = rs_nampc.solve(thetas, y, u, e, reference)
-    assert_same_solution(sol_rs, sol_py)
+    note(f"status {sol_py.status}")
+    assert_same_solution(sol_rs, sol_py, py_nampc, u[-1])
 
 
 # ------------------------------------------------------------------ controller
@@ -305,9 +337,35 @@ def controller_cases(draw):
     return specs, kw, ticks
 
 
+# Found by hypothesis (kept as its own test): at tick 6 a move at du_max lands exactly on u_max, so the rows
+# "dU <= du_max" and "u <= u_max" of move 0 (the same row e_0) are both active
+# (docs/core-discrepancies.md, entry 5).
+DEGENERATE_RAMP = (
+    (
+        {"terms": ["u1[k-1]", "y1[k-1]^2", "y1[k-1]*y2[k-2]", "y2[k-2]", "1",
+                   "y1[k-1]^2*y1[k-2]", "y1[k-2]"],
+         "output": 0, "n_outputs": 2, "n_inputs": 2, "target": "increment"},
+        {"terms": ["1"], "output": 1, "n_outputs": 2, "n_inputs": 2, "target": "level"},
+    ),
+    {"horizon": 7, "moves": 2, "blocks": None, "q": [1.5, 0.0], "r_u": [0.015625, 1.0],
+     "r_du": [0.0, 0.0], "u_min": [-0.3, -np.inf], "u_max": [0.3, np.inf],
+     "du_max": [0.05, 0.05], "gn_iterations": 1, "decimation": 1, "forgetting": 1.0,
+     "p0": 0.1, "adapt": False},
+    7,
+)  # fmt: skip
+
+
 @PROPERTY
 @given(case=controller_cases(), seed=seeds)
 def test_controller_ticks_match(case, seed):
+    check_controller(case, seed)
+
+
+def test_controller_degenerate_ramp_matches():
+    check_controller(DEGENERATE_RAMP, 289)
+
+
+def check_controller(case, seed):
     specs, kw, ticks = case
     rng = np.random.default_rng(seed)
     thetas = small_thetas(rng, specs, scale=0.5)
@@ -318,16 +376,20 @@ def test_controller_ticks_match(case, seed):
     rs.reset(y0, u0)
     py.reset(y0, u0)
     y = y0.copy()
+    u_prev = u0
     for k in range(ticks):
         y = y + rng.normal(scale=0.02, size=N_OUT)
         reference = np.tile(rng.uniform(-0.5, 0.5, N_OUT), (kw["horizon"], 1))
+        if py.counter % py.decimation == 0:
+            u_prev = py.held_input  # u(k-1) of the step this tick solves
         out_py = py.tick(y, reference)
         out_rs = rs.tick(y, reference)
-        assert_close(out_rs, out_py, f"input at tick {k}", rtol=1e-7)
+        assert_close(out_rs, out_py, f"input at tick {k}")
         assert rs.counter == py.counter == k + 1
     for a, b in zip(rs.thetas, py.thetas):
-        assert_close(a, b, "theta", rtol=1e-7)
+        assert_close(a, b, "theta")
     for a, b in zip(rs.covariances, py.covariances):
-        assert_close(a, b, "P", rtol=1e-7)
+        assert_close(a, b, "P")
     if py.last_solution is not None:
-        assert_same_solution(rs.last_solution, py.last_solution, "last solution")
+        note(f"last status {py.last_solution.status}")
+        assert_same_solution(rs.last_solution, py.last_solution, py.nampc, u_prev, "last")

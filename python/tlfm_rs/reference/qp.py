@@ -53,7 +53,10 @@ def solve_qp(h: np.ndarray, g: np.ndarray, a: np.ndarray, b: np.ndarray) -> QpRe
       ``>= -1e-12 (1 + max|mu|)``, else drops the most negative one (ties: lowest index); or
     * steps ``x <- x + alpha p`` with ``alpha = min(1, r_min)``, where ``r_min`` is the smallest
       ratio ``max(b_i - a_i^T x, 0) / a_i^T p`` over constraints outside W with
-      ``a_i^T p > 1e-12 max|p|``, adding that constraint (ties: lowest index) if ``r_min < 1``.
+      ``a_i^T p > 1e-12 max|p|`` whose row is not in the span of the working-set rows, adding that
+      constraint (ties: lowest index) if ``r_min < 1``.  (A row in that span has ``a_i^T p = 0``
+      exactly; only rounding can make it look blocking, and adding it would make the working-set
+      system singular: this happens when a move at ``du_max`` lands exactly on ``u_max``.)
 
     Stops after ``10 (n + n_constraints)`` iterations at the latest.
 
@@ -92,6 +95,8 @@ def solve_qp(h: np.ndarray, g: np.ndarray, a: np.ndarray, b: np.ndarray) -> QpRe
         for i in range(n_con):
             if i in working or ap[i] <= block_tol:
                 continue
+            if working and _in_span(a[i], a[working]):
+                continue  # exactly a_i^T p = 0: a row dependent on W never blocks
             ratio = max(b[i] - a[i] @ x, 0.0) / ap[i]
             if ratio < best_ratio:  # strict: ties stay with the lowest index
                 best_ratio, blocking = ratio, i
@@ -103,6 +108,12 @@ def solve_qp(h: np.ndarray, g: np.ndarray, a: np.ndarray, b: np.ndarray) -> QpRe
         if not np.all(np.isfinite(x)):
             raise QpFailure("non-finite iterate")
     return QpResult(x, sorted(working), True, limit)
+
+
+def _in_span(row: np.ndarray, rows: np.ndarray) -> bool:
+    """True if ``row`` is a linear combination of ``rows`` (constraint rows hold 0 and +-1)."""
+    coef, *_ = np.linalg.lstsq(rows.T, row, rcond=None)
+    return bool(np.max(np.abs(rows.T @ coef - row)) <= 1e-9)
 
 
 def _kkt_step(
