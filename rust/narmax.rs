@@ -87,8 +87,11 @@ impl Factor {
                 .strip_prefix('^')
                 .and_then(parse_uint)
                 .ok_or_else(|| bad("has trailing text that is not '^power'"))?;
-            if p == 0 || p > u32::MAX as usize {
-                return Err(bad("has a power outside 1..2^32"));
+            if p == 1 {
+                return Err(bad("writes power 1 (names omit '^1')"));
+            }
+            if p > u32::MAX as usize {
+                return Err(bad("has a power outside 2..2^32"));
             }
             p as u32
         };
@@ -101,8 +104,9 @@ impl Factor {
     }
 }
 
+/// A decimal number as names write it: digits only, no leading zero.
 fn parse_uint(s: &str) -> Option<usize> {
-    if s.is_empty() || !s.bytes().all(|b| b.is_ascii_digit()) {
+    if s.is_empty() || !s.bytes().all(|b| b.is_ascii_digit()) || s.starts_with('0') {
         return None;
     }
     s.parse().ok()
@@ -742,6 +746,29 @@ impl System {
         p.set_moves(du);
         p.run(self, thetas, true);
         Ok((p.predictions().to_vec(), p.jacobian().to_vec()))
+    }
+}
+
+impl System {
+    /// Offline regression rows of every structure for t in max_lag..n (the system's max_lag):
+    /// one (`phi` row-major, `target`) per structure. Needs `n > max_lag`.
+    pub fn regressor_matrices(
+        &self,
+        y: &[f64],
+        u: &[f64],
+        e: &[f64],
+        n: usize,
+    ) -> Result<Vec<(Vec<f64>, Vec<f64>)>> {
+        if n <= self.max_lag {
+            return Err(CoreError::Shape(format!(
+                "y has {n} rows, expected more than max_lag = {}",
+                self.max_lag
+            )));
+        }
+        self.structures
+            .iter()
+            .map(|s| s.regressor_matrix(y, u, e, n, self.max_lag))
+            .collect()
     }
 }
 

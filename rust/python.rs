@@ -566,6 +566,35 @@ impl PySystem {
         ))
     }
 
+    /// Offline regression rows of every structure for t in max_lag..N: [(phi, target), ...].
+    #[allow(clippy::type_complexity)]
+    #[pyo3(signature = (y, u, e = None))]
+    fn regressor_matrix<'py>(
+        &self,
+        py: Python<'py>,
+        y: &Bound<'py, PyAny>,
+        u: &Bound<'py, PyAny>,
+        e: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Vec<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)>> {
+        let sys = &self.inner;
+        let (no, ni) = (sys.n_outputs(), sys.n_inputs());
+        let (yv, n, _) = arr2(y, "y", None, Some(no))?;
+        let (uv, _, _) = arr2(u, "u", Some(n), Some(ni))?;
+        let ev = match e {
+            Some(e) => arr2(e, "e", Some(n), Some(no))?.0,
+            None => vec![0.0; n * no],
+        };
+        let blocks = sys.regressor_matrices(&yv, &uv, &ev, n).py()?;
+        blocks
+            .into_iter()
+            .zip(sys.structures())
+            .map(|((phi, target), s)| {
+                let rows = target.len();
+                Ok((out2(py, &phi, rows, s.n_params())?, out1(py, &target)))
+            })
+            .collect()
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "NarmaxSystem(n_outputs={}, n_inputs={}, n_params={:?}, max_lag={})",

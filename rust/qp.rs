@@ -133,6 +133,20 @@ impl QpSolver {
                         self.p[i] -= l * self.z[r * n + i];
                     }
                 }
+                // one step of iterative refinement: p0 can be much larger than p, and the
+                // cancellation would leave A_W p ~ eps |p0| instead of ~ eps |p|
+                for r in 0..w {
+                    let ar = &a[self.working[r] * n..(self.working[r] + 1) * n];
+                    self.rhs[r] = dot(ar, &self.p[..n]);
+                }
+                chol_solve(&self.s_chol[..w * w], w, &self.rhs[..w], &mut self.tmp[..w]);
+                for r in 0..w {
+                    let d = self.tmp[r];
+                    self.lam[r] += d;
+                    for i in 0..n {
+                        self.p[i] -= d * self.z[r * n + i];
+                    }
+                }
             }
             if !self.p[..n]
                 .iter()
@@ -388,6 +402,72 @@ mod tests {
         assert_eq!(out.active, 1);
         assert_eq!(qp.working_set(), &[0]);
         assert!((x[0] - 1.0).abs() < 1e-14 && (x[1] + 0.5).abs() < 1e-14);
+    }
+
+    #[test]
+    fn parallel_constraints_at_a_tie_do_not_break_the_working_set() {
+        // from a NAMPC step: u <= u_max and du <= du_max on the first move are the same row
+        // with right-hand sides 1.5e-15 apart; cancellation in p used to add both
+        let h = [
+            0.39856400359357236,
+            0.31219762076876,
+            0.0,
+            0.0,
+            0.31219762076876,
+            0.2594286928854732,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            2.0,
+            1.0,
+            0.0,
+            0.0,
+            1.0,
+            1.0,
+        ];
+        let g = [
+            0.24645131329806985,
+            0.1537117197937329,
+            -0.1012519080905492,
+            -0.0506259540452746,
+        ];
+        let rows: [[f64; 4]; 12] = [
+            [1.0, 0.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0, 0.0],
+            [-1.0, -1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, -1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [0.0, 0.0, 0.0, -1.0],
+        ];
+        let a: Vec<f64> = rows.iter().flatten().copied().collect();
+        let b = [
+            0.05,
+            0.05,
+            0.049999999999998546,
+            0.5500000000000014,
+            0.05,
+            0.05,
+            0.049999999999998546,
+            0.5500000000000014,
+            0.05,
+            0.05,
+            0.05,
+            0.05,
+        ];
+        let mut x = [0.0; 4];
+        let out = QpSolver::new(4).solve(&h, &g, &a, &b, &mut x);
+        assert_eq!(out.status, QpStatus::Optimal);
+        let want = [0.05, 0.0, -0.05, -6.259540452745599e-4];
+        for (p, q) in x.iter().zip(want) {
+            assert!((p - q).abs() < 1e-12, "{x:?}");
+        }
     }
 
     #[test]

@@ -92,9 +92,9 @@ impl Rls {
         };
         let trace: f64 = (0..n).map(|i| p[i * n + i]).sum();
         let trace_max = trace_max.unwrap_or(trace);
-        if !(trace_max.is_finite() && trace_max > 0.0) {
+        if trace_max.is_nan() || trace_max <= 0.0 {
             return Err(CoreError::Setting(format!(
-                "trace_max is {trace_max}, expected a finite value > 0"
+                "trace_max is {trace_max}, expected a value > 0 (inf: no bound)"
             )));
         }
         let theta = match theta0 {

@@ -117,6 +117,11 @@ class NarmaxSystem:
     ) -> tuple[_F64, _F64]:
         """Predictions (Np, n_outputs) and exact Jacobian (Np, n_outputs, n_inputs*Nc)."""
 
+    def regressor_matrix(
+        self, y: _ArrayLike, u: _ArrayLike, e: _ArrayLike | None = None
+    ) -> list[tuple[_F64, _F64]]:
+        """Per structure (phi, target) for t in max_lag..N (the system's max_lag)."""
+
 class Rls:
     """Recursive least squares with forgetting, symmetric P and a trace bound."""
 
@@ -129,7 +134,7 @@ class Rls:
         trace_max: float | None = None,
         theta0: _ArrayLike | None = None,
     ) -> None:
-        """p0 defaults to 100 (P0 = p0 I); trace_max defaults to trace(P0)."""
+        """p0 defaults to 100 (P0 = p0 I); trace_max defaults to trace(P0) (inf: no bound)."""
     def update(self, phi: _ArrayLike, y: float) -> float:
         """One update; returns the a-priori error. A rejected call changes nothing."""
     def predict(self, phi: _ArrayLike) -> float: ...
