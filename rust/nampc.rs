@@ -423,8 +423,10 @@ impl Nampc {
         };
         out.iterations = iterations;
         out.du.copy_from_slice(&self.du);
+        // clip: only removes rounding at an active bound, so u(k) passes the next u_prev check
         for j in 0..ni {
-            out.u[j] = self.u_prev[j] + self.du[j * nc];
+            let v = self.u_prev[j] + self.du[j * nc];
+            out.u[j] = v.max(self.settings.u_min[j]).min(self.settings.u_max[j]);
         }
         out.predicted.copy_from_slice(self.predictor.predictions());
         out.cost = self.cost(reference);
