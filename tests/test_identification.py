@@ -179,3 +179,37 @@ def test_kernels_prefers_core() -> None:
     from tlfm_rs import _core
 
     assert kernels() is _core
+
+
+def test_sampling_field_and_default(model: IdentifiedModel) -> None:
+    assert model.sampling == "point"
+    with pytest.raises(SettingError):
+        identify_model(sampling="median")
+    with pytest.raises(SettingError):
+        identify_model(noise=-1.0)
+
+
+def test_mean_sampling_averages_the_period() -> None:
+    # one tick per period: the average of one measurement is the measurement
+    y_p, u_p = run_experiment(duration=0.5, decimation=1, sampling="point")
+    y_m, u_m = run_experiment(duration=0.5, decimation=1, sampling="mean")
+    np.testing.assert_array_equal(y_p, y_m)
+    np.testing.assert_array_equal(u_p, u_m)
+    # 10 ticks per period: white noise on the averages is sqrt(10) smaller than on points
+    # (same excitation, centring loop off so the noise does not reach the torque)
+    sigma = 1e-4
+    stds = {}
+    off = {"centring_kp": (0.0, 0.0), "centring_kd": (0.0, 0.0), "duration": 1.0}
+    for sampling in ("point", "mean"):
+        clean, _ = run_experiment(sampling=sampling, **off)
+        noisy, _ = run_experiment(sampling=sampling, noise=sigma, noise_seed=3, **off)
+        stds[sampling] = float(np.std(noisy[1:] - clean[1:]))
+    assert stds["point"] == pytest.approx(sigma, rel=0.15)
+    assert stds["mean"] == pytest.approx(sigma / np.sqrt(10), rel=0.15)
+
+
+def test_mean_sampled_model_predicts_its_record() -> None:
+    m = identify_model(sampling="mean")
+    assert m.sampling == "mean"
+    assert all(v < 0.01 for v in m.diagnostics["one_step_rms_mrad"])
+    assert all(v < 1.0 for v in m.diagnostics["free_run_rms_mrad"])

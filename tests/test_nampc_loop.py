@@ -49,7 +49,8 @@ def test_payload_mismatch_is_stable(model: IdentifiedModel) -> None:
 
 def test_preview_subsampled_at_the_model_rate(model: IdentifiedModel) -> None:
     """The wrapper feeds the kernel r(k + (j+1) m) for j = 0..Np-1, and holds between."""
-    loop = NampcLoop(model, backend="reference", horizon=5)
+    # dead_zone=0: the kernel adapts on every model step, as the bare kernel below
+    loop = NampcLoop(model, backend="reference", horizon=5, dead_zone=0.0)
     m = model.decimation
     assert loop.preview == 5 * m
     kernel = reference.NampcController(
@@ -128,3 +129,108 @@ def test_factory_identifies_when_no_model_given() -> None:
     loop = make_nampc(payload_hint=0.157, horizon=20)
     assert loop.preview == 20 * loop.decimation
     assert loop.model.payload == 0.157
+
+
+# ---------------------------------------------------------------------- measurement noise
+@pytest.mark.parametrize("payload", [0.157, 0.457])
+def test_noise_profile_keeps_the_torque_quiet(payload: float) -> None:
+    """0.1 mrad tip-angle noise: the noise profile stays stable, accurate and quiet.
+
+    The default loop passes this noise into the torque (peaks of 1-2 N m, unstable at
+    0.457 kg); the profile (20 ms averaged samples, move weight, RLS dead zone) keeps the peak
+    torque near what the noise-free move needs (0.046 / 0.065 N m).
+    """
+    loop = make_nampc(payload_hint=payload, noise_std=1e-4)
+    assert loop.filter == "mean" and loop.decimation == 20
+    result = run_scenario(loop, payload=payload, noise=1e-4, seed=0)
+    metrics = result.metrics()
+    assert metrics["stable"] and result.stopped_at is None
+    assert max(metrics["final_tracking_error_mrad"]) < 5.0
+    assert max(metrics["max_torque_nm"]) < 0.3
+    assert loop.skipped > loop.updates  # the dead zone holds the estimates most of the time
+
+
+def test_noise_profile_noise_free_acceptance() -> None:
+    loop = make_nampc(payload_hint=0.157, noise_std=1e-4)
+    metrics = run_scenario(loop, payload=0.157).metrics()
+    assert metrics["stable"]
+    assert max(metrics["final_tracking_error_mrad"]) < 5.0
+    assert metrics["max_tracking_error_mrad"][1] < 1.0
+
+
+def test_noise_profile_reidentifies_a_point_model(model: IdentifiedModel) -> None:
+    loop = make_nampc(model=model, noise_std=1e-4)
+    assert loop.model.sampling == "mean" and loop.model.payload == model.payload
+    assert make_nampc(model=model).model.sampling == "point"
+    with pytest.raises(SettingError):
+        NampcLoop(model, filter="mean")
+    with pytest.raises(SettingError):
+        NampcLoop(model, dead_zone=-1.0)
+    with pytest.raises(SettingError):
+        NampcLoop(model, noise_std=float("nan"))
+
+
+def test_noise_estimate_from_the_1ms_samples(model: IdentifiedModel) -> None:
+    """White noise of 0.1 mrad on a slow ramp is recovered from the second differences."""
+    rng = np.random.default_rng(5)
+    for sigma in (1e-4, 0.0):
+        loop = NampcLoop(model, adapt=False)
+        loop.reset(np.zeros(2), dt=1e-3)
+        window = np.zeros((loop.preview, 2))
+        for k in range(3000):
+            y = np.array([1e-4 * k, -5e-5 * k]) + sigma * rng.standard_normal(2)
+            loop.step(k, y, window)
+        if sigma:
+            np.testing.assert_allclose(loop.noise_estimate, sigma, rtol=0.15)
+        else:
+            assert np.all(loop.noise_estimate < 1e-9)
+
+
+def test_dead_zone_gates_the_rls(model: IdentifiedModel) -> None:
+    # a huge declared noise level: every error is inside the dead zone, nothing adapts
+    loop = NampcLoop(model, noise_std=1.0)
+    run_scenario(loop, duration=1.0)
+    assert loop.updates == 0 and loop.skipped == 101
+    for a, b in zip(loop.thetas, model.thetas):
+        np.testing.assert_array_equal(a, b)
+    # no dead zone: every model step adapts
+    loop = NampcLoop(model, dead_zone=0.0)
+    run_scenario(loop, duration=1.0)
+    assert loop.updates == 101 and loop.skipped == 0
+
+
+def test_mean_filter_feeds_period_averages() -> None:
+    """filter="mean": the kernel sees the average of the last m measurements and the
+    reference averaged over the same windows."""
+    m_model = identify_model(payload_hint=0.157, sampling="mean")
+    loop = NampcLoop(m_model, backend="reference", horizon=5, dead_zone=0.0)
+    assert loop.filter == "mean"
+    m = m_model.decimation
+    kernel = reference.NampcController(
+        m_model.structures_reference(),
+        m_model.thetas,
+        horizon=5,
+        moves=loop.settings["moves"],
+        q=loop.settings["q"],
+        r_u=loop.settings["r_u"],
+        u_min=loop.settings["u_min"],
+        u_max=loop.settings["u_max"],
+        decimation=m,
+        forgetting=loop.rls_settings["forgetting"],
+        p0=loop.rls_settings["p0"],
+    )
+    y0 = np.array([0.001, -0.002])
+    loop.reset(y0, dt=1e-3)
+    kernel.reset(y0)
+    rng = np.random.default_rng(4)
+    ticks = np.arange(200)
+    r_all = 0.05 * np.sin(np.stack([ticks, 0.5 * ticks], axis=1) * 1e-2)
+    history = [y0] * m
+    for k in range(4 * m):
+        y = y0 + 1e-4 * rng.standard_normal(2) if k else y0
+        history = history[1:] + [y]
+        window = r_all[k + 1 : k + 1 + loop.preview]
+        u_loop = loop.step(k, y, window)
+        r_avg = window.reshape(-1, m, 2).mean(axis=1)
+        u_ref = kernel.tick(np.mean(history, axis=0), r_avg)
+        np.testing.assert_allclose(u_loop, u_ref, rtol=1e-10, atol=1e-14)

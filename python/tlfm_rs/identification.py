@@ -13,7 +13,10 @@ The workflow follows what the feasibility study found to work (``DESIGN.md`` sec
    times are drawn from 2, 4, 8, 16 and 32 model periods (20-320 ms at 10 ms), independently
    per joint, from ``numpy.random.default_rng(seed)``.  The two joints switch independently, so
    the MISO models see both inputs apart.
-2. **Sampling.**  The tip angles are sampled at the start of each model period; the applied
+2. **Sampling.**  The tip angles are sampled at the start of each model period
+   (``sampling="point"``, the default) or averaged over the ``decimation`` loop ticks that end
+   there (``sampling="mean"``, an anti-alias boxcar that cuts white measurement noise by
+   ``sqrt(decimation)``; the NAMPC loop then feeds its model the same averages); the applied
    (total) torque of that period is the input sample.
 3. **Fit.**  Each output gets a MISO polynomial NARMAX structure (default: the increment form
    with ``ny`` own and cross output increments and ``nu`` lags of both torques, ``ny = 8``,
@@ -44,6 +47,7 @@ from tlfm_rs.errors import SettingError
 
 __all__ = [
     "DEFAULT_PAYLOAD",
+    "SAMPLINGS",
     "IdentifiedModel",
     "LinearPart",
     "excitation_signal",
@@ -62,6 +66,9 @@ EXCITATION_AMPLITUDE: tuple[float, float] = (0.042, 0.008)
 #: arm wanders a few degrees but never drifts off (N m/rad and N m s/rad).
 CENTRING_KP: tuple[float, float] = (1.0, 0.1)
 CENTRING_KD: tuple[float, float] = (0.1, 0.01)
+
+#: Ways of sampling the 1 ms tip angles at the model period (see :func:`run_experiment`).
+SAMPLINGS: tuple[str, ...] = ("point", "mean")
 
 _HOLD_CHOICES = (2, 4, 8, 16, 32)
 _BANG_BANG_SPAN = 5.0  # s of the paper's bang-bang signal at the start of the record
@@ -152,6 +159,10 @@ class IdentifiedModel:
         Applied torques (N m), shape (N, 2); ``u_data[t]`` is held from sample t to t+1.
     n_outputs, n_inputs : int
         Channel counts (2 and 2 for the arm).
+    sampling : str
+        How ``y_data`` was sampled from the 1 ms tip angles: ``"point"`` (the tick that starts
+        each model period) or ``"mean"`` (the average of the ``decimation`` ticks ending
+        there); a loop must feed the model the same kind of sample.
     """
 
     structures: list[list[str]]
@@ -168,6 +179,7 @@ class IdentifiedModel:
     u_data: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     n_outputs: int = 2
     n_inputs: int = 2
+    sampling: str = "point"
 
     # ------------------------------------------------------------------ kernels
     def _structures(self, module: Any) -> list[Any]:
@@ -355,6 +367,9 @@ def run_experiment(
     centring_kp: tuple[float, float] = CENTRING_KP,
     centring_kd: tuple[float, float] = CENTRING_KD,
     params: Any = None,
+    sampling: str = "point",
+    noise: float = 0.0,
+    noise_seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run the identification experiment on the plant and sample it at the model period.
 
@@ -376,11 +391,20 @@ def run_experiment(
         Gains of the PD centring loop on the tip angles (N m/rad, N m s/rad), at the model period.
     params : PlantParams, optional
         Plant parameters (default the Quanser 2DSFL); ``payload`` wins over its payload.
+    sampling : {"point", "mean"}
+        ``"point"``: ``y[t]`` is the tip angle measured at the first tick of period ``t``;
+        ``"mean"``: the average of the ``decimation`` 1 ms measurements ending there (ticks
+        ``t·m - m + 1 .. t·m``, the start value standing in before tick 0).
+    noise : float
+        Standard deviation (rad) of Gaussian noise on the measured tip angles (the samples and
+        the centring loop see it), ``≥ 0``; default noise-free.
+    noise_seed : int
+        Seed of the noise generator (:func:`numpy.random.default_rng`).
 
     Returns
     -------
     y : numpy.ndarray, shape (N, 2)
-        Tip angles at the start of each model period (rad).
+        Measured tip angles of each model period (rad), sampled as ``sampling`` says.
     u : numpy.ndarray, shape (N, 2)
         Total torque applied over each period (N m).
     """
@@ -388,24 +412,42 @@ def run_experiment(
     from tlfm_rs.params import PlantParams
     from tlfm_rs.plant import FlexibleArm
 
+    if sampling not in SAMPLINGS:
+        raise SettingError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
+    if not (math.isfinite(noise) and noise >= 0.0):
+        raise SettingError(f"noise must be finite and >= 0, got {noise!r}")
     base = PlantParams.quanser_2dsfl(payload=payload) if params is None else params
     if params is not None:
         base = base.with_payload(payload)
     arm = FlexibleArm(base)
+    rng = np.random.default_rng(noise_seed)
+
+    def measure() -> np.ndarray:
+        y_true = np.asarray(arm.tip_angles(), dtype=float)
+        return y_true + rng.normal(0.0, noise, 2) if noise > 0 else y_true
+
     model_dt = decimation * dt
     n = math.ceil(duration / model_dt - 1e-9)
     excitation = excitation_signal(n, model_dt, seed=seed, amplitude=amplitude)
     centring = PdController(centring_kp, centring_kd, rate_filter_s=0.0, name="centring")
     y = np.empty((n, 2))
     u = np.empty((n, 2))
-    y0 = np.asarray(arm.tip_angles(), dtype=float)
+    y0 = measure()
     centring.reset(y0, dt=model_dt)
     hold = np.zeros((1, 2))
+    window = np.tile(y0, (decimation, 1))  # the last `decimation` measurements, oldest first
     for t in range(n):
-        y[t] = arm.tip_angles()
+        y_now = y0 if t == 0 else measure()
+        if sampling == "mean":
+            window[-1] = y_now
+            y[t] = window.mean(axis=0)
+        else:
+            y[t] = y_now
         u[t] = excitation[t] + centring.step(t, y[t], hold)
-        for _ in range(decimation):
+        for i in range(decimation):
             arm.step(u[t], dt)
+            if sampling == "mean" and i < decimation - 1:
+                window[i] = measure()
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
         raise SettingError("the identification experiment diverged (non-finite samples)")
     return y, u
@@ -479,10 +521,19 @@ def _identify_cached(
     holdout: float,
     ridge: float,
     validation_horizon: int,
+    sampling: str = "point",
+    noise: float = 0.0,
 ) -> IdentifiedModel:
     module = kernels()
     y, u = run_experiment(
-        payload=payload, duration=duration, dt=dt, decimation=decimation, seed=seed
+        payload=payload,
+        duration=duration,
+        dt=dt,
+        decimation=decimation,
+        seed=seed,
+        sampling=sampling,
+        noise=noise,
+        noise_seed=seed,
     )
     terms, targets = _structure_names(structure, ny, nu)
     n = y.shape[0]
@@ -499,6 +550,7 @@ def _identify_cached(
         family=structure,
         y_data=y,
         u_data=u,
+        sampling=sampling,
     )
     structures = model._structures(module)
     lag = max(int(s.max_lag) for s in structures)
@@ -536,6 +588,8 @@ def identify_model(
     holdout: float = 0.25,
     ridge: float = 1e-9,
     validation_horizon: int = 30,
+    sampling: str = "point",
+    noise: float = 0.0,
 ) -> IdentifiedModel:
     """Identify MISO NARMAX models of the arm from an excitation experiment.
 
@@ -564,6 +618,13 @@ def identify_model(
         Tikhonov weight relative to the mean squared regressor column norm (``≥ 0``).
     validation_horizon : int
         Free-run prediction length of the validation (model periods).
+    sampling : {"point", "mean"}
+        How the tip angles are sampled at the model period (see :func:`run_experiment`):
+        ``"mean"`` averages the 1 ms measurements over each period, the anti-alias sampling of
+        the NAMPC loop's ``filter="mean"``.  Stored in ``IdentifiedModel.sampling``.
+    noise : float
+        Standard deviation (rad) of Gaussian noise on the experiment's tip-angle measurements
+        (seeded with ``seed``); default noise-free.
 
     Returns
     -------
@@ -592,6 +653,10 @@ def identify_model(
         raise SettingError(f"holdout must be in (0, 1), got {holdout!r}")
     if not (math.isfinite(ridge) and ridge >= 0.0):
         raise SettingError(f"ridge must be finite and >= 0, got {ridge!r}")
+    if sampling not in SAMPLINGS:
+        raise SettingError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
+    if not (math.isfinite(noise) and noise >= 0.0):
+        raise SettingError(f"noise must be finite and >= 0, got {noise!r}")
     model = _identify_cached(
         payload,
         int(seed),
@@ -604,5 +669,7 @@ def identify_model(
         float(holdout),
         float(ridge),
         int(validation_horizon),
+        str(sampling),
+        float(noise),
     )
     return copy.deepcopy(model)

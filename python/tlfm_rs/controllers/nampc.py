@@ -21,14 +21,15 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from collections.abc import Sequence
 from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs.errors import SettingError, ShapeError
+from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
-__all__ = ["DEFAULT_SETTINGS", "NampcLoop", "kernel_module", "make_nampc"]
+__all__ = ["DEFAULT_SETTINGS", "NOISE_PROFILE", "NampcLoop", "kernel_module", "make_nampc"]
 
 Weights = Union[float, Sequence[float]]
 
@@ -48,7 +49,14 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "p0": 100.0,
     "trace_max": None,
     "adapt": True,
+    "dead_zone": 3.0,
+    "noise_std": None,
 }
+
+#: Forgetting time of the online measurement-noise estimate, loop ticks.
+NOISE_WINDOW = 1000
+
+_FACTOR = re.compile(r"^(dy|y|u|e)(\d+)\[k-(\d+)\](?:\^(\d+))?$")
 
 
 def kernel_module(backend: str = "auto") -> Any:
@@ -83,7 +91,8 @@ class NampcLoop:
     Parameters
     ----------
     model : IdentifiedModel
-        The identified models (structures, parameters, model period); a deep copy is kept.
+        The identified models (structures, parameters, model period, ``sampling``); a deep copy
+        is kept.
     horizon : int
         Prediction horizon Np in model periods (``horizon * model.dt`` s of preview).
     moves : int
@@ -107,11 +116,29 @@ class NampcLoop:
     p0 : float
         Initial RLS covariance ``p0 · I``.  The regressors are small numbers (increments of
         ~1e-3 rad, torques of ~0.05 N m), so ``p0 = 100`` still moves the identified parameters
-        only gently; with noisy measurements use ``adapt=False`` or a tiny ``p0``.
+        only gently.
     trace_max : float, optional
         RLS covariance trace bound (default ``trace(P0)``).
     adapt : bool
         Adapt the models online by RLS.
+    dead_zone : float
+        RLS dead zone, in standard deviations of the measurement noise's share of each model's
+        a-priori error (``≥ 0``): the RLS update of a model step is skipped when
+        ``|eps_i| ≤ dead_zone · sigma_eps_i`` for both outputs ``i`` (the kernel's RLS updates
+        both models or neither), so the estimates do not chase noise.
+        ``sigma_eps_i`` follows from the noise level (``noise_std`` or its online estimate) and
+        the identified model's linear noise gain; noise-free it is ~0 and every update runs.
+        ``0`` updates on every sample.
+    noise_std : float, optional
+        Standard deviation of the tip-angle measurement noise (rad).  Default None: estimated
+        online from the second differences of the 1 ms measurements
+        (``var(y_k - 2 y_{k-1} + y_{k-2}) = 6 sigma²`` for white noise, forgotten over
+        :data:`NOISE_WINDOW` ticks).
+    filter : {"point", "mean"}, optional
+        How the 1 ms measurements become model samples; must match ``model.sampling`` (the
+        default follows it).  ``"point"``: the tick of the model step; ``"mean"``: the average
+        of the ``decimation`` ticks ending there (anti-alias boxcar), with the reference
+        averaged over the same windows so the loop tracks the averaged reference.
     backend : {"auto", "core", "reference"}
         Kernel implementation, see :func:`kernel_module`.
     name : str
@@ -136,6 +163,9 @@ class NampcLoop:
         p0: float = DEFAULT_SETTINGS["p0"],
         trace_max: float | None = DEFAULT_SETTINGS["trace_max"],
         adapt: bool = DEFAULT_SETTINGS["adapt"],
+        dead_zone: float = DEFAULT_SETTINGS["dead_zone"],
+        noise_std: float | None = DEFAULT_SETTINGS["noise_std"],
+        filter: str | None = None,
         backend: str = "auto",
         name: str = "nampc",
     ) -> None:
@@ -150,6 +180,24 @@ class NampcLoop:
         self.name = name
         self.model = copy.deepcopy(model)
         self.decimation = int(self.model.decimation)
+        sampling = str(getattr(self.model, "sampling", "point"))
+        if filter is None:
+            filter = sampling
+        if filter not in ("point", "mean"):
+            raise SettingError(f"filter must be 'point' or 'mean', got {filter!r}")
+        if filter != sampling:
+            raise SettingError(
+                f"filter {filter!r} needs a model identified with sampling={filter!r}, "
+                f"the model was sampled {sampling!r} (make_nampc re-identifies it for you)"
+            )
+        self.filter = filter
+        dead_zone = float(dead_zone)
+        if not (math.isfinite(dead_zone) and dead_zone >= 0.0):
+            raise SettingError(f"dead_zone must be finite and >= 0, got {dead_zone!r}")
+        if noise_std is not None:
+            noise_std = float(noise_std)
+            if not (math.isfinite(noise_std) and noise_std >= 0.0):
+                raise SettingError(f"noise_std must be finite and >= 0 rad, got {noise_std!r}")
         self._module = kernel_module(backend)
         self.backend = "core" if self._module.__name__.endswith("_core") else "reference"
         self.settings: dict[str, Any] = {
@@ -170,29 +218,50 @@ class NampcLoop:
             "trace_max": None if trace_max is None else float(trace_max),
             "adapt": bool(adapt),
         }
+        self.noise_settings: dict[str, Any] = {"dead_zone": dead_zone, "noise_std": noise_std}
         self.preview = self.settings["horizon"] * self.decimation
         self._dt = float(self.model.tick)
         self._index = (np.arange(1, self.settings["horizon"] + 1) * self.decimation) - 1
+        self._structures = self.model._structures(self._module)
+        self._gains = _noise_gains(self.model)
+        if self.filter == "mean":
+            # white noise averaged over the period: sigma / sqrt(m) per model sample
+            self._gains = self._gains / self.decimation
         self._kernel = self._build()  # validates every setting now, not at the first tick
+        self._start(np.zeros(2))
 
     def _build(self) -> Any:
-        structures = self.model._structures(self._module)
         kwargs = dict(self.settings)
         kwargs.update(self.rls_settings)
         if kwargs["trace_max"] is None:
             del kwargs["trace_max"]
         return self._module.NampcController(
-            structures,
+            self._structures,
             [np.asarray(t, dtype=float) for t in self.model.thetas],
             decimation=self.decimation,
             **kwargs,
         )
 
+    def _start(self, y0: np.ndarray) -> None:
+        """Fresh histories, filter and noise-estimate state at measurement ``y0`` (rad)."""
+        rows = max(int(s.max_lag) for s in self._structures)
+        self._y_hist = np.tile(y0, (rows, 1))
+        self._u_hist = np.zeros((rows, 2))
+        self._e_hist = np.zeros((rows, 2))
+        self._window = np.tile(y0, (self.decimation, 1))
+        self._last2 = np.tile(y0, (2, 1))
+        self._noise_ms = np.zeros(2)
+        self._noise_n = 0
+        self._counter = 0
+        self.updates = 0  # model steps with an RLS update since the reset
+        self.skipped = 0  # ... and without one (inside the dead zone)
+
     # ------------------------------------------------------------------ protocol
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
         """Start a run at measured tip angles ``y0`` (rad) with loop tick ``dt`` (s).
 
-        Rebuilds the kernel from the identified parameters (a fresh adaptive copy per run).
+        Rebuilds the kernel from the identified parameters (a fresh adaptive copy per run) and
+        restarts the noise estimate.
 
         Raises
         ------
@@ -212,6 +281,7 @@ class NampcLoop:
         self._dt = float(dt)
         self._kernel = self._build()
         self._kernel.reset(y0)
+        self._start(y0)
 
     def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
         """Joint torques (N m) for tick ``k`` from the tip angles ``y`` (rad) and the preview.
@@ -219,7 +289,7 @@ class NampcLoop:
         Parameters
         ----------
         k : int
-            Tick index (unused: the kernel counts its own ticks since the reset).
+            Tick index (unused: the loop counts its own ticks since the reset).
         y : numpy.ndarray, shape (2,)
             Measured tip angles, rad.
         reference : numpy.ndarray, shape (preview, 2)
@@ -230,7 +300,81 @@ class NampcLoop:
             raise ShapeError(
                 f"reference must have shape ({self.preview}, 2), got {ref.shape}"
             )
-        return np.asarray(self._kernel.tick(np.asarray(y, dtype=float), ref[self._index]))
+        y = np.asarray(y, dtype=float)
+        if y.shape != (2,):
+            raise ShapeError(f"y must have shape (2,), got {y.shape}")
+        if not np.all(np.isfinite(y)):
+            raise NonFiniteError(f"y holds a non-finite value: {y!r}")
+        self._track_noise(y)
+        m = self.decimation
+        if self.filter == "mean":
+            self._window[:-1] = self._window[1:]
+            self._window[-1] = y
+        if self._counter % m != 0:
+            self._counter += 1
+            return np.asarray(self._kernel.tick(y, ref[self._index]))
+        if self.filter == "mean":
+            sample = self._window.mean(axis=0)
+            # the averaged measurement of model step j + 1 covers reference[j*m : (j+1)*m]
+            r_model = ref[: self.preview].reshape(-1, m, 2).mean(axis=1)
+        else:
+            sample = y
+            r_model = ref[self._index]
+        errors = self._errors(sample)
+        if self.rls_settings["adapt"]:
+            self._gate(errors)
+        u = np.asarray(self._kernel.tick(sample, r_model))
+        self._y_hist = np.vstack([self._y_hist[1:], sample])
+        self._u_hist = np.vstack([self._u_hist[1:], u])
+        self._e_hist = np.vstack([self._e_hist[1:], errors])
+        self._counter += 1
+        return u
+
+    # ------------------------------------------------------------------ noise handling
+    def _track_noise(self, y: np.ndarray) -> None:
+        """Update the online estimate of the measurement-noise variance (rad²)."""
+        d2 = y - 2.0 * self._last2[1] + self._last2[0]
+        self._last2[0] = self._last2[1]
+        self._last2[1] = y
+        if self._counter < 2:
+            return
+        self._noise_n += 1
+        w = max(1.0 / self._noise_n, 1.0 / NOISE_WINDOW)
+        self._noise_ms += w * (d2 * d2 - self._noise_ms)
+
+    @property
+    def noise_estimate(self) -> np.ndarray:
+        """Measurement-noise standard deviation per tip angle (rad) the dead zone uses."""
+        if self.noise_settings["noise_std"] is not None:
+            return np.full(2, self.noise_settings["noise_std"])
+        return np.sqrt(self._noise_ms / 6.0)
+
+    def _errors(self, sample: np.ndarray) -> np.ndarray:
+        """A-priori one-step errors of the current models at the new sample (rad).
+
+        The same errors the kernel computes from its history (ending at the previous model
+        step) before its RLS update.
+        """
+        errors = np.zeros(2)
+        for i, (s, theta) in enumerate(zip(self._structures, self._kernel.thetas)):
+            phi = np.asarray(s.regressor(self._y_hist, self._u_hist, self._e_hist))
+            target = sample[i] - self._y_hist[-1, i] if s.target == "increment" else sample[i]
+            errors[i] = target - float(phi @ np.asarray(theta, dtype=float))
+        return errors
+
+    def _gate(self, errors: np.ndarray) -> None:
+        """Dead zone: let the kernel's RLS update this model step only if some output's a-priori
+        error leaves its noise band ``dead_zone · sigma_eps_i``."""
+        dead_zone = self.noise_settings["dead_zone"]
+        adapt = True
+        if dead_zone > 0.0:
+            threshold = dead_zone * np.sqrt(self._gains @ (self.noise_estimate**2))
+            adapt = bool(np.any(np.abs(errors) > threshold))
+            _set_adapt(self._kernel, adapt)
+        if adapt:
+            self.updates += 1
+        else:
+            self.skipped += 1
 
     # ------------------------------------------------------------------ inspection
     @property
@@ -253,7 +397,18 @@ def _pair(value: Weights, name: str) -> tuple[float, float]:
     return (float(arr[0]), float(arr[1]))
 
 
-def make_nampc(*, payload_hint: float | None = None, model: Any = None, **options: Any) -> NampcLoop:
+#: Settings of the measurement-noise profile of :func:`make_nampc` (``noise_std`` given): a
+#: 20 ms model period fed with 20-tick averages, a 0.3 s horizon and a move weight.
+NOISE_PROFILE: dict[str, Any] = {"decimation": 20, "horizon": 15, "r_du": (0.1, 0.1)}
+
+
+def make_nampc(
+    *,
+    payload_hint: float | None = None,
+    model: Any = None,
+    noise_std: float | None = None,
+    **options: Any,
+) -> NampcLoop:
     """Registry factory of :class:`NampcLoop`.
 
     Parameters
@@ -263,14 +418,80 @@ def make_nampc(*, payload_hint: float | None = None, model: Any = None, **option
         None (by :func:`tlfm_rs.identification.identify_model`).
     model : IdentifiedModel, optional
         The shared identified model of the comparison.
+    noise_std : float, optional
+        Standard deviation of the tip-angle measurement noise (rad).  When given (> 0), the
+        measurement-noise profile :data:`NOISE_PROFILE` is used: the model is identified with
+        ``sampling="mean"`` at a ``NOISE_PROFILE["decimation"]``-tick period (re-identified
+        from the same experiment settings when the given ``model`` is not), the loop averages
+        the 1 ms measurements over each period (``filter="mean"``), uses the profile's horizon
+        and move weight and sets its RLS dead zone from ``noise_std``.  ``options`` override
+        the profile.  See ``docs/nampc.md``, "Measurement noise".
     **options
         :class:`NampcLoop` settings; ``seed`` and ``dt`` are used for the identification when
-        ``model`` is None.
+        ``model`` is None (or re-identified).
     """
+    seed = int(options.pop("seed", getattr(model, "seed", 0)))
+    dt = float(options.pop("dt", getattr(model, "tick", 1e-3)))
+    if noise_std is not None and float(noise_std) > 0.0:
+        from tlfm_rs.identification import identify_model
+
+        profile = {k: v for k, v in NOISE_PROFILE.items() if k != "decimation"}
+        decimation = int(NOISE_PROFILE["decimation"])
+        if (
+            model is None
+            or getattr(model, "sampling", "point") != "mean"
+            or int(model.decimation) != decimation
+        ):
+            payload = payload_hint if model is None else float(model.payload)
+            model = identify_model(
+                payload_hint=payload, seed=seed, dt=dt, decimation=decimation, sampling="mean"
+            )
+        settings = {**profile, "noise_std": float(noise_std), **options}
+        return NampcLoop(model, **settings)
     if model is None:
         from tlfm_rs.identification import identify_model
 
-        seed = int(options.pop("seed", 0))
-        dt = float(options.pop("dt", 1e-3))
         model = identify_model(payload_hint=payload_hint, seed=seed, dt=dt)
     return NampcLoop(model, **options)
+
+
+def _set_adapt(kernel: Any, adapt: bool) -> None:
+    """Switch the kernel's RLS on or off for its next model step.
+
+    The Rust ``NampcController`` has an ``adapt`` setter; the numpy twin keeps the same flag
+    in ``_adapt`` without a setter, so it is set there.
+    """
+    if hasattr(type(kernel), "adapt"):
+        kernel.adapt = adapt
+    else:
+        kernel._adapt = adapt
+
+
+def _noise_gains(model: Any) -> np.ndarray:
+    """Noise gains ``G[i, j]``: variance of model ``i``'s a-priori error per unit variance of
+    white noise on measured output ``j`` (linear terms, identified parameters).
+
+    The error ``eps_i = target_i - phi_i^T theta_i`` is linear in the measurement noise
+    ``n_j(k - d)`` through the target and every ``y`` / ``dy`` term; the gain is the sum of the
+    squared coefficients.  Terms with powers or products (nonlinear) are left out.
+    """
+    n_out = int(getattr(model, "n_outputs", 2))
+    gains = np.zeros((n_out, n_out))
+    for i, (names, target) in enumerate(zip(model.structures, model.targets)):
+        matches = [_FACTOR.match(n.replace(" ", "")) for n in names]
+        lags = 2 + max((int(mm.group(3)) for mm in matches if mm is not None), default=0)
+        w = np.zeros((n_out, lags + 1))
+        w[i, 0] += 1.0
+        if target == "increment":
+            w[i, 1] -= 1.0
+        for match, value in zip(matches, np.asarray(model.thetas[i], dtype=float)):
+            if match is None or match.group(4) is not None:
+                continue
+            kind, channel, lag = match.group(1), int(match.group(2)) - 1, int(match.group(3))
+            if kind == "dy":
+                w[channel, lag] -= value
+                w[channel, lag + 1] += value
+            elif kind == "y":
+                w[channel, lag] -= value
+        gains[i] = np.sum(w * w, axis=1)
+    return gains
