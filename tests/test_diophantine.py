@@ -194,3 +194,111 @@ def test_pid_degenerate_cases():
         pid_gains([1.0, -1.0, 0.2, 0.1], t=1e-3)
     with pytest.raises(SettingError):
         pid_gains([1.0, -1.0, 0.2], t=0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# FixedDegreeDiophantine: the preallocated per-sample solve must equal the general one exactly
+# --------------------------------------------------------------------------------------------
+
+
+def _outcome(fn, *args, **kwargs):
+    try:
+        return fn(*args, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - the exception type is the outcome compared
+        return type(exc)
+
+
+def _assert_same(general, fast):
+    if isinstance(general, type) or isinstance(fast, type):
+        assert general == fast
+        return
+    for g, f in zip(general, fast):
+        assert g.shape == f.shape
+        assert np.array_equal(g, f)  # bit for bit, not approximately
+
+
+@pytest.mark.parametrize("minimal", ["x", "y"])
+def test_fixed_degree_solver_equals_general_solver_bit_for_bit(minimal):
+    from tlfm_rs.diophantine import FixedDegreeDiophantine
+
+    rng = np.random.default_rng(42)
+    for _ in range(300):
+        na, nb = (int(v) for v in rng.integers(0, 5, size=2))
+        nc = int(rng.integers(0, na + nb + 3))
+        solver = FixedDegreeDiophantine(na, nb, nc, minimal=minimal)
+        scale = rng.choice([1e-3, 1.0, 1e3], size=3)
+        a = rng.normal(size=na + 1) * scale[0]
+        b = rng.normal(size=nb + 1) * scale[1]
+        c = rng.normal(size=nc + 1) * scale[2]
+        if rng.random() < 0.3:
+            b[0] = 0.0  # a delay, as in the STC's B
+        general = _outcome(solve_diophantine, a, b, c, minimal=minimal)
+        _assert_same(general, _outcome(solver.solve, a, b, c))
+        _assert_same(general, _outcome(solver.solve, list(a), list(b), list(c)))
+
+
+def test_fixed_degree_solver_the_stc_case_at_random_coefficients():
+    # ΔA = Δ²(1 − α z⁻¹) of degree 3, B = b1 z⁻¹ + b2 z⁻² and a degree-4 P, as the STC solves it
+    from tlfm_rs.diophantine import FixedDegreeDiophantine
+
+    rng = np.random.default_rng(7)
+    solver = FixedDegreeDiophantine(3, 2, 4, minimal="y")
+    p = np.poly([0.93, 0.95, 0.9 + 0.05j, 0.9 - 0.05j]).real
+    for _ in range(200):
+        alpha = rng.uniform(-0.99, 0.99)
+        da = poly_mul(DELTA, poly_mul(DELTA, [1.0, -alpha]))
+        b = np.array([0.0, *rng.normal(size=2) * 10.0 ** rng.uniform(-5, 0)])
+        general = solve_diophantine(da, b, p, minimal="y")
+        fast = solver.solve(da, b, p)
+        _assert_same(general, fast)
+        _check_identity(da, b, p, *fast, atol=1e-6)
+        pairs = solver.solve_many([da, da], [b, 2 * b], [p, p])
+        _assert_same(general, pairs[0])
+        _assert_same(solve_diophantine(da, 2 * b, p, minimal="y"), pairs[1])
+
+
+def test_fixed_degree_solver_hands_other_degrees_to_the_general_solver():
+    from tlfm_rs.diophantine import FixedDegreeDiophantine
+
+    solver = FixedDegreeDiophantine(3, 2, 4, minimal="y")
+    p = [1.0, -3.0, 3.4, -1.7, 0.3]
+    # α = 0: ΔA loses a degree; a trailing zero on B; both as solve_diophantine answers them
+    cases = (([1.0, -2.0, 1.0, 0.0], [0.0, 1e-3, 2e-3]), ([1.0, -2.9, 2.8, -0.9], [0, 1e-3, 0]))
+    for da, b in cases:
+        _assert_same(
+            _outcome(solve_diophantine, da, b, p, minimal="y"),
+            _outcome(solver.solve, da, b, p),
+        )
+    with pytest.raises(NonFiniteError):
+        solver.solve([1.0, -2.9, 2.8, -0.9], [0.0, np.nan, 1e-3], p)
+
+
+def test_fixed_degree_solver_detects_a_common_factor_like_the_general_solver():
+    from tlfm_rs.diophantine import FixedDegreeDiophantine
+
+    # B(1) = 0: B shares the factor Δ with ΔA
+    solver = FixedDegreeDiophantine(3, 2, 4, minimal="y")
+    da = poly_mul(DELTA, poly_mul(DELTA, [1.0, -0.5]))
+    b = [0.0, 1e-3, -1e-3]
+    p = [1.0, -3.0, 3.4, -1.7, 0.3]
+    with pytest.raises(SolverError):
+        solve_diophantine(da, b, p, minimal="y")
+    with pytest.raises(SolverError):
+        solver.solve(da, b, p)
+    with pytest.raises(SolverError):  # the singular equation second in a batch
+        solver.solve_many([da, da], [[0.0, 1e-3, 2e-3], b], [p, p])
+
+
+def test_fixed_degree_solver_settings():
+    from tlfm_rs.diophantine import FixedDegreeDiophantine
+
+    with pytest.raises(SettingError):
+        FixedDegreeDiophantine(-1, 2, 3)
+    with pytest.raises(SettingError):
+        FixedDegreeDiophantine(1, 2, 3, minimal="z")  # type: ignore[arg-type]
+    with pytest.raises(ShapeError):
+        FixedDegreeDiophantine(1, 1, 0).solve_many([[1.0, 1.0]], [], [[2.0]])
+    # constant B: no fast path, the general solver's X = 0 solution
+    x, y = FixedDegreeDiophantine(1, 0, 1).solve([1.0, 0.5], [2.0], [1.0, 1.0])
+    assert x.size == 0
+    np.testing.assert_allclose(y, [0.5, 0.5])

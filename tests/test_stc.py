@@ -9,6 +9,7 @@ import pytest
 from tlfm_rs import _core
 from tlfm_rs.controllers import make_controller
 from tlfm_rs.controllers.stc import (
+    ModelTracker,
     ModelView,
     StcController,
     decoupler,
@@ -111,3 +112,97 @@ def test_stc_acceptance(payload: float, switch: tuple[float, float] | None) -> N
     assert max(m["final_tracking_error_mrad"]) < 5.0
     assert max(m["max_tracking_error_mrad"]) < 50.0
     assert controller.gains[0] is not None and controller.gains[0].k > 0
+
+
+# --------------------------------------------------------------------------------------------
+# The per-tick design fast path equals the straightforward design bit for bit
+# --------------------------------------------------------------------------------------------
+
+
+def _straightforward_design(ctrl: StcController, thetas: list[np.ndarray]):
+    """The per-tick design written with the module's general building blocks."""
+    from tlfm_rs.controllers.stc import _reduced_polys
+
+    polys = [_reduced_polys(th) for th in thetas]
+    if not all(-1.0 < th[0] < 1.0 for th in thetas):
+        raise SolverError("reduced model pole outside the unit circle")
+    b_gain = np.array([[polys[i][1][j].sum() for j in range(2)] for i in range(2)])
+    d = decoupler(b_gain) if ctrl.decouple else np.eye(2)
+    designs = []
+    for i in range(2):
+        a, b = polys[i]
+        b_eff = b[0] * d[0, i] + b[1] * d[1, i]
+        if not np.sum(b_eff) > 0:
+            raise SolverError("decoupled gain not positive")
+        p = design_polynomial(
+            4,
+            period=ctrl.view.period,
+            bandwidth_hz=float(ctrl.bandwidth_hz[i]),
+            damping=ctrl.damping,
+            extra_pole_factor=ctrl.extra_pole_factor,
+        )
+        x, yp = stc_design(a, b_eff, p)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(yp))) or abs(x[0]) < 1e-9:
+            raise SolverError("non-finite design")
+        if yp.size > 3 or x.size > 3:
+            raise SolverError("design outside the PID form")
+        yp = np.concatenate([yp, np.zeros(3 - yp.size)])
+        designs.append((x / x[0], yp / x[0]))
+    return d, designs
+
+
+def _synthetic_stc(decouple: bool = True) -> StcController:
+    rng = np.random.default_rng(3)
+    u = rng.choice([-1.0, 1.0], size=(400, 2)) * 0.5
+    y = np.cumsum(np.cumsum(u @ np.array([[1.0, -0.6], [0.3, 1.2]]), axis=0), axis=0) * 1e-4
+    s = _core.NarmaxStructure(["u1[k-1]"], output=0, n_outputs=2, n_inputs=2, target="level")
+    view = ModelView([s, s], [np.zeros(1), np.zeros(1)], 10, 1e-3, y, u)
+    return StcController(view, decouple=decouple, bandwidth_hz=[1.0, 1.3])
+
+
+@pytest.mark.parametrize("decouple", [True, False])
+def test_design_fast_path_equals_the_straightforward_design(decouple: bool) -> None:
+    ctrl = _synthetic_stc(decouple)
+    rng = np.random.default_rng(11)
+    n_ok = 0
+    for k in range(400):
+        thetas = []
+        for _ in range(2):
+            alpha = rng.uniform(-1.1, 1.1) if k % 7 else 0.0  # α = 0: the general path
+            beta = rng.normal(size=4) * 10.0 ** rng.uniform(-5, -2)
+            if k % 11 == 0:
+                beta[1] = 0.0  # a vanishing β_12: B's degree may drop
+            thetas.append(np.array([alpha, *beta]))
+        try:
+            want = _straightforward_design(ctrl, thetas)
+        except SolverError:
+            with pytest.raises(SolverError):
+                ctrl.design(thetas)
+            continue
+        d, designs = ctrl.design(thetas)
+        assert np.array_equal(d, want[0])
+        for (x, yp), (x_ref, yp_ref) in zip(designs, want[1]):
+            assert x.shape == x_ref.shape and yp.shape == yp_ref.shape
+            assert np.array_equal(x, x_ref) and np.array_equal(yp, yp_ref)
+        n_ok += 1
+    assert n_ok > 50  # the comparison covered successful designs, not only failures
+
+
+def test_design_follows_changed_settings_and_gains_track_the_design() -> None:
+    ctrl = _synthetic_stc()
+    thetas = [np.array([0.3, 2e-4, 1e-4, -1e-4, 0.5e-4]), np.array([0.2, 0.5e-4, 0.2e-4, 3e-4, 1e-4])]
+    ctrl.design(thetas)
+    ctrl.bandwidth_hz = np.array([0.7, 0.9])  # the cached P must follow the public setting
+    got = ctrl.design(thetas)
+    want = _straightforward_design(ctrl, thetas)
+    for (x, yp), (x_ref, yp_ref) in zip(got[1], want[1]):
+        assert np.array_equal(x, x_ref) and np.array_equal(yp, yp_ref)
+    assert ctrl.gains == [None, None]  # no design committed yet
+    view = ctrl.view
+    ctrl.tracker = ModelTracker(
+        ModelView(view.structures, thetas, view.decimation, view.tick, view.y_data, view.u_data)
+    )
+    assert ctrl._redesign()
+    for g, yp in zip(ctrl.gains, ctrl._yp):
+        assert g is not None
+        np.testing.assert_allclose(g.polynomial(), yp, rtol=1e-9, atol=1e-12)

@@ -10,6 +10,10 @@ Main entry points
 :func:`solve_diophantine`
     The general equation ``A X + B Y = C`` through its Sylvester system, returning the
     unique minimal-degree solution.
+:class:`FixedDegreeDiophantine`
+    The same solve for polynomials of fixed nominal degrees, with the Sylvester matrix
+    preallocated: for controllers that redesign every sample (the STC).  Its results are
+    bit-for-bit those of :func:`solve_diophantine`.
 :func:`stc_diophantine`
     The self-tuning controller's form ``P = Δ A E + z^-d F`` with ``Δ = 1 − z⁻¹``
     (Pradhan & Subudhi 2014, eqs. 54-55 as restated in DESIGN §4).
@@ -20,6 +24,7 @@ Main entry points
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Union
@@ -30,6 +35,7 @@ from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError, SolverError
 
 __all__ = [
     "DELTA",
+    "FixedDegreeDiophantine",
     "PidGains",
     "pid_gains",
     "pid_polynomial",
@@ -184,6 +190,160 @@ def solve_diophantine(
         )
     sol = np.linalg.solve(sylvester, rhs)
     return sol[: nx + 1], sol[nx + 1 :]
+
+
+class FixedDegreeDiophantine:
+    """:func:`solve_diophantine` for fixed nominal degrees, with a preallocated Sylvester matrix.
+
+    A controller that redesigns every sample solves the same-sized equation ``A X + B Y = C``
+    each time.  This object builds the Sylvester matrix's zero pattern once and only writes
+    the coefficients per call; the singularity test (singular values) and the solve are the
+    same LAPACK calls on the same matrix as in :func:`solve_diophantine`, so the results are
+    identical to the last bit.  Inputs whose nominal degrees differ from the configured ones
+    (a vanishing leading coefficient, extra trailing zeros) or that hold NaN/infinity are
+    passed on to :func:`solve_diophantine`, so :meth:`solve` always returns (or raises)
+    exactly what ``solve_diophantine(a, b, c, minimal=minimal)`` would.
+
+    Parameters
+    ----------
+    na, nb, nc : int
+        Nominal degrees of ``A``, ``B`` and ``C`` (``≥ 0``).
+    minimal : {"x", "y"}
+        As in :func:`solve_diophantine`.
+
+    Examples
+    --------
+    >>> solver = FixedDegreeDiophantine(1, 1, 0)
+    >>> x, y = solver.solve([1.0, 1.0], [1.0, -1.0], [2.0])
+    >>> x.tolist(), y.tolist()
+    ([1.0], [1.0])
+    """
+
+    def __init__(self, na: int, nb: int, nc: int, *, minimal: Literal["x", "y"] = "x") -> None:
+        for nm, v in (("na", na), ("nb", nb), ("nc", nc)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise SettingError(f"{nm} must be an integer >= 0, got {v!r}")
+        if minimal not in ("x", "y"):
+            raise SettingError(f"minimal must be 'x' or 'y', got {minimal!r}")
+        self.na, self.nb, self.nc = int(na), int(nb), int(nc)
+        self.minimal = minimal
+        # Sylvester system of the "x" form: first operand p (nx + 1 columns), second q.
+        n_p, n_q = (self.nb, self.na) if minimal == "y" else (self.na, self.nb)
+        self._n_p, self._n_q = n_p, n_q
+        # Degenerate shapes (a constant second operand) are left to solve_diophantine.
+        self._fast = n_q > 0
+        nx = max(n_q - 1, 0)
+        ny = max(n_p - 1, self.nc - n_q)
+        self._nx, self._ny = nx, ny
+        self._n_rows = max(n_p + nx, n_q + ny, self.nc) + 1
+        # stacked Sylvester matrices and right-hand sides per batch size, zero pattern kept
+        self._stacks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def solve(self, a: ArrayLike, b: ArrayLike, c: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Solve ``A X + B Y = C``; same result and errors as :func:`solve_diophantine`.
+
+        Parameters
+        ----------
+        a, b, c : array_like
+            Coefficients in ascending powers of ``z⁻¹``; the fast path needs exactly
+            ``na + 1``, ``nb + 1`` and ``nc + 1`` finite coefficients with non-zero last ones.
+
+        Returns
+        -------
+        x, y : numpy.ndarray
+            As :func:`solve_diophantine`.
+
+        Raises
+        ------
+        SolverError
+            If ``A`` and ``B`` share a common factor.
+        ShapeError, NonFiniteError, SettingError
+            On malformed input (from :func:`solve_diophantine`).
+        """
+        return self.solve_many([a], [b], [c])[0]
+
+    def solve_many(
+        self, a: Sequence[ArrayLike], b: Sequence[ArrayLike], c: Sequence[ArrayLike]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Solve several equations ``A_k X_k + B_k Y_k = C_k`` of the configured degrees.
+
+        One stacked singular-value and one stacked LAPACK solve for all of them (each
+        matrix's result is the same as its own call's); equivalent to
+        ``[solve_diophantine(a_k, b_k, c_k, minimal=minimal) for k ...]``, including the
+        error raised for the first failing equation.
+
+        Parameters
+        ----------
+        a, b, c : sequence of array_like
+            The equations' coefficient arrays, one per equation (equal lengths).
+
+        Returns
+        -------
+        list of (numpy.ndarray, numpy.ndarray)
+            ``(x_k, y_k)`` per equation.
+
+        Raises
+        ------
+        SolverError, ShapeError, NonFiniteError, SettingError
+            As :func:`solve_diophantine` for the first equation that fails.
+        """
+        if not (len(a) == len(b) == len(c)):
+            raise ShapeError("a, b and c must hold one coefficient array per equation each")
+        coeffs = [
+            (self._coeffs(ak, self.na), self._coeffs(bk, self.nb), self._coeffs(ck, self.nc))
+            for ak, bk, ck in zip(a, b, c)
+        ]
+        if not self._fast or any(None in row for row in coeffs):
+            return [
+                solve_diophantine(ak, bk, ck, minimal=self.minimal) for ak, bk, ck in zip(a, b, c)
+            ]
+        n = len(coeffs)
+        if n == 0:
+            return []
+        if n not in self._stacks:
+            size = self._n_rows
+            self._stacks[n] = (np.zeros((n, size, size)), np.zeros((n, size, 1)))
+        m, rhs = self._stacks[n]
+        nx1 = self._nx + 1
+        n_p1, n_q1, nc1 = self._n_p + 1, self._n_q + 1, self.nc + 1
+        for k, (pa, pb, pc) in enumerate(coeffs):
+            p, q = (pb, pa) if self.minimal == "y" else (pa, pb)
+            mk = m[k]
+            for j in range(nx1):
+                mk[j : j + n_p1, j] = p
+            for j in range(self._ny + 1):
+                mk[j : j + n_q1, nx1 + j] = q
+            rhs[k, :nc1, 0] = pc
+        sv = np.linalg.svd(m, compute_uv=False)
+        for k in range(n):
+            if sv[k, -1] <= _RCOND_TOL * sv[k, 0]:
+                raise SolverError(
+                    "a and b have a common factor (Sylvester matrix singular, "
+                    f"rcond={sv[k, -1] / sv[k, 0]:.1e}); the Diophantine equation has no unique "
+                    "solution"
+                )
+        sol = np.linalg.solve(m, rhs)[..., 0]
+        out = []
+        for k in range(n):
+            first, second = sol[k, :nx1], sol[k, nx1:]
+            out.append((second, first) if self.minimal == "y" else (first, second))
+        return out
+
+    @staticmethod
+    def _coeffs(p: ArrayLike, degree: int) -> list[float] | None:
+        """``p`` as floats when it has exactly ``degree + 1`` finite entries, last non-zero."""
+        if isinstance(p, np.ndarray):
+            if p.ndim != 1 or p.dtype.kind not in "fiu":
+                return None
+            vals = p.tolist()
+        else:
+            try:
+                vals = [float(v) for v in p]
+            except (TypeError, ValueError):
+                return None
+        if len(vals) != degree + 1 or vals[-1] == 0.0 or not all(map(math.isfinite, vals)):
+            return None
+        return vals
 
 
 def stc_diophantine(

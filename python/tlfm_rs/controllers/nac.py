@@ -113,17 +113,21 @@ def solve_inverse(
     """
     n_in = int(system.n_inputs)
     du = np.zeros(n_in)
+    eye = np.eye(n_in)
+    target_arr = np.asarray(target, float)
     for _ in range(max(1, int(iterations))):
         pred, jac = system.predict_moves(
             thetas, y_hist, u_hist, e_hist, du.reshape(n_in, 1), horizon=horizon, blocks=[horizon]
         )
         pred_n = np.asarray(pred, float)[-1]
         j = np.asarray(jac, float)[-1]  # (n_outputs, n_inputs)
-        if not (np.all(np.isfinite(pred_n)) and np.all(np.isfinite(j))):
+        if not (np.isfinite(pred_n).all() and np.isfinite(j).all()):
             return np.zeros(n_in), np.full(len(target), np.nan)
-        reg = rho * float(np.trace(j.T @ j)) / n_in
-        h = j.T @ j + reg * np.eye(n_in)
-        g = j.T @ (np.asarray(target, float) - pred_n) - reg * du
+        jt = j.T
+        jtj = jt @ j  # computed once: the same product for the weight and the Hessian
+        reg = rho * float(np.trace(jtj)) / n_in
+        h = jtj + reg * eye
+        g = jt @ (target_arr - pred_n) - reg * du
         try:
             step = np.linalg.solve(h, g)
         except np.linalg.LinAlgError:
@@ -233,10 +237,11 @@ class NacController:
             rho=self.rho,
             iterations=self.iterations,
         )
-        if not np.all(np.isfinite(pred)):
+        if not np.isfinite(pred).all():
             self.fallbacks += 1
             du = np.zeros(2)
-        self._u = np.clip(self._u + du, -self.torque_limit, self.torque_limit)
+        # np.clip's own arithmetic, without its wrapper
+        self._u = np.minimum(np.maximum(self._u + du, -self.torque_limit), self.torque_limit)
         tr.apply(self._u)
         return self._u.copy()
 

@@ -25,7 +25,8 @@ The loop of link ``i`` is designed on ``B_i,eff = Σ_j B_ij D_ji``.
 
 **Design (every model tick).**  Solve the pole-placement Diophantine equation
 
-    ``Δ A_i X_i + B_i,eff Y_i = P_i``  (``Δ = 1 − z⁻¹``, general Sylvester solver)
+    ``Δ A_i X_i + B_i,eff Y_i = P_i``  (``Δ = 1 − z⁻¹``; Sylvester system of the fixed degrees,
+    preallocated, both links in one stacked solve: :meth:`StcController.design`)
 
 with ``deg Y_i = 2`` — the PID polynomial ``L(z⁻¹)`` of eq. 48, converted to ``K``, ``T_I``,
 ``T_D`` by :func:`tlfm_rs.diophantine.pid_gains` (``v = 1``) — and ``X_i = 1 + x1 z⁻¹``, a
@@ -55,7 +56,14 @@ from typing import Any, Union
 import numpy as np
 
 from tlfm_rs import _core
-from tlfm_rs.diophantine import DELTA, PidGains, pid_gains, poly_mul, solve_diophantine
+from tlfm_rs.diophantine import (
+    DELTA,
+    FixedDegreeDiophantine,
+    PidGains,
+    pid_gains,
+    poly_mul,
+    solve_diophantine,
+)
 from tlfm_rs.errors import SettingError, ShapeError, SolverError
 
 __all__ = [
@@ -225,12 +233,13 @@ def decoupler(b_gain: np.ndarray) -> np.ndarray:
         If ``G`` is (numerically) singular or a diagonal entry is not positive.
     """
     g = np.asarray(b_gain, float)
-    if g.shape != (2, 2) or not np.all(np.isfinite(g)):
+    if g.shape != (2, 2) or not np.isfinite(g).all():
         raise SolverError("gain matrix must be a finite 2x2 array")
     det = float(np.linalg.det(g))
-    if np.any(np.diag(g) <= 0) or abs(det) < 1e-6 * abs(g[0, 0] * g[1, 1]) or det <= 0:
+    g11, g22 = float(g[0, 0]), float(g[1, 1])
+    if g11 <= 0 or g22 <= 0 or abs(det) < 1e-6 * abs(g11 * g22) or det <= 0:
         raise SolverError("gain matrix not decouplable (singular or wrong-signed)")
-    return np.linalg.solve(g, np.diag(np.diag(g)))
+    return np.linalg.solve(g, np.array([[g11, 0.0], [0.0, g22]]))
 
 
 # --------------------------------------------------------------------------------------------
@@ -406,15 +415,16 @@ class ModelTracker:
                 except ValueError:
                     self.rejected += 1
             eps[i] = float(target - r.predict(phi))
-        if not np.all(np.isfinite(eps)):
+        if not np.isfinite(eps).all():
             eps = np.zeros_like(eps)
-        self.y_hist = np.vstack([self.y_hist[1:], y])
-        self.e_hist = np.vstack([self.e_hist[1:], eps])
+        # new arrays (callers may keep the old histories), without vstack's per-call overhead
+        self.y_hist = np.concatenate((self.y_hist[1:], y.reshape(1, -1)))
+        self.e_hist = np.concatenate((self.e_hist[1:], eps.reshape(1, -1)))
         return eps
 
     def apply(self, u: np.ndarray) -> None:
         """Record the input ``u(t)`` (N m) chosen after :meth:`measure`."""
-        self.u_hist = np.vstack([self.u_hist[1:], np.asarray(u, float)])
+        self.u_hist = np.concatenate((self.u_hist[1:], np.asarray(u, float).reshape(1, -1)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -492,6 +502,9 @@ class StcController:
         self._rls = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max, "adapt": adapt}
         self.tracker = ModelTracker(self.view, **self._rls)
         self.preview = self.view.decimation
+        # per-tick design for the reduced models' degrees: ΔA 3, B 2, P 4 (module docstring)
+        self._dioph = FixedDegreeDiophantine(3, 2, 4, minimal="y")
+        self._p_cache: dict[tuple[float, float, float, float], np.ndarray] = {}
         self._start(np.zeros(2))
 
     def _start(self, y0: np.ndarray) -> None:
@@ -502,8 +515,23 @@ class StcController:
         self.d = np.eye(2)
         self._x = [np.ones(2), np.ones(2)]
         self._yp = [np.zeros(3), np.zeros(3)]
-        self.gains: list[PidGains | None] = [None, None]
+        self._law = self._law_coefficients()
         self.design_failures = 0
+
+    @property
+    def gains(self) -> list[PidGains | None]:
+        """PID gains ``K``, ``T_I``, ``T_D`` of each link's current design (eq. 48, ``v = 1``).
+
+        Computed on access from the design's ``Y`` polynomial; None for a link whose ``Y`` is
+        not a PID polynomial (or before the first design).
+        """
+        out: list[PidGains | None] = []
+        for yp in self._yp:
+            try:
+                out.append(pid_gains(yp, t=self.view.period, v=1.0))
+            except SolverError:
+                out.append(None)
+        return out
 
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
         """Start a run from tip angles ``y0`` (rad) with loop tick ``dt`` (s)."""
@@ -520,47 +548,115 @@ class StcController:
         if not self._redesign():
             raise SolverError("STC: no stabilising design from the identified model")
 
+    def _design_polynomial(self, i: int) -> np.ndarray:
+        """``P`` of link ``i`` (:func:`design_polynomial`), cached on the current settings."""
+        key = (
+            float(self.view.period),
+            float(self.bandwidth_hz[i]),
+            self.damping,
+            self.extra_pole_factor,
+        )
+        p = self._p_cache.get(key)
+        if p is None:
+            p = design_polynomial(
+                4,
+                period=key[0],
+                bandwidth_hz=key[1],
+                damping=key[2],
+                extra_pole_factor=key[3],
+            )
+            self._p_cache[key] = p
+        return p
+
+    def design(
+        self, thetas: Sequence[np.ndarray]
+    ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """Decoupler and per-link ``(X, Y)`` (normalised to ``X(0) = 1``) from reduced thetas.
+
+        The arithmetic of :func:`_reduced_polys`, :func:`decoupler`, :func:`design_polynomial`
+        and :func:`stc_design` for the reduced models' fixed degrees, written out on floats
+        with a preallocated Sylvester matrix (:class:`~tlfm_rs.diophantine.FixedDegreeDiophantine`)
+        and a cached ``P``: every operation whose rounding could differ is the same numpy /
+        LAPACK call as in the general path, so the design is the same to the last bit (tests
+        compare the two).
+
+        Parameters
+        ----------
+        thetas : sequence of numpy.ndarray
+            Per link ``[α, β_11, β_12, β_21, β_22]`` (:func:`reduced_model`'s term order).
+
+        Returns
+        -------
+        d : numpy.ndarray
+            The decoupler (identity when ``decouple`` is off), shape ``(2, 2)``.
+        designs : list of (numpy.ndarray, numpy.ndarray)
+            ``(X, Y)`` per link, ``X = [1, x1]``-sized and ``Y`` of 3 coefficients.
+
+        Raises
+        ------
+        SolverError
+            If a model pole leaves the unit circle, the gains are not decouplable, a decoupled
+            gain is not positive or the Diophantine equation has no usable solution.
+        """
+        ths = [np.asarray(th, float).tolist() for th in thetas]
+        if not all(-1.0 < th[0] < 1.0 for th in ths):
+            raise SolverError("reduced model pole outside the unit circle")
+        # B_ij(1) of the rows [0, β_j1, β_j2]: 0 + (β_j1 + β_j2), as numpy's sum
+        b_gain = np.array([[th[1] + th[2], th[3] + th[4]] for th in ths])
+        d = decoupler(b_gain) if self.decouple else np.eye(2)
+        (d00, d01), (d10, d11) = d.tolist()
+        delta_as, b_effs = [], []
+        for i, th in enumerate(ths):
+            alpha = th[0]
+            di0, di1 = (d00, d10) if i == 0 else (d01, d11)
+            b_eff = [0.0 * di0 + 0.0 * di1, th[1] * di0 + th[3] * di1, th[2] * di0 + th[4] * di1]
+            if not b_eff[0] + (b_eff[1] + b_eff[2]) > 0:
+                raise SolverError("decoupled gain not positive")
+            # ΔA = Δ·Δ(1 − α z⁻¹): the two convolutions, every product exact (factors ±1)
+            t1 = -alpha - 1.0
+            delta_a = [1.0, t1 - 1.0, alpha - t1, -alpha]
+            if not all(map(math.isfinite, b_eff)):  # the general path's NonFiniteError, in order
+                self._dioph.solve(delta_a, b_eff, self._design_polynomial(i))
+            delta_as.append(delta_a)
+            b_effs.append(b_eff)
+        # both links' Diophantine equations in one stacked solve (any failure is a SolverError,
+        # so the order of the checks does not change the outcome)
+        solutions = self._dioph.solve_many(
+            delta_as, b_effs, [self._design_polynomial(i) for i in range(len(ths))]
+        )
+        designs = []
+        for x_arr, yp_arr in solutions:
+            x, yp = x_arr.tolist(), yp_arr.tolist()
+            if not all(map(math.isfinite, x + yp)) or abs(x[0]) < 1e-9:
+                raise SolverError("non-finite design")
+            # α = 0 drops a degree of ΔA: pad to the PID's three and X's ≤ 3 coefficients
+            if len(yp) > 3 or len(x) > 3:
+                raise SolverError("design outside the PID form")
+            yp += [0.0] * (3 - len(yp))
+            x0 = x[0]
+            designs.append((np.array([v / x0 for v in x]), np.array([v / x0 for v in yp])))
+        return d, designs
+
     def _redesign(self) -> bool:
         """Decoupler and PID design from the current models; keep the old ones on failure."""
-        polys = [_reduced_polys(th) for th in self.tracker.thetas]
         try:
-            alphas = [th[0] for th in self.tracker.thetas]
-            if not all(-1.0 < a < 1.0 for a in alphas):
-                raise SolverError("reduced model pole outside the unit circle")
-            b_gain = np.array([[polys[i][1][j].sum() for j in range(2)] for i in range(2)])
-            d = decoupler(b_gain) if self.decouple else np.eye(2)
-            designs = []
-            for i in range(2):
-                a, b = polys[i]
-                b_eff = b[0] * d[0, i] + b[1] * d[1, i]
-                if not np.sum(b_eff) > 0:
-                    raise SolverError("decoupled gain not positive")
-                p = design_polynomial(
-                    4,
-                    period=self.view.period,
-                    bandwidth_hz=float(self.bandwidth_hz[i]),
-                    damping=self.damping,
-                    extra_pole_factor=self.extra_pole_factor,
-                )
-                x, yp = stc_design(a, b_eff, p)
-                if not (np.all(np.isfinite(x)) and np.all(np.isfinite(yp))) or abs(x[0]) < 1e-9:
-                    raise SolverError("non-finite design")
-                # α = 0 drops a degree of ΔA: pad to the PID's three and X's ≤ 3 coefficients
-                if yp.size > 3 or x.size > 3:
-                    raise SolverError("design outside the PID form")
-                yp = np.concatenate([yp, np.zeros(3 - yp.size)])
-                designs.append((x / x[0], yp / x[0]))
+            d, designs = self.design(self.tracker.thetas)
         except SolverError:
             self.design_failures += 1
             return False
         self.d = d
         for i, (x, yp) in enumerate(designs):
             self._x[i], self._yp[i] = x, yp
-            try:
-                self.gains[i] = pid_gains(yp, t=self.view.period, v=1.0)
-            except SolverError:
-                self.gains[i] = None
+        self._law = self._law_coefficients()
         return True
+
+    def _law_coefficients(self) -> list[tuple[float, float, float]]:
+        """Per link ``(Y(1), K, y2)`` of the current design, as the control law uses them."""
+        out = []
+        for yp in self._yp:
+            kp = -(yp[1] + 2 * yp[2])  # the Δ coefficient of Y: the proportional gain K
+            out.append((float(yp.sum()), float(kp), float(yp[2])))
+        return out
 
     def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
         """Joint torques (N m) for tick ``k``: recomputed every model period, held between."""
@@ -574,23 +670,32 @@ class StcController:
             self.tracker.measure(y)
             if self.tracker.adapt:
                 self._redesign()
-        self._y = np.vstack([self._y[1:], y])
-        self._r = np.vstack([self._r[1:], ref[self.view.decimation - 1]])
+        # shift the private histories in place (same layout, hence the same dot products)
+        self._y[:-1] = self._y[1:]
+        self._y[-1] = y
+        self._r[:-1] = self._r[1:]
+        self._r[-1] = ref[self.view.decimation - 1]
         dv = np.empty(2)
         for i in range(2):
             x, yp = self._x[i], self._yp[i]
-            kp = -(yp[1] + 2 * yp[2])  # the Δ coefficient of Y: the proportional gain K
-            ri = self._r[::-1, i]  # r(t+1), r(t), r(t-1)
+            y_sum, kp, y2 = self._law[i]
+            r2, r1, r0 = self._r[:, i].tolist()  # r(t-1), r(t), r(t+1)
             yi = self._y[::-1, i]  # y(t), y(t-1), y(t-2)
             drive = (
-                yp.sum() * ri[0]
-                + self.setpoint_weight * kp * (ri[0] - ri[1])
-                + self.derivative_weight * yp[2] * (ri[0] - 2 * ri[1] + ri[2])
+                y_sum * r0
+                + self.setpoint_weight * kp * (r0 - r1)
+                + self.derivative_weight * y2 * (r0 - 2 * r1 + r2)
             )
-            dv[i] = drive - float(yp @ yi) - float(x[1:] @ self._dv[::-1, i][: x.size - 1])
-        u = np.clip(self._u + self.d @ dv, -self.torque_limit, self.torque_limit)
+            if x.size == 2:  # the usual first-order X: a single product
+                x_term = float(x[1]) * float(self._dv[1, i])
+            else:
+                x_term = float(x[1:] @ self._dv[::-1, i][: x.size - 1])
+            dv[i] = drive - float(yp @ yi) - x_term
+        # np.clip's own arithmetic, without its wrapper
+        u = np.minimum(np.maximum(self._u + self.d @ dv, -self.torque_limit), self.torque_limit)
         applied = np.linalg.solve(self.d, u - self._u)
-        self._dv = np.vstack([self._dv[1:], applied])
+        self._dv[0] = self._dv[1]
+        self._dv[1] = applied
         self._u = u
         self.tracker.apply(u)
         return u.copy()
