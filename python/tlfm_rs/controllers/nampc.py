@@ -12,7 +12,11 @@ the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
   the reference of model step ``j + 1`` is ``reference[(j + 1) * decimation - 1]``, so
   ``preview = horizon * decimation`` ticks;
 - every :meth:`NampcLoop.reset` rebuilds the kernel from the identified parameters, so each run
-  starts from the same model and adapts its own copy online.
+  starts from the same model and adapts its own copy online;
+- measurement noise: an RLS dead zone (on by default, its level from an online noise estimate),
+  optional anti-alias averaging of the 1 ms samples over each model period
+  (``filter="mean"``, on a model identified with ``sampling="mean"``) and the noise profile of
+  :func:`make_nampc` (``noise_std=...``).
 
 See ``docs/nampc.md`` for the settings, the tuning procedure and measured results.
 """
