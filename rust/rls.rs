@@ -210,14 +210,7 @@ impl Rls {
         }
         let lam = self.forgetting;
         let eps = y - dot(phi, &self.theta);
-        // P phi = sum_j phi_j P[j, :] (P symmetric; contiguous rows vectorise)
-        cand.pphi.fill(0.0);
-        for (j, &pj) in phi.iter().enumerate() {
-            let row = &self.p[j * n..(j + 1) * n];
-            for (acc, v) in cand.pphi.iter_mut().zip(row) {
-                *acc += pj * v;
-            }
-        }
+        covariance_times(&self.p, phi, &mut cand.pphi);
         let denom = lam + dot(phi, &cand.pphi);
         let inv = 1.0 / denom;
         let mut bad = !(eps.is_finite() && denom.is_finite());
@@ -230,29 +223,19 @@ impl Rls {
         // P <- (P - g (P phi)^T) / lam, symmetrised. With h = P phi, g h^T = h h^T / denom;
         // computing (h_i h_j) / denom makes the result exactly symmetric (P is), which is
         // the symmetrised update up to rounding.
-        let inv_lam = 1.0 / lam;
+        // The wind-up guard rescales P so that its trace is at most trace_max. The new trace is
+        // known before the O(n^2) pass, trace(P') = (trace(P) - |h|^2 / denom) / lam, so the
+        // scale folds into the pass instead of costing a second one.
         let h = &cand.pphi;
-        let mut trace = 0.0;
-        let mut nonfinite = 0u64;
-        for i in 0..n {
-            let hi = h[i];
-            let src = &self.p[i * n..(i + 1) * n];
-            let dst = &mut cand.p[i * n..(i + 1) * n];
-            for ((d, &pv), &hj) in dst.iter_mut().zip(src).zip(h.iter()) {
-                let v = (pv - (hi * hj) * inv) * inv_lam;
-                *d = v;
-                // exponent bits all ones <=> inf or NaN (integer OR vectorises)
-                nonfinite |= u64::from(v.to_bits() & EXP_MASK == EXP_MASK);
-            }
-            trace += dst[i];
-        }
-        bad |= nonfinite != 0 || !trace.is_finite();
-        if trace > self.trace_max {
-            let scale = self.trace_max / trace;
-            for v in cand.p.iter_mut() {
-                *v *= scale;
-            }
-        }
+        let trace_old: f64 = (0..n).map(|i| self.p[i * n + i]).sum();
+        let trace_new = (trace_old - dot(h, h) * inv) / lam;
+        let scale = if trace_new > self.trace_max {
+            self.trace_max / trace_new
+        } else {
+            1.0
+        };
+        let (trace, nonfinite) = covariance_downdate(&self.p, h, inv, scale / lam, &mut cand.p);
+        bad |= nonfinite != 0 || !trace.is_finite() || !trace_new.is_finite();
         if bad || denom <= 0.0 {
             return Err(CoreError::NonFinite(format!(
                 "RLS update with this phi and y = {y} would make theta or P non-finite \
@@ -549,4 +532,95 @@ mod tests {
         assert!(batch_least_squares(&phi, 3, 2, &y[..2], 0.0).is_err());
         assert!(batch_least_squares(&[], 0, 2, &[], 0.0).is_err());
     }
+}
+
+// The two O(n^2) passes of the update. They are plain loops over contiguous rows that the
+// compiler vectorises; on x86-64 the same code is also compiled for AVX2 and picked at run time
+// (the wheel targets baseline x86-64, whose SSE2 vectors are half as wide). No fused multiply-add
+// is used, so both variants round identically.
+
+/// `out = P phi` for a symmetric row-major `P` (sum of rows `phi_j P[j, :]`).
+#[inline(always)]
+fn covariance_times_body(p: &[f64], phi: &[f64], out: &mut [f64]) {
+    let n = phi.len();
+    out.fill(0.0);
+    for (j, &pj) in phi.iter().enumerate() {
+        let row = &p[j * n..(j + 1) * n];
+        for (acc, v) in out.iter_mut().zip(row) {
+            *acc += pj * v;
+        }
+    }
+}
+
+/// `dst = (P - h h^T * inv) * inv_lam`; returns the trace of `dst` and a nonzero flag if any
+/// entry is inf or NaN. `h h^T` keeps `dst` exactly symmetric when `P` is.
+#[inline(always)]
+fn covariance_downdate_body(
+    p: &[f64],
+    h: &[f64],
+    inv: f64,
+    inv_lam: f64,
+    dst: &mut [f64],
+) -> (f64, u64) {
+    let n = h.len();
+    let mut trace = 0.0;
+    let mut nonfinite = 0u64;
+    for i in 0..n {
+        let hi = h[i];
+        let src = &p[i * n..(i + 1) * n];
+        let row = &mut dst[i * n..(i + 1) * n];
+        for ((d, &pv), &hj) in row.iter_mut().zip(src).zip(h.iter()) {
+            let v = (pv - (hi * hj) * inv) * inv_lam;
+            *d = v;
+            // exponent bits all ones <=> inf or NaN (integer OR vectorises)
+            nonfinite |= u64::from(v.to_bits() & EXP_MASK == EXP_MASK);
+        }
+        trace += row[i];
+    }
+    (trace, nonfinite)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn covariance_times_avx2(p: &[f64], phi: &[f64], out: &mut [f64]) {
+    covariance_times_body(p, phi, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn covariance_downdate_avx2(
+    p: &[f64],
+    h: &[f64],
+    inv: f64,
+    inv_lam: f64,
+    dst: &mut [f64],
+) -> (f64, u64) {
+    covariance_downdate_body(p, h, inv, inv_lam, dst)
+}
+
+fn covariance_times(p: &[f64], phi: &[f64], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the only precondition of calling a `#[target_feature(enable = "avx2")]`
+        // function is that the running CPU supports AVX2, which the line above just checked.
+        // The function body is safe code (slice indexing is bounds-checked).
+        return unsafe { covariance_times_avx2(p, phi, out) };
+    }
+    covariance_times_body(p, phi, out)
+}
+
+fn covariance_downdate(
+    p: &[f64],
+    h: &[f64],
+    inv: f64,
+    inv_lam: f64,
+    dst: &mut [f64],
+) -> (f64, u64) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: as in `covariance_times`: AVX2 support was checked on the line above, and
+        // that is the only precondition of the call; the body is safe code.
+        return unsafe { covariance_downdate_avx2(p, h, inv, inv_lam, dst) };
+    }
+    covariance_downdate_body(p, h, inv, inv_lam, dst)
 }

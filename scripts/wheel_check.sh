@@ -19,11 +19,14 @@ import shutil
 assert shutil.which("cargo") is None and shutil.which("rustc") is None, "Rust toolchain visible"
 import numpy as np
 import tlfm_rs
-from tlfm_rs import Rls
-rls = Rls(3, forgetting=1.0)
-for k in range(50):
-    phi = np.array([1.0, np.sin(k), np.cos(0.3 * k)])
-    rls.update(phi, float(phi @ [0.5, -1.0, 2.0]))
-assert np.allclose(rls.theta, [0.5, -1.0, 2.0], atol=1e-6), rls.theta
+from tlfm_rs import Rls, batch_least_squares
+# RLS with forgetting 1 from P0 = p0 I and theta0 = 0 is ridge regression with ridge 1/p0.
+rls = Rls(3, forgetting=1.0, p0=100.0)
+phis = np.array([[1.0, np.sin(k), np.cos(0.3 * k)] for k in range(50)])
+ys = phis @ [0.5, -1.0, 2.0]
+for phi, y in zip(phis, ys):
+    rls.update(phi, float(y))
+ridge = batch_least_squares(phis, ys, ridge=1.0 / 100.0)
+assert np.allclose(rls.theta, ridge, rtol=1e-9, atol=1e-12), (rls.theta, ridge)
 print("wheel ok:", tlfm_rs.__version__, tlfm_rs.__file__)
 PY
