@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from tlfm_rs import _core
+from tlfm_rs.controllers._checks import reset_arguments
 from tlfm_rs.controllers.stc import (
     DEFAULT_BANDWIDTH_HZ,
     Limits,
@@ -204,13 +205,7 @@ class NacController:
 
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
         """Start a run from tip angles ``y0`` (rad) with loop tick ``dt`` (s)."""
-        y0 = np.asarray(y0, dtype=float)
-        if y0.shape != (2,):
-            raise ShapeError(f"y0 must have shape (2,), got {y0.shape}")
-        if not (np.isfinite(dt) and dt > 0):
-            raise SettingError(f"dt must be finite and > 0, got {dt!r}")
-        if not math.isclose(dt, self.view.tick, rel_tol=1e-9):
-            raise SettingError(f"the model was identified at dt={self.view.tick} s, run has {dt}")
+        y0, dt = reset_arguments(y0, dt, model_tick=self.view.tick)
         self.tracker = ModelTracker(self.view, **self._rls)
         self.tracker.reset(y0)
         self._u = np.zeros(2)

@@ -31,6 +31,7 @@ from typing import Any, Union
 
 import numpy as np
 
+from tlfm_rs.controllers._checks import reset_arguments
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
 __all__ = ["DEFAULT_SETTINGS", "NOISE_PROFILE", "NampcLoop", "kernel_module", "make_nampc"]
@@ -272,16 +273,7 @@ class NampcLoop:
         SettingError
             If ``dt`` differs from the tick the model was identified at.
         """
-        y0 = np.asarray(y0, dtype=float)
-        if y0.shape != (2,):
-            raise ShapeError(f"y0 must have shape (2,), got {y0.shape}")
-        if not (math.isfinite(dt) and dt > 0):
-            raise SettingError(f"dt must be finite and > 0, got {dt!r}")
-        if not math.isclose(dt, self.model.tick, rel_tol=1e-9):
-            raise SettingError(
-                f"the model was identified at a {self.model.tick} s tick, the run uses {dt} s; "
-                "identify the model with the run's dt"
-            )
+        y0, dt = reset_arguments(y0, dt, model_tick=self.model.tick)
         self._dt = float(dt)
         self._kernel = self._build()
         self._kernel.reset(y0)

@@ -24,6 +24,7 @@ from typing import Union
 
 import numpy as np
 
+from tlfm_rs.controllers._checks import reset_arguments
 from tlfm_rs.errors import SettingError, ShapeError
 
 __all__ = ["DEFAULT_KD", "DEFAULT_KP", "PdController"]
@@ -100,11 +101,7 @@ class PdController:
 
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
         """Start a run at measured tip angles ``y0`` (rad) with tick ``dt`` (s)."""
-        y0 = np.asarray(y0, dtype=float)
-        if y0.shape != (2,):
-            raise ShapeError(f"y0 must have shape (2,), got {y0.shape}")
-        if not (np.isfinite(dt) and dt > 0):
-            raise SettingError(f"dt must be finite and > 0, got {dt!r}")
+        y0, dt = reset_arguments(y0, dt)
         self._dt = float(dt)
         self._y_prev = y0.copy()
         self._r_prev = None

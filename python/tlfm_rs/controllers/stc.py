@@ -56,6 +56,7 @@ from typing import Any, Union
 import numpy as np
 
 from tlfm_rs import _core
+from tlfm_rs.controllers._checks import reset_arguments
 from tlfm_rs.diophantine import (
     DELTA,
     FixedDegreeDiophantine,
@@ -535,13 +536,7 @@ class StcController:
 
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
         """Start a run from tip angles ``y0`` (rad) with loop tick ``dt`` (s)."""
-        y0 = np.asarray(y0, dtype=float)
-        if y0.shape != (2,):
-            raise ShapeError(f"y0 must have shape (2,), got {y0.shape}")
-        if not (np.isfinite(dt) and dt > 0):
-            raise SettingError(f"dt must be finite and > 0, got {dt!r}")
-        if not math.isclose(dt, self.view.tick, rel_tol=1e-9):
-            raise SettingError(f"the model was identified at dt={self.view.tick} s, run has {dt}")
+        y0, dt = reset_arguments(y0, dt, model_tick=self.view.tick)
         self.tracker = ModelTracker(self.view, **self._rls)
         self.tracker.reset(y0)
         self._start(y0)
