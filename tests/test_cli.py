@@ -48,6 +48,11 @@ needs_plant = pytest.mark.skipif(not _plant_available(), reason="tlfm_rs.plant n
         ["compare", "--payload-switch", "4:-0.1"],
         ["compare", "--payload-switch", "9:0.457", "--duration", "1", "--controllers", "pd"],
         ["compare", "--noise", "-0.1"],
+        ["compare", "--model-payload", "-0.1"],
+        ["compare", "--model-payload", "heavy"],
+        ["compare", "--model-payload", "inf"],
+        ["compare", "--model-payload"],
+        ["paper", "--no-extra", "yes"],
         ["compare", "--seed", "1.5"],
         ["compare", "--controllers", "pd,nosuch"],
         ["compare", "--controllers", ","],
@@ -213,7 +218,23 @@ def test_paper_results_constant_matches_design_numbers():
 
 
 @needs_plant
+def test_compare_model_payload_mismatch(tmp_path, capsys):
+    out = tmp_path / "cmp.json"
+    rc = main(["compare", "--controllers", "pd", "--duration", "0.2", "--payload", "0.457",
+               "--model-payload", "0.157", "--json", str(out), "--jobs", "1"])
+    assert rc == 0
+    sc = json.loads(out.read_text())["scenario"]
+    assert sc["payload"] == 0.457 and sc["model_payload"] == 0.157
+    rc = main(["compare", "--controllers", "pd", "--duration", "0.2", "--payload", "0.457",
+               "--json", str(out), "--jobs", "1"])
+    assert rc == 0
+    assert json.loads(out.read_text())["scenario"]["model_payload"] == 0.457
+
+
+@needs_plant
 def test_paper_command_with_pd_short(tmp_path, capsys):
+    from tlfm_rs.report import EXTRA_SCENARIOS
+
     rc = main(["paper", "--controllers", "pd", "--duration", "0.3", "--out", str(tmp_path),
                "--jobs", "2"])
     assert rc == 0
@@ -221,5 +242,25 @@ def test_paper_command_with_pd_short(tmp_path, capsys):
     text = (tmp_path / "report.md").read_text()
     assert "Payload 0.457 kg" in text and "Payload switch" in text
     assert "Deflection floor" in text
+    assert text.index("Payload switch 0.157 → 0.457 kg at 0.15 s") < text.index(
+        "# Beyond the paper")
+    for spec in EXTRA_SCENARIOS.values():
+        assert f"## {spec.title}" in text
+    assert "Shortened study: the switch happens at 0.075 s of 0.3 s." in text
+    n = 3 + len(EXTRA_SCENARIOS)
+    assert len(list((tmp_path / "figures").glob("*.png"))) == 4 * n
+    assert len(list((tmp_path / "runs").glob("*.npz"))) == n
+    mm = json.loads((tmp_path / "results.json").read_text())["scenarios"][
+        "mismatch_model_0.157_arm_0.457"]
+    assert mm["payload"] == 0.457 and mm["model_payload"] == 0.157
+
+
+@needs_plant
+def test_paper_command_no_extra(tmp_path, capsys):
+    rc = main(["paper", "--controllers", "pd", "--duration", "0.2", "--out", str(tmp_path),
+               "--jobs", "1", "--no-extra", "--no-progress"])
+    assert rc == 0
+    text = (tmp_path / "report.md").read_text()
+    assert "Beyond the paper" not in text
     assert len(list((tmp_path / "figures").glob("*.png"))) == 12
     assert len(list((tmp_path / "runs").glob("*.npz"))) == 3

@@ -4,8 +4,9 @@
     Run controllers on one scenario, print a table of metrics, optionally write JSON
     ``{"scenario": {...}, "results": {name: metrics}}`` and comparison plots.
 ``tlfm-rs paper``
-    The paper study (both payloads and the payload switch, all controllers): Markdown report,
-    figures, per-run data; see :func:`tlfm_rs.report.run_paper`.
+    The paper study (both payloads and the payload switch, all controllers, then the extra
+    scenarios beyond the paper unless ``--no-extra``): Markdown report, figures, per-run data;
+    see :func:`tlfm_rs.report.run_paper`.
 
 Bad arguments print one line to stderr and exit with status 2 (no traceback); a library error
 raised while running (e.g. a solver failure) prints one line and exits with status 1.
@@ -109,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="length of the run, s (default 8)")
     cmp_.add_argument("--payload-switch", type=_switch, default=None, metavar="T:KG",
                       help="change the payload to KG at time T s, unannounced")
+    cmp_.add_argument("--model-payload", type=_non_negative, default=None, metavar="KG",
+                      help="identify the shared model at KG (and tell the controllers KG) "
+                      "while the arm carries --payload: a model mismatch (default: --payload)")
     cmp_.add_argument("--noise", type=_non_negative, default=0.0, metavar="RAD",
                       help="std of Gaussian noise on the measured tip angles, rad")
     cmp_.add_argument("--seed", type=_count, default=0, metavar="N", help="noise seed")
@@ -129,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     pap.add_argument("--jobs", type=_count, default=2, metavar="N",
                      help="worker processes (default 2)")
     pap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pap.add_argument("--no-extra", action="store_true",
+                     help="only the paper's three scenarios (no extra scenarios beyond it)")
     return parser
 
 
@@ -187,7 +193,8 @@ def _compare(args: argparse.Namespace) -> int:
         "seed": args.seed,
     }
     _validate_scenario(kwargs)
-    jobs = [Job("compare", name, kwargs) for name in args.controllers]
+    jobs = [Job("compare", name, kwargs, model_payload=args.model_payload)
+            for name in args.controllers]
     progress = Progress(len(jobs), enabled=len(jobs) > 1 and sys.stderr.isatty())
     runs = run_jobs(jobs, workers=max(args.jobs, 1), progress=progress)["compare"]
     metrics = {name: res.metrics() for name, res in runs.items()}
@@ -225,6 +232,9 @@ def _title(scenario: dict[str, Any]) -> str:
     if scenario.get("payload_switch"):
         t_s, kg = scenario["payload_switch"]
         text += f" -> {kg} kg at {t_s} s"
+    model_payload = scenario.get("model_payload")
+    if model_payload is not None and model_payload != scenario["payload"]:
+        text += f", model {model_payload} kg"
     return text
 
 
@@ -234,7 +244,8 @@ def _paper(args: argparse.Namespace) -> int:
     _check_controllers(args.controllers)
     start = time.perf_counter()
     path = run_paper(args.out, controllers=args.controllers, workers=max(args.jobs, 1),
-                     progress=not args.no_progress, duration=args.duration)
+                     progress=not args.no_progress, duration=args.duration,
+                     extra=not args.no_extra)
     print(f"report: {path}  ({time.perf_counter() - start:.1f} s)")
     return 0
 

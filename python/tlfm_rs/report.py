@@ -5,6 +5,13 @@
 for every requested controller, in parallel worker processes; then PNG figures in the style of
 the paper's Figs. 14-21 and ``report.md`` with our metrics beside the paper's published values
 (:data:`PAPER_RESULTS`).
+
+After the paper's three scenarios come the extra scenarios of :data:`EXTRA_SCENARIOS`, labelled
+as going beyond the paper: an unannounced payload switch during the move (2 s), a model
+mismatch (every controller starts from the model identified at 0.157 kg while the arm carries
+0.457 kg from t = 0) and 0.1 mrad measurement noise (with NAMPC also at its documented noise
+setting).  The paper's switch at 4 s comes after the move, when the arm needs no torque, so it
+tests little; these make the adaptation do work.
 """
 
 from __future__ import annotations
@@ -26,9 +33,11 @@ import numpy as np
 from tlfm_rs.scenario import ScenarioResult, paper_reference, run_scenario
 
 __all__ = [
+    "EXTRA_SCENARIOS",
     "PAPER_FIGURES",
     "PAPER_RESULTS",
     "PAPER_SCENARIOS",
+    "ExtraScenario",
     "Job",
     "Progress",
     "comparison_figures",
@@ -36,6 +45,7 @@ __all__ = [
     "json_ready",
     "run_jobs",
     "run_paper",
+    "study_jobs",
     "write_report",
 ]
 
@@ -91,7 +101,80 @@ PAPER_SCENARIOS: dict[str, dict[str, Any]] = {
     "switch_0.157_to_0.457": {"payload": 0.157, "payload_switch": (4.0, 0.457)},
 }
 
-_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3"}
+#: Length of the paper's runs, s; shorter studies scale switch times by ``duration / 8``.
+PAPER_DURATION = 8.0
+
+
+@dataclass(frozen=True)
+class ExtraScenario:
+    """A scenario of the report beyond the paper's three.
+
+    Attributes
+    ----------
+    title : str
+        Section heading in the report.
+    short : str
+        Short name for figure titles.
+    description : str
+        One paragraph: what the scenario tests and why.
+    kwargs : dict
+        Keyword arguments of :func:`run_scenario` (the plant side: payload, switch, noise, ...).
+    model_payload : float or None
+        Payload (kg) at which the shared model is identified and which the controllers are
+        told (``payload_hint``); None: the scenario's starting ``payload``, as in the paper's
+        scenarios.  A value different from ``kwargs["payload"]`` is a model mismatch.
+    variants : dict
+        Extra rows: row label -> ``(display name, controller name, factory options)``; a row
+        is added when its controller is among the requested ones.
+    """
+
+    title: str
+    short: str
+    description: str
+    kwargs: dict[str, Any]
+    model_payload: float | None = None
+    variants: dict[str, tuple[str, str, dict[str, Any]]] = field(default_factory=dict)
+
+
+#: Scenarios beyond the paper, run after :data:`PAPER_SCENARIOS` by ``tlfm-rs paper``.
+EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
+    "switch_0.157_to_0.457_at_2s": ExtraScenario(
+        title="Payload switch 0.157 → 0.457 kg at 2.0 s, during the move (unannounced)",
+        short="switch 0.157 -> 0.457 kg at 2 s",
+        description=(
+            "The payload triples half way through the 4 s move, at its peak speed and just "
+            "before the arm has to decelerate, and no controller is told: the identified model (0.157 kg) is "
+            "wrong for the second half of the move, so the online adaptation has to do the "
+            "work. The paper's own switch at 4 s comes after the move, when no torque is needed."
+        ),
+        kwargs={"payload": 0.157, "payload_switch": (2.0, 0.457)},
+    ),
+    "mismatch_model_0.157_arm_0.457": ExtraScenario(
+        title="Model mismatch: model identified at 0.157 kg, arm carries 0.457 kg from t = 0",
+        short="model 0.157 kg, arm 0.457 kg",
+        description=(
+            "Every controller starts from the model identified at 0.157 kg (and is told "
+            "0.157 kg) while the plant carries 0.457 kg for the whole run: the adaptation has "
+            "to correct a wrong model from the first tick, during the whole move."
+        ),
+        kwargs={"payload": 0.457},
+        model_payload=0.157,
+    ),
+    "noise_0.1mrad_0.157": ExtraScenario(
+        title="Measurement noise 0.1 mrad at 0.157 kg",
+        short="noise 0.1 mrad, 0.157 kg",
+        description=(
+            "Gaussian noise of standard deviation 0.1 mrad on both measured tip angles (seed "
+            "0; the metrics use the true angles). Every controller runs at its default "
+            "settings; 'NAMPC (noise setting)' is NAMPC with its documented noise option "
+            "`make_nampc(noise_std=1e-4)` (docs/nampc.md, \"Measurement noise\")."
+        ),
+        kwargs={"payload": 0.157, "noise": 1e-4, "seed": 0},
+        variants={"nampc_noise": ("NAMPC (noise setting)", "nampc", {"noise_std": 1e-4})},
+    ),
+}
+
+_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_noise": "C4"}
 
 
 # --------------------------------------------------------------------------------------------
@@ -101,12 +184,37 @@ _COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3"}
 
 @dataclass(frozen=True)
 class Job:
-    """One closed-loop run: a scenario key, a controller name and run_scenario keywords."""
+    """One closed-loop run: a scenario key, a controller name and run_scenario keywords.
+
+    Attributes
+    ----------
+    scenario : str
+        Scenario key (groups the results).
+    controller : str
+        Registered controller name.
+    kwargs : dict
+        Keyword arguments of :func:`run_scenario`.
+    options : dict
+        Controller factory options.
+    model_payload : float or None
+        Payload (kg) at which the shared model is identified and which the controller is told
+        as ``payload_hint``; None: ``kwargs["payload"]`` (the plant's starting payload).
+    label : str
+        Row label of the result (default: ``controller``); lets one scenario hold several
+        settings of the same controller.
+    """
 
     scenario: str
     controller: str
     kwargs: dict[str, Any] = field(default_factory=dict)
     options: dict[str, Any] = field(default_factory=dict)  # controller factory options
+    model_payload: float | None = None
+    label: str = ""
+
+    @property
+    def row(self) -> str:
+        """The result's row label: ``label`` or, when empty, the controller name."""
+        return self.label or self.controller
 
 
 _MODEL_CACHE: dict[tuple[Any, int, float], Any] = {}
@@ -134,9 +242,16 @@ def _run_job(job: Job) -> tuple[Job, ScenarioResult, float]:
 
     start = time.perf_counter()
     payload = job.kwargs.get("payload", 0.157)
-    model = _shared_model(payload, int(job.kwargs.get("seed", 0)), float(job.kwargs.get("dt", 1e-3)))
-    ctrl = make_controller(job.controller, payload_hint=payload, model=model, **job.options)
+    model_payload = payload if job.model_payload is None else job.model_payload
+    model = _shared_model(model_payload, int(job.kwargs.get("seed", 0)),
+                          float(job.kwargs.get("dt", 1e-3)))
+    ctrl = make_controller(job.controller, payload_hint=model_payload, model=model,
+                           **job.options)
     result = run_scenario(ctrl, **job.kwargs)
+    # the run records the plant side; add what the controller was built from
+    result.scenario["model_payload"] = float(model_payload)
+    if job.options:
+        result.scenario["controller_options"] = dict(job.options)
     return job, result, time.perf_counter() - start
 
 
@@ -189,19 +304,30 @@ def run_jobs(
     Returns
     -------
     dict
-        ``{scenario key: {controller name: ScenarioResult}}`` in job order.
+        ``{scenario key: {row label: ScenarioResult}}`` in job order (the row label is
+        :attr:`Job.row`, the controller name unless the job sets ``label``).
+
+    Raises
+    ------
+    SettingError
+        If two jobs share a scenario key and row label.
     """
+    from tlfm_rs.errors import SettingError
+
     out: dict[str, dict[str, ScenarioResult]] = {}
     for job in jobs:
-        out.setdefault(job.scenario, {})[job.controller] = None  # type: ignore[assignment]
+        rows = out.setdefault(job.scenario, {})
+        if job.row in rows:
+            raise SettingError(f"two jobs for scenario {job.scenario!r} and row {job.row!r}")
+        rows[job.row] = None  # type: ignore[assignment]
 
     def _label(job: Job, elapsed: float) -> str:
-        return f"{job.controller} / {job.scenario} ({elapsed:.1f} s)"
+        return f"{job.row} / {job.scenario} ({elapsed:.1f} s)"
 
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
             _, res, elapsed = _run_job(job)
-            out[job.scenario][job.controller] = res
+            out[job.scenario][job.row] = res
             if progress is not None:
                 progress.update(_label(job, elapsed))
         return out
@@ -209,7 +335,7 @@ def run_jobs(
         futures = [pool.submit(_run_job, job) for job in jobs]
         for fut in as_completed(futures):
             job, res, elapsed = fut.result()
-            out[job.scenario][job.controller] = res
+            out[job.scenario][job.row] = res
             if progress is not None:
                 progress.update(_label(job, elapsed))
     return out
@@ -223,6 +349,7 @@ def run_jobs(
 def comparison_figures(
     results: dict[str, ScenarioResult], out_dir: str | Path, tag: str, *,
     title: str = "", figure_numbers: dict[str, int] | None = None,
+    labels: dict[str, str] | None = None,
 ) -> dict[str, Path]:
     """PNG figures in the style of the paper's Figs. 14-21, all controllers on each plot.
 
@@ -238,6 +365,8 @@ def comparison_figures(
         Appended to every plot title.
     figure_numbers : dict, optional
         The paper's figure numbers (keys as in :data:`PAPER_FIGURES`) to cite in titles.
+    labels : dict, optional
+        Row label -> legend text (default: the upper-cased label).
 
     Returns
     -------
@@ -260,7 +389,8 @@ def comparison_figures(
         fig = Figure(figsize=(7, 3.6), constrained_layout=True)
         ax = fig.subplots()
         for name, res in results.items():
-            ax.plot(res.t, signal(res), lw=1.1, color=_COLORS.get(name), label=name.upper())
+            ax.plot(res.t, signal(res), lw=1.1, color=_COLORS.get(name),
+                    label=(labels or {}).get(name, name.upper()))
         ax.set_xlabel("time (s)")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
@@ -349,26 +479,99 @@ def _paper_value(payload: float, name: str, key: str, source: str = "simulation"
     return PAPER_RESULTS.get(source, {}).get(payload, {}).get(name, {}).get(key)
 
 
-def _ranking_lines(metrics: dict[str, dict[str, Any]]) -> list[str]:
-    """Whether this run reproduces the paper's claim about NAMPC, stated plainly."""
+def _sort_error(m: dict[str, Any]) -> float:
+    """Sort key: link-2 max tracking error, non-finite values last."""
+    v = float(m["max_tracking_error_mm"])
+    return v if math.isfinite(v) else math.inf
+
+
+def _claim(m: dict[str, dict[str, Any]], challenger: str) -> tuple[bool, bool, bool]:
+    """(lower link-2 max error, lower RMS error on both links, no more peak torque) vs STC, NAC."""
+    others = ("stc", "nac")
+    c = m[challenger]
+    err = all(c["max_tracking_error_mm"] < m[o]["max_tracking_error_mm"] for o in others)
+    rms = all(a < b for o in others
+              for a, b in zip(c["rms_tracking_error_mrad"], m[o]["rms_tracking_error_mrad"]))
+    tq = all(max(c["max_torque_nm"]) <= max(m[o]["max_torque_nm"]) for o in others)
+    return err, rms, tq
+
+
+def _ranking_lines(
+    metrics: dict[str, dict[str, Any]],
+    *,
+    challengers: Sequence[str] = (),
+    display: dict[str, str] | None = None,
+) -> list[str]:
+    """Whether this run reproduces the paper's claim about NAMPC, stated plainly.
+
+    Parameters
+    ----------
+    metrics : dict
+        Row label -> :meth:`ScenarioResult.metrics`; needs ``nampc``, ``stc`` and ``nac``.
+    challengers : sequence of str
+        Further rows (e.g. NAMPC at another setting) ranked too and checked against STC and
+        NAC the same way, each on its own line.
+    display : dict, optional
+        Row label -> display name (default: the upper-cased label).
+
+    Returns
+    -------
+    list of str
+        Markdown bullet lines (empty without all three paper controllers).
+    """
     names = [n for n in ("nampc", "stc", "nac") if n in metrics]
     if len(names) < 3:
         return []
     m = metrics
-    others = ("stc", "nac")
-    err = all(m["nampc"]["max_tracking_error_mm"] < m[o]["max_tracking_error_mm"] for o in others)
-    rms = all(a < b for o in others
-              for a, b in zip(m["nampc"]["rms_tracking_error_mrad"], m[o]["rms_tracking_error_mrad"]))
-    tq = all(max(m["nampc"]["max_torque_nm"]) <= max(m[o]["max_torque_nm"]) for o in others)
-    order = sorted(names, key=lambda n: m[n]["max_tracking_error_mm"])
+    extra = [c for c in challengers if c in m and c not in names]
+
+    def disp(n: str) -> str:
+        text = (display or {}).get(n, n.upper())
+        return text if m[n]["stable"] else f"{text} (unstable)"
+
+    order = sorted(names + extra, key=lambda n: _sort_error(m[n]))
     yes_no = {True: "yes", False: "**no**"}
-    return [
-        f"- Ranking by link-2 max tracking error: {' < '.join(n.upper() for n in order)}.",
+    err, rms, tq = _claim(m, "nampc")
+    stable = bool(m["nampc"]["stable"])
+    lines = [
+        f"- Ranking by link-2 max tracking error: {' < '.join(disp(n) for n in order)}.",
         (f"- NAMPC lower link-2 max error than STC and NAC: {yes_no[err]}; lower RMS error on "
-        f"both links: {yes_no[rms]}; no more peak torque (larger joint peak): {yes_no[tq]}."),
+        f"both links: {yes_no[rms]}; no more peak torque (larger joint peak): {yes_no[tq]}"
+        + ("." if stable else "; NAMPC run **unstable**.")),
         "- The paper's claim (all three) "
-        + ("holds in this run." if err and rms and tq else "does **not** fully hold in this run."),
+        + ("holds in this run." if err and rms and tq and stable
+           else "does **not** fully hold in this run."),
     ]
+    for c in extra:
+        e2, r2, t2 = _claim(m, c)
+        ok = e2 and r2 and t2 and bool(m[c]["stable"])
+        lines.append(
+            f"- {disp(c)} against STC and NAC: lower link-2 max error {yes_no[e2]}; lower RMS "
+            f"error on both links {yes_no[r2]}; no more peak torque {yes_no[t2]} → the claim "
+            + ("holds for it." if ok else "does **not** fully hold for it.")
+        )
+    return lines
+
+
+def _heading(sc: dict[str, Any]) -> str:
+    """Section heading of a scenario not described by an :class:`ExtraScenario`."""
+    payload = float(sc.get("payload", 0.157))
+    switch = sc.get("payload_switch")
+    head = f"Payload {payload} kg" if switch is None else (
+        f"Payload switch {payload} → {switch[1]} kg at {switch[0]} s (unannounced)")
+    model_payload = sc.get("model_payload")
+    if model_payload is not None and float(model_payload) != payload:
+        head += f", model identified at {float(model_payload)} kg"
+    if sc.get("noise"):
+        head += f", measurement noise {float(sc['noise']) * 1e3:.3g} mrad"
+    return head
+
+
+def _is_paper_like(sc: dict[str, Any]) -> bool:
+    """True when the paper publishes values for this scenario (no switch, noise or mismatch)."""
+    model_payload = sc.get("model_payload")
+    return (sc.get("payload_switch") is None and not sc.get("noise")
+            and (model_payload is None or float(model_payload) == float(sc.get("payload", 0.157))))
 
 
 def write_report(
@@ -378,6 +581,7 @@ def write_report(
     figures: dict[str, dict[str, Path]] | None = None,
     elapsed_s: float | None = None,
     workers: int | None = None,
+    extra_scenarios: dict[str, ExtraScenario] | None = None,
 ) -> Path:
     """Write ``report.md`` (and ``results.json``) for a set of scenario runs.
 
@@ -386,13 +590,18 @@ def write_report(
     out_dir : str or Path
         Output directory (created).
     runs : dict
-        ``{scenario key: {controller: ScenarioResult}}``.
+        ``{scenario key: {row label: ScenarioResult}}``.
     figures : dict, optional
         ``{scenario key: {figure key: path}}`` from :func:`comparison_figures`.
     elapsed_s : float, optional
         Wall time of the whole study, s.
     workers : int, optional
         Number of worker processes used.
+    extra_scenarios : dict, optional
+        Scenario key -> :class:`ExtraScenario` for the keys of ``runs`` that go beyond the
+        paper: they are written after the others under "Beyond the paper", with their title
+        and description, without the paper's values, and with their variant rows named and
+        checked against the paper's claim too.
 
     Returns
     -------
@@ -401,6 +610,7 @@ def write_report(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    extras = {k: v for k, v in (extra_scenarios or {}).items() if k in runs}
     lines = [
         "# tlfm-rs: the paper study",
         "",
@@ -411,22 +621,41 @@ def write_report(
         "e = reference − tip angle; metric definitions are in `docs/study.md`."),
         "",
     ]
+    if extras:
+        lines += [("The paper's three scenarios come first; the scenarios under \"Beyond the "
+                   "paper\" are our additions (the paper publishes no values for them)."), ""]
     if elapsed_s is not None:
         lines += [f"Whole study: {elapsed_s:.1f} s wall time"
                   + (f" with {workers} worker processes." if workers else "."), ""]
     all_metrics: dict[str, dict[str, dict[str, Any]]] = {}
-    for key, per_ctrl in runs.items():
+    ordered = [k for k in runs if k not in extras] + [k for k in runs if k in extras]
+    beyond_started = False
+    for key in ordered:
+        per_ctrl = runs[key]
+        spec = extras.get(key)
         metrics = {name: res.metrics() for name, res in per_ctrl.items()}
         all_metrics[key] = metrics
         first = next(iter(per_ctrl.values()))
         sc = first.scenario
         payload = float(sc.get("payload", 0.157))
         switch = sc.get("payload_switch")
-        paper_payload = payload if switch is None else None
-        head = f"## Payload {payload} kg" if switch is None else (
-            f"## Payload switch {payload} → {switch[1]} kg at {switch[0]} s (unannounced)")
-        lines += [head, ""]
-        floor = deflection_floor(max(payload, switch[1]) if switch else payload,
+        paper_payload = payload if spec is None and _is_paper_like(sc) else None
+        display = {} if spec is None else {k: v[0] for k, v in spec.variants.items()}
+        if spec is not None and not beyond_started:
+            beyond_started = True
+            lines += ["# Beyond the paper", "",
+                      ("Extra scenarios that make the adaptation work: the same table, ranking "
+                       "and claim check as above, no published values to compare with."), ""]
+        if spec is None:
+            lines += [f"## {_heading(sc)}", ""]
+        else:
+            lines += [f"## {spec.title}", "", spec.description, ""]
+            planned = spec.kwargs.get("payload_switch")
+            if switch is not None and planned is not None and float(switch[0]) != planned[0]:
+                lines += [(f"Shortened study: the switch happens at {float(switch[0]):.3g} s "
+                           f"of {float(sc.get('duration', 0.0)):.3g} s."), ""]
+        heavy = max(payload, switch[1]) if switch else payload
+        floor = deflection_floor(heavy,
                                  target=sc.get("target", (math.pi / 4, math.pi / 6)),
                                  td=float(sc.get("td", 4.0)),
                                  duration=float(sc.get("duration", 8.0)))
@@ -449,7 +678,7 @@ def write_report(
 
             step = m["controller_step_us"]
             lines.append(
-                f"| {name.upper()} | {_fmt(m['stable'])} "
+                f"| {display.get(name, name.upper())} | {_fmt(m['stable'])} "
                 f"| {ours_paper('max_tip_deflection_mm', m['max_tip_deflection_mm'])} "
                 f"| {ours_paper('max_tracking_error_mm', m['max_tracking_error_mm'])} "
                 f"| {_fmt(m['max_tracking_error_mrad'])} | {_fmt(m['rms_tracking_error_mrad'])} "
@@ -466,7 +695,7 @@ def write_report(
                           + "; ".join(f"{n.upper()} {_fmt(v['max_tip_deflection_mm'])} / "
                                       f"{_fmt(v['max_tracking_error_mm'])}"
                                       for n, v in exp.items()) + ".", ""]
-        lines += _ranking_lines(metrics)
+        lines += _ranking_lines(metrics, challengers=list(display), display=display)
         lines.append("")
         for fkey, path in (figures or {}).get(key, {}).items():
             rel = os.path.relpath(path, out)
@@ -483,13 +712,61 @@ def write_report(
     ]
     path = out / "report.md"
     path.write_text("\n".join(lines), encoding="utf-8")
-    scenarios = {key: next(iter(per.values())).scenario for key, per in runs.items()}
+    scenarios = {key: next(iter(runs[key].values())).scenario for key in ordered}
     (out / "results.json").write_text(
-        json.dumps(json_ready({"scenarios": scenarios, "results": all_metrics}), indent=2,
-                   allow_nan=False),
+        json.dumps(json_ready({"scenarios": scenarios,
+                               "results": {k: all_metrics[k] for k in ordered},
+                               "extra_scenarios": list(extras)}),
+                   indent=2, allow_nan=False),
         encoding="utf-8",
     )
     return path
+
+
+def _scaled_switch(kwargs: dict[str, Any], duration: float) -> dict[str, Any]:
+    """Scenario keywords with ``duration`` set; a shortened study scales the switch time."""
+    kw = {**kwargs, "duration": duration}
+    sw = kw.get("payload_switch")
+    if sw is not None and duration < PAPER_DURATION:
+        # shortened study: keep the switch's share of the run (4 s of 8 s -> half way)
+        kw["payload_switch"] = (sw[0] * duration / PAPER_DURATION, sw[1])
+    return kw
+
+
+def study_jobs(
+    controllers: Iterable[str] = ("nampc", "stc", "nac"),
+    *,
+    duration: float = PAPER_DURATION,
+    extra: bool = True,
+) -> list[Job]:
+    """The jobs of :func:`run_paper`: the paper's scenarios, then (``extra``) the extra ones.
+
+    Parameters
+    ----------
+    controllers : iterable of str
+        Registered controller names.
+    duration : float
+        Run length, s; below 8 s every payload-switch time is scaled by ``duration / 8``.
+    extra : bool
+        Include :data:`EXTRA_SCENARIOS` (with their variant rows for requested controllers).
+
+    Returns
+    -------
+    list of Job
+    """
+    names = list(dict.fromkeys(controllers))
+    jobs = []
+    for key, kwargs in PAPER_SCENARIOS.items():
+        kw = _scaled_switch(kwargs, duration)
+        jobs += [Job(key, name, kw) for name in names]
+    if extra:
+        for key, spec in EXTRA_SCENARIOS.items():
+            kw = _scaled_switch(spec.kwargs, duration)
+            jobs += [Job(key, name, kw, model_payload=spec.model_payload) for name in names]
+            jobs += [Job(key, ctrl, kw, options=dict(opts), model_payload=spec.model_payload,
+                         label=label)
+                     for label, (_, ctrl, opts) in spec.variants.items() if ctrl in names]
+    return jobs
 
 
 def run_paper(
@@ -498,9 +775,10 @@ def run_paper(
     controllers: Iterable[str] = ("nampc", "stc", "nac"),
     workers: int = 2,
     progress: bool = True,
-    duration: float = 8.0,
+    duration: float = PAPER_DURATION,
     save_runs: bool = True,
     stream: TextIO | None = None,
+    extra: bool = True,
 ) -> Path:
     """Run the paper study and write report, figures, results.json and per-run data.
 
@@ -515,10 +793,16 @@ def run_paper(
     progress : bool
         Show a progress bar on ``stream`` (stderr).
     duration : float
-        Run length, s (the paper: 8 s; shorter only for quick checks, in which case the payload
-        switch moves to ``duration/2`` if 4 s is later than that).
+        Run length, s (the paper: 8 s; shorter only for quick checks, in which case every
+        payload-switch time is scaled by ``duration / 8``: the paper's 4 s switch moves half
+        way, the 2 s one a quarter of the way).
     save_runs : bool
-        Also write every run as ``runs/<scenario>_<controller>.npz/.csv``.
+        Also write every run as ``runs/<scenario>_<row>.npz/.csv``.
+    stream : TextIO, optional
+        Progress stream (default stderr).
+    extra : bool
+        Also run the scenarios beyond the paper (:data:`EXTRA_SCENARIOS`), reported after the
+        paper's three.
 
     Returns
     -------
@@ -527,27 +811,27 @@ def run_paper(
     """
     from tlfm_rs.controllers import make_controller  # noqa: F401 - fail early on import errors
 
-    names = list(dict.fromkeys(controllers))
-    jobs = []
-    for key, kwargs in PAPER_SCENARIOS.items():
-        kw = {**kwargs, "duration": duration}
-        if kw.get("payload_switch") is not None and kw["payload_switch"][0] > duration / 2:
-            # shortened study: switch half way, as the paper's 4 s of 8 s
-            kw["payload_switch"] = (duration / 2, kw["payload_switch"][1])
-        jobs += [Job(key, name, kw) for name in names]
+    jobs = study_jobs(controllers, duration=duration, extra=extra)
     start = time.perf_counter()
     bar = Progress(len(jobs), stream=stream, enabled=progress)
     runs = run_jobs(jobs, workers=workers, progress=bar)
     out = Path(out_dir)
+    extras = {k: v for k, v in EXTRA_SCENARIOS.items() if k in runs}
     figures: dict[str, dict[str, Path]] = {}
     for key, per_ctrl in runs.items():
-        payload = PAPER_SCENARIOS[key]["payload"]
-        numbers = PAPER_FIGURES.get(payload) if "payload_switch" not in PAPER_SCENARIOS[key] \
-            else None
-        figures[key] = comparison_figures(per_ctrl, out / "figures", key,
-                                          title=key.replace("_", " "), figure_numbers=numbers)
+        spec = extras.get(key)
+        if spec is None:
+            sc = PAPER_SCENARIOS[key]
+            numbers = PAPER_FIGURES.get(sc["payload"]) if "payload_switch" not in sc else None
+            title, labels = key.replace("_", " "), None
+        else:
+            numbers = None
+            title = spec.short
+            labels = {k: v[0] for k, v in spec.variants.items()}
+        figures[key] = comparison_figures(per_ctrl, out / "figures", key, title=title,
+                                          figure_numbers=numbers, labels=labels)
         if save_runs:
             for name, res in per_ctrl.items():
                 res.save(out / "runs" / f"{key}_{name}")
     return write_report(out, runs, figures=figures, elapsed_s=time.perf_counter() - start,
-                        workers=workers)
+                        workers=workers, extra_scenarios=extras)

@@ -1,0 +1,233 @@
+"""Tests of the report's scenario plumbing: extra scenarios, model payload, variant rows."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+from tlfm_rs import controllers, report
+from tlfm_rs.controllers import PdController
+from tlfm_rs.errors import SettingError
+from tlfm_rs.report import (
+    EXTRA_SCENARIOS,
+    PAPER_SCENARIOS,
+    Job,
+    _ranking_lines,
+    run_jobs,
+    study_jobs,
+    write_report,
+)
+from tlfm_rs.scenario import ScenarioResult, run_scenario
+
+
+def _plant_available() -> bool:
+    try:
+        import tlfm_rs.plant  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+needs_plant = pytest.mark.skipif(not _plant_available(), reason="tlfm_rs.plant not available")
+
+#: A short, demanding move: payload differences show within 0.1 s.
+SHORT = {"duration": 0.1, "td": 0.05, "target": (0.2, 0.3)}
+
+
+class _Model:
+    """Stand-in identified model: only the ``payload`` field the plumbing is checked by."""
+
+    def __init__(self, payload: float) -> None:
+        self.payload = payload
+
+
+@pytest.fixture
+def spy(monkeypatch):
+    """Register a ``spy`` controller (a PD) that records what its factory was given."""
+    seen: list[dict[str, Any]] = []
+
+    def factory(*, payload_hint, model, **options):
+        seen.append({"payload_hint": payload_hint, "model": model, "options": options})
+        return PdController(name="spy")
+
+    monkeypatch.setitem(controllers.CONTROLLERS, "spy", factory)
+    monkeypatch.setattr(report, "_MODEL_CACHE", {})
+    return seen
+
+
+@pytest.fixture
+def fake_provider(monkeypatch):
+    """A fast model provider recording the payloads it is asked to identify at."""
+    calls: list[float] = []
+
+    def provider(*, payload_hint, seed, dt):
+        calls.append(payload_hint)
+        return _Model(payload_hint)
+
+    monkeypatch.setattr(controllers, "_model_provider", [provider])
+    return calls
+
+
+# ---- the study's job list ---------------------------------------------------------------
+
+
+def test_study_jobs_paper_first_then_extras():
+    jobs = study_jobs(("nampc", "stc", "nac"))
+    keys = list(dict.fromkeys(j.scenario for j in jobs))
+    assert keys == list(PAPER_SCENARIOS) + list(EXTRA_SCENARIOS)
+    paper = [j for j in jobs if j.scenario in PAPER_SCENARIOS]
+    assert len(paper) == 9
+    assert all(j.model_payload is None and not j.label and not j.options for j in paper)
+    assert all(j.kwargs == {**PAPER_SCENARIOS[j.scenario], "duration": 8.0} for j in paper)
+    assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 9
+
+    by_key: dict[str, list[Job]] = {}
+    for j in jobs:
+        by_key.setdefault(j.scenario, []).append(j)
+    switch = by_key["switch_0.157_to_0.457_at_2s"]
+    assert [j.row for j in switch] == ["nampc", "stc", "nac"]
+    assert all(j.kwargs["payload_switch"] == (2.0, 0.457) and j.kwargs["payload"] == 0.157
+               for j in switch)
+    mismatch = by_key["mismatch_model_0.157_arm_0.457"]
+    assert all(j.kwargs["payload"] == 0.457 and j.model_payload == 0.157 for j in mismatch)
+    noise = by_key["noise_0.1mrad_0.157"]
+    assert [j.row for j in noise] == ["nampc", "stc", "nac", "nampc_noise"]
+    assert all(j.kwargs["noise"] == 1e-4 and j.kwargs["payload"] == 0.157 for j in noise)
+    variant = noise[-1]
+    assert variant.controller == "nampc" and variant.options == {"noise_std": 1e-4}
+    assert all(not j.options for j in noise[:-1])
+
+
+def test_study_jobs_variants_need_their_controller_and_switches_scale():
+    jobs = study_jobs(("stc", "pd"), duration=2.0)
+    assert not any(j.row == "nampc_noise" for j in jobs)
+    assert len(jobs) == 2 * (len(PAPER_SCENARIOS) + len(EXTRA_SCENARIOS))
+    switches = {j.scenario: j.kwargs["payload_switch"] for j in jobs
+                if j.kwargs.get("payload_switch") is not None}
+    assert switches["switch_0.157_to_0.457"] == pytest.approx((1.0, 0.457))  # half way
+    assert switches["switch_0.157_to_0.457_at_2s"] == pytest.approx((0.5, 0.457))  # a quarter
+    assert all(j.kwargs["duration"] == 2.0 for j in jobs)
+    # the specs themselves are not modified by scaling
+    assert EXTRA_SCENARIOS["switch_0.157_to_0.457_at_2s"].kwargs["payload_switch"] == (2.0, 0.457)
+
+
+# ---- model payload plumbing -------------------------------------------------------------
+
+
+@needs_plant
+def test_job_model_payload_reaches_provider_and_controller_not_plant(spy, fake_provider):
+    res = run_jobs([Job("mm", "spy", {"payload": 0.457, **SHORT}, model_payload=0.157),
+                    Job("plain", "spy", {"payload": 0.457, **SHORT})], workers=1)
+    assert fake_provider == [0.157, 0.457]
+    assert [s["payload_hint"] for s in spy] == [0.157, 0.457]
+    assert [s["model"].payload for s in spy] == [0.157, 0.457]
+    mm, plain = res["mm"]["spy"], res["plain"]["spy"]
+    assert mm.scenario["payload"] == 0.457 and mm.scenario["model_payload"] == 0.157
+    assert plain.scenario["model_payload"] == 0.457
+    # the PD ignores the model: both runs are the same 0.457 kg plant
+    np.testing.assert_array_equal(mm.tip_angle, plain.tip_angle)
+
+
+@needs_plant
+def test_mismatch_scenario_identifies_at_model_payload_and_runs_plant_at_other(spy):
+    """The real model provider: the model's ``payload`` field, and the plant's trajectory."""
+    spec = EXTRA_SCENARIOS["mismatch_model_0.157_arm_0.457"]
+    kwargs = {**spec.kwargs, **SHORT}
+    res = run_jobs([Job("mm", "spy", kwargs, model_payload=spec.model_payload)],
+                   workers=1)["mm"]["spy"]
+    (seen,) = spy
+    assert seen["model"] is not None, "no model provider registered"
+    assert float(seen["model"].payload) == pytest.approx(0.157)
+    assert seen["payload_hint"] == 0.157
+    assert res.scenario["payload"] == 0.457 and res.scenario["model_payload"] == 0.157
+    heavy = run_scenario(PdController(), payload=0.457, **SHORT)
+    light = run_scenario(PdController(), payload=0.157, **SHORT)
+    np.testing.assert_array_equal(res.tip_angle, heavy.tip_angle)
+    assert np.abs(res.tip_angle - light.tip_angle).max() > 1e-3
+
+
+@needs_plant
+def test_variant_rows_share_a_scenario_and_duplicates_are_refused(fake_provider):
+    kw = {"payload": 0.157, **SHORT}
+    res = run_jobs([Job("s", "pd", kw),
+                    Job("s", "pd", kw, options={"kp": (1.0, 0.1)}, label="pd_soft")],
+                   workers=1)["s"]
+    assert list(res) == ["pd", "pd_soft"]
+    assert res["pd_soft"].scenario["controller_options"] == {"kp": (1.0, 0.1)}
+    assert "controller_options" not in res["pd"].scenario
+    assert not np.array_equal(res["pd"].torque, res["pd_soft"].torque)
+    with pytest.raises(SettingError, match="two jobs"):
+        run_jobs([Job("s", "pd", kw), Job("s", "pd", kw)], workers=1)
+
+
+# ---- report -----------------------------------------------------------------------------
+
+
+def _fake(name: str, scale: float, *, stable: bool = True, **scenario: Any) -> ScenarioResult:
+    t = np.arange(101) * 0.01
+    ref = np.column_stack([np.sin(t), np.cos(t)])
+    tip = ref - scale * 1e-3 * np.column_stack([np.sin(5 * t), np.cos(3 * t)])
+    if not stable:
+        tip[50:] += 1.0  # |e| > 0.5 rad: unstable by the metrics' definition
+    return ScenarioResult(
+        t=t, tip_angle=tip, reference=ref, torque=scale * np.ones((101, 2)),
+        tip_deflection=scale * 1e-4 * np.column_stack([np.zeros(101), np.sin(9 * t)]),
+        controller=name, scenario={"payload": 0.157, "payload_switch": None, **scenario},
+        step_time_ns=np.full(101, 1000),
+    )
+
+
+def test_report_puts_extra_scenarios_after_the_paper_without_paper_values(tmp_path):
+    mm = {"payload": 0.457, "model_payload": 0.157}
+    nz = {"noise": 1e-4}
+    runs = {
+        "mismatch_model_0.157_arm_0.457": {n: _fake(n, s, **mm) for n, s in
+                                           (("nampc", 1.0), ("stc", 2.0), ("nac", 3.0))},
+        "payload_0.457": {n: _fake(n, s, payload=0.457) for n, s in
+                          (("nampc", 1.0), ("stc", 2.0), ("nac", 3.0))},
+        "noise_0.1mrad_0.157": {"nampc": _fake("nampc", 4.0, **nz), "stc": _fake("stc", 2.0, **nz),
+                                "nac": _fake("nac", 3.0, **nz),
+                                "nampc_noise": _fake("nampc", 1.0, **nz)},
+    }
+    path = write_report(tmp_path, runs, extra_scenarios=EXTRA_SCENARIOS)
+    text = path.read_text()
+    paper_at, beyond_at = text.index("## Payload 0.457 kg"), text.index("# Beyond the paper")
+    mm_at = text.index("## " + EXTRA_SCENARIOS["mismatch_model_0.157_arm_0.457"].title)
+    noise_at = text.index("## " + EXTRA_SCENARIOS["noise_0.1mrad_0.157"].title)
+    assert paper_at < beyond_at < mm_at < noise_at
+    assert EXTRA_SCENARIOS["mismatch_model_0.157_arm_0.457"].description in text
+    paper_section, mm_section = text[paper_at:beyond_at], text[mm_at:noise_at]
+    assert "(0.2)" in paper_section and "Paper's experiment" in paper_section  # NAMPC 0.457
+    assert "(0.2)" not in mm_section and "Paper's experiment" not in mm_section
+    noise_section = text[noise_at:]
+    assert "| NAMPC (noise setting) | yes |" in noise_section
+    assert "NAMPC (noise setting) < STC < NAC < NAMPC" in noise_section
+    assert "NAMPC (noise setting) against STC and NAC" in noise_section
+    assert "the claim holds for it." in noise_section
+    assert "The paper's claim (all three) does **not** fully hold" in noise_section
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert list(data["results"]) == ["payload_0.457", "mismatch_model_0.157_arm_0.457",
+                                     "noise_0.1mrad_0.157"]
+    assert data["extra_scenarios"] == ["mismatch_model_0.157_arm_0.457", "noise_0.1mrad_0.157"]
+    assert set(data["results"]["noise_0.1mrad_0.157"]) == {"nampc", "stc", "nac", "nampc_noise"}
+
+
+def test_report_heading_names_a_mismatch_outside_the_extra_specs(tmp_path):
+    runs = {"x": {n: _fake(n, 1.0, payload=0.457, model_payload=0.157) for n in ("pd",)}}
+    text = write_report(tmp_path, runs).read_text()
+    assert "## Payload 0.457 kg, model identified at 0.157 kg" in text
+    assert "(0.2)" not in text and "Beyond the paper" not in text
+
+
+def test_claim_needs_a_stable_nampc():
+    m = {"nampc": _fake("nampc", 1.0, stable=False).metrics(),
+         "stc": _fake("stc", 2.0).metrics(), "nac": _fake("nac", 3.0).metrics()}
+    m["nampc"]["max_tracking_error_mm"] = 0.0  # even with the lowest error it is not a win
+    m["nampc"]["rms_tracking_error_mrad"] = [0.0, 0.0]
+    lines = "\n".join(_ranking_lines(m))
+    assert "NAMPC (unstable) < STC < NAC" in lines
+    assert "does **not** fully hold" in lines and "**unstable**" in lines
+    m["nampc"]["stable"] = True
+    assert "holds in this run" in "\n".join(_ranking_lines(m))
