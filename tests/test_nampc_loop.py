@@ -34,9 +34,20 @@ def test_acceptance(scenario: str) -> None:
     assert metrics["stable"]
     assert result.stopped_at is None
     assert max(metrics["final_tracking_error_mrad"]) < 5.0
-    # NAMPC's claim in the paper: a small link-2 tracking error at modest torque
-    assert metrics["max_tracking_error_mrad"][1] < 5.0
+    # NAMPC's claim in the paper: a small link-2 tracking error at modest torque (NAC: 1.7-1.8
+    # mrad on these scenarios, docs/nampc.md)
+    assert metrics["max_tracking_error_mrad"][1] < 1.0
     assert max(metrics["max_torque_nm"]) < 1.0
+
+
+def test_default_profile_mid_move_switch_and_mismatch(model: IdentifiedModel) -> None:
+    """Default profile from the shared 0.157 kg model: unannounced switch at 2 s (mid-move)
+    and a 0.457 kg arm from the start (NAC: 29 / 33 mrad link-2 max error)."""
+    for kwargs in ({"payload": 0.157, "payload_switch": (2.0, 0.457)}, {"payload": 0.457}):
+        metrics = run_scenario(make_controller("nampc", model=model), **kwargs).metrics()
+        assert metrics["stable"]
+        assert max(metrics["final_tracking_error_mrad"]) < 5.0
+        assert metrics["max_tracking_error_mrad"][1] < 5.0
 
 
 def test_payload_mismatch_is_stable(model: IdentifiedModel) -> None:
@@ -131,14 +142,65 @@ def test_factory_identifies_when_no_model_given() -> None:
     assert loop.model.payload == 0.157
 
 
+def test_factory_profiles(model: IdentifiedModel) -> None:
+    """"default": 20 ms averaged model (re-identified from the shared point model), move
+    weight; "sharp": the shared 10 ms point model as given, no move weight."""
+    calm = make_nampc(model=model)
+    assert calm.decimation == 2 * model.decimation and calm.filter == "mean"
+    assert calm.model.payload == model.payload and calm.model.seed == model.seed
+    assert calm.settings["r_du"] == (0.1, 0.1) and calm.preview == 300
+    assert calm.noise_settings["noise_std"] is None  # dead zone from the online estimate
+    sharp = make_nampc(model=model, profile="sharp")
+    assert sharp.decimation == model.decimation and sharp.filter == "point"
+    np.testing.assert_array_equal(sharp.model.thetas[1], model.thetas[1])
+    assert sharp.settings == NampcLoop(model).settings  # the constructor defaults
+    assert make_nampc(model=model, decimation=10, sampling="point").decimation == 10
+    with pytest.raises(SettingError, match="profile"):
+        make_nampc(model=model, profile="blunt")
+
+
 # ---------------------------------------------------------------------- measurement noise
 @pytest.mark.parametrize("payload", [0.157, 0.457])
-def test_noise_profile_keeps_the_torque_quiet(payload: float) -> None:
-    """0.1 mrad tip-angle noise: the noise profile stays stable, accurate and quiet.
+def test_default_settings_calm_under_noise(payload: float) -> None:
+    """0.1 mrad tip-angle noise, default settings, as `tlfm-rs compare` / `paper` build them
+    (the shared 10 ms model of the scenario handed to the registry factory).
 
-    The default loop passes this noise into the torque (peaks of 1-2 N m, unstable at
-    0.457 kg); the profile (20 ms averaged samples, move weight, RLS dead zone) keeps the peak
-    torque near what the noise-free move needs (0.046 / 0.065 N m).
+    Measured: peak torque 0.048 / 0.068 N m, link-2 deflection 0.42 / 0.69 mm (the
+    quasi-static floor is 0.16 / 0.43 mm); the sharp profile reaches the 2 N m clip and
+    11.9 / 5.4 mm.
+    """
+    shared = identify_model(payload_hint=payload)
+    loop = make_controller("nampc", payload_hint=payload, model=shared)
+    result = run_scenario(loop, payload=payload, noise=1e-4, seed=0)
+    metrics = result.metrics()
+    assert metrics["stable"] and result.stopped_at is None
+    assert max(metrics["final_tracking_error_mrad"]) < 5.0
+    assert max(metrics["max_torque_nm"]) < 0.3
+    assert metrics["max_tip_deflection_mm"] < 1.0
+
+
+def test_sharp_profile_is_sharper_noise_free_but_not_calm_under_noise(
+    model: IdentifiedModel,
+) -> None:
+    """The earlier default, kept as profile "sharp": lower noise-free error than the default
+    profile, but 0.1 mrad of noise drives the torque far above the default's."""
+    sharp = make_nampc(model=model, profile="sharp")
+    calm = make_nampc(model=model)
+    clean_sharp = run_scenario(sharp).metrics()["max_tracking_error_mrad"][1]
+    clean_calm = run_scenario(calm).metrics()["max_tracking_error_mrad"][1]
+    assert clean_sharp < clean_calm < 0.2
+    noisy = run_scenario(sharp, noise=1e-4, seed=0).metrics()
+    assert max(noisy["max_torque_nm"]) > 1.0
+
+
+@pytest.mark.parametrize("payload", [0.157, 0.457])
+def test_noise_profile_keeps_the_torque_quiet(payload: float) -> None:
+    """0.1 mrad tip-angle noise with the noise level declared (``noise_std``): stable,
+    accurate and quiet.
+
+    The sharp profile passes this noise into the torque (peaks of 1-2 N m); 20 ms averaged
+    samples, the move weight and the RLS dead zone at the declared level keep the peak torque
+    near what the noise-free move needs (0.046 / 0.065 N m).
     """
     loop = make_nampc(payload_hint=payload, noise_std=1e-4)
     assert loop.filter == "mean" and loop.decimation == 20
@@ -161,7 +223,8 @@ def test_noise_profile_noise_free_acceptance() -> None:
 def test_noise_profile_reidentifies_a_point_model(model: IdentifiedModel) -> None:
     loop = make_nampc(model=model, noise_std=1e-4)
     assert loop.model.sampling == "mean" and loop.model.payload == model.payload
-    assert make_nampc(model=model).model.sampling == "point"
+    assert loop.noise_settings["noise_std"] == 1e-4
+    assert make_nampc(model=model, profile="sharp").model.sampling == "point"
     with pytest.raises(SettingError):
         NampcLoop(model, filter="mean")
     with pytest.raises(SettingError):

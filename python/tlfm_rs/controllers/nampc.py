@@ -15,8 +15,13 @@ the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
   starts from the same model and adapts its own copy online;
 - measurement noise: an RLS dead zone (on by default, its level from an online noise estimate),
   optional anti-alias averaging of the 1 ms samples over each model period
-  (``filter="mean"``, on a model identified with ``sampling="mean"``) and the noise profile of
-  :func:`make_nampc` (``noise_std=...``).
+  (``filter="mean"``, on a model identified with ``sampling="mean"``);
+- :func:`make_nampc` (the registry factory) picks one of :data:`PROFILES`: ``"default"``, a
+  20 ms model period fed with 20-tick averages and a move weight, calm under 0.1 mrad sensor
+  noise; ``"sharp"``, the 10 ms point-sampled loop without move weight (the earlier default:
+  more accurate noise-free, but it turns 0.1 mrad of noise into torque at the 2 N m clip).
+  The :class:`NampcLoop` constructor defaults (:data:`DEFAULT_SETTINGS`) are the kernel
+  settings of ``"sharp"``.
 
 See ``docs/nampc.md`` for the settings, the tuning procedure and measured results.
 """
@@ -34,11 +39,21 @@ import numpy as np
 from tlfm_rs.controllers._checks import reset_arguments
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
-__all__ = ["DEFAULT_SETTINGS", "NOISE_PROFILE", "NampcLoop", "kernel_module", "make_nampc"]
+__all__ = [
+    "DEFAULT_PROFILE",
+    "DEFAULT_SETTINGS",
+    "NOISE_PROFILE",
+    "PROFILES",
+    "NampcLoop",
+    "kernel_module",
+    "make_nampc",
+]
 
 Weights = Union[float, Sequence[float]]
 
-#: Default NAMPC settings (see ``docs/nampc.md`` for how they were tuned).
+#: :class:`NampcLoop` constructor defaults: the loop settings of the ``"sharp"`` profile, tuned
+#: on the 10 ms point-sampled model (``docs/nampc.md``).  The registry factory
+#: :func:`make_nampc` applies :data:`PROFILES` on top of them.
 DEFAULT_SETTINGS: dict[str, Any] = {
     "horizon": 30,
     "moves": 5,
@@ -393,9 +408,28 @@ def _pair(value: Weights, name: str) -> tuple[float, float]:
     return (float(arr[0]), float(arr[1]))
 
 
-#: Settings of the measurement-noise profile of :func:`make_nampc` (``noise_std`` given): a
-#: 20 ms model period fed with 20-tick averages, a 0.3 s horizon and a move weight.
-NOISE_PROFILE: dict[str, Any] = {"decimation": 20, "horizon": 15, "r_du": (0.1, 0.1)}
+#: Factory profiles of :func:`make_nampc`: the model period (``decimation``, ticks) and
+#: ``sampling`` of the identified model, then :class:`NampcLoop` settings over
+#: :data:`DEFAULT_SETTINGS`.  ``"default"``: 20 ms model period fed with 20-tick averages
+#: (anti-alias), a 0.3 s horizon and a move weight; stays calm under 0.1 mrad tip-angle noise
+#: (peak torque ≈ the noise-free 0.05-0.07 N m) at link-2 max errors of 0.10 / 0.36 mrad
+#: noise-free (0.157 / 0.457 kg).  ``"sharp"``: 10 ms point samples, 0.3 s horizon, no move
+#: weight, the earlier default; 0.076 / 0.167 mrad noise-free but 0.1 mrad of noise drives the
+#: torque to the 2 N m clip.  See ``docs/nampc.md``, "Measurement noise".
+PROFILES: dict[str, dict[str, Any]] = {
+    "default": {"decimation": 20, "sampling": "mean", "horizon": 15, "r_du": (0.1, 0.1)},
+    "sharp": {"decimation": 10, "sampling": "point", "horizon": 30, "r_du": (0.0, 0.0)},
+}
+
+#: Profile :func:`make_nampc` uses when none is named.
+DEFAULT_PROFILE = "default"
+
+#: The loop settings of the measurement-noise profile (kept for compatibility: since the
+#: ``"default"`` profile became the default it is that profile; ``make_nampc(noise_std=σ)``
+#: adds a declared noise level for the RLS dead zone).
+NOISE_PROFILE: dict[str, Any] = {k: v for k, v in PROFILES["default"].items() if k != "sampling"}
+
+_MODEL_KEYS = ("decimation", "sampling")
 
 
 def make_nampc(
@@ -403,6 +437,7 @@ def make_nampc(
     payload_hint: float | None = None,
     model: Any = None,
     noise_std: float | None = None,
+    profile: str = DEFAULT_PROFILE,
     **options: Any,
 ) -> NampcLoop:
     """Registry factory of :class:`NampcLoop`.
@@ -413,42 +448,53 @@ def make_nampc(
         Payload the scenario starts with (kg); only used to identify a model when ``model`` is
         None (by :func:`tlfm_rs.identification.identify_model`).
     model : IdentifiedModel, optional
-        The shared identified model of the comparison.
+        The shared identified model of the comparison.  When its ``decimation`` or
+        ``sampling`` differs from the profile's, the model is re-identified from the same
+        experiment settings (its ``payload``, ``seed`` and ``tick``) at the profile's period
+        and sampling.
     noise_std : float, optional
         Standard deviation of the tip-angle measurement noise (rad).  When given (> 0), the
-        measurement-noise profile :data:`NOISE_PROFILE` is used: the model is identified with
-        ``sampling="mean"`` at a ``NOISE_PROFILE["decimation"]``-tick period (re-identified
-        from the same experiment settings when the given ``model`` is not), the loop averages
-        the 1 ms measurements over each period (``filter="mean"``), uses the profile's horizon
-        and move weight and sets its RLS dead zone from ``noise_std``.  ``options`` override
-        the profile.  See ``docs/nampc.md``, "Measurement noise".
+        RLS dead zone uses it instead of the online noise estimate.  With the default
+        profile, ``make_nampc(noise_std=σ)`` is the earlier "noise profile".
+    profile : {"default", "sharp"}
+        Factory profile, see :data:`PROFILES`: ``"default"`` (20 ms averaged samples, move
+        weight; robust to sensor noise) or ``"sharp"`` (10 ms point samples, no move weight;
+        the earlier default, most accurate noise-free, not robust to noise).
     **options
-        :class:`NampcLoop` settings; ``seed`` and ``dt`` are used for the identification when
-        ``model`` is None (or re-identified).
+        :class:`NampcLoop` settings, overriding the profile's; ``decimation`` and ``sampling``
+        override the profile's model period and sampling; ``seed`` and ``dt`` are used for
+        the identification when ``model`` is None (or re-identified).
+
+    Raises
+    ------
+    SettingError
+        If ``profile`` is not one of :data:`PROFILES`.
     """
+    if profile not in PROFILES:
+        raise SettingError(f"profile must be one of {sorted(PROFILES)}, got {profile!r}")
     seed = int(options.pop("seed", getattr(model, "seed", 0)))
     dt = float(options.pop("dt", getattr(model, "tick", 1e-3)))
+    chosen = dict(PROFILES[profile])
+    for key in _MODEL_KEYS:
+        if key in options:
+            chosen[key] = options.pop(key)
+    decimation, sampling = int(chosen.pop("decimation")), str(chosen.pop("sampling"))
+    if (
+        model is None
+        or getattr(model, "sampling", "point") != sampling
+        or int(model.decimation) != decimation
+    ):
+        from tlfm_rs.identification import identify_model
+
+        payload = payload_hint if model is None else float(model.payload)
+        model = identify_model(
+            payload_hint=payload, seed=seed, dt=dt, decimation=decimation, sampling=sampling
+        )
+    settings = dict(chosen)
     if noise_std is not None and float(noise_std) > 0.0:
-        from tlfm_rs.identification import identify_model
-
-        profile = {k: v for k, v in NOISE_PROFILE.items() if k != "decimation"}
-        decimation = int(NOISE_PROFILE["decimation"])
-        if (
-            model is None
-            or getattr(model, "sampling", "point") != "mean"
-            or int(model.decimation) != decimation
-        ):
-            payload = payload_hint if model is None else float(model.payload)
-            model = identify_model(
-                payload_hint=payload, seed=seed, dt=dt, decimation=decimation, sampling="mean"
-            )
-        settings = {**profile, "noise_std": float(noise_std), **options}
-        return NampcLoop(model, **settings)
-    if model is None:
-        from tlfm_rs.identification import identify_model
-
-        model = identify_model(payload_hint=payload_hint, seed=seed, dt=dt)
-    return NampcLoop(model, **options)
+        settings["noise_std"] = float(noise_std)
+    settings.update(options)
+    return NampcLoop(model, **settings)
 
 
 def _set_adapt(kernel: Any, adapt: bool) -> None:
