@@ -166,15 +166,20 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
         description=(
             "Gaussian noise of standard deviation 0.1 mrad on both measured tip angles (seed "
             "0; the metrics use the true angles). Every controller runs at its default "
-            "settings; 'NAMPC (noise setting)' is NAMPC with its documented noise option "
-            "`make_nampc(noise_std=1e-4)` (docs/nampc.md, \"Measurement noise\")."
+            "settings (NAMPC's default profile estimates the noise online, docs/nampc.md)."
         ),
         kwargs={"payload": 0.157, "noise": 1e-4, "seed": 0},
-        variants={"nampc_noise": ("NAMPC (noise setting)", "nampc", {"noise_std": 1e-4})},
     ),
 }
 
-_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_noise": "C4"}
+#: Rows added to every scenario (paper and extra): NAMPC's sharp profile, the noise-free
+#: optimum on the shared 10 ms model (docs/nampc.md, "Profiles"), shown beside the default
+#: profile so that the trade-off between noise-free accuracy and noise calm is in every table.
+COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
+    "nampc_sharp": ("NAMPC (sharp profile)", "nampc", {"profile": "sharp"}),
+}
+
+_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_sharp": "C4"}
 
 
 # --------------------------------------------------------------------------------------------
@@ -640,7 +645,7 @@ def write_report(
         payload = float(sc.get("payload", 0.157))
         switch = sc.get("payload_switch")
         paper_payload = payload if spec is None and _is_paper_like(sc) else None
-        display = {} if spec is None else {k: v[0] for k, v in spec.variants.items()}
+        display = {k: v[0] for k, v in _variants(spec).items() if k in metrics}
         if spec is not None and not beyond_started:
             beyond_started = True
             lines += ["# Beyond the paper", "",
@@ -733,6 +738,11 @@ def _scaled_switch(kwargs: dict[str, Any], duration: float) -> dict[str, Any]:
     return kw
 
 
+def _variants(spec: ExtraScenario | None) -> dict[str, tuple[str, str, dict[str, Any]]]:
+    """Variant rows of a scenario: its own (extra scenarios) and :data:`COMMON_VARIANTS`."""
+    return {**(spec.variants if spec is not None else {}), **COMMON_VARIANTS}
+
+
 def study_jobs(
     controllers: Iterable[str] = ("nampc", "stc", "nac"),
     *,
@@ -759,13 +769,15 @@ def study_jobs(
     for key, kwargs in PAPER_SCENARIOS.items():
         kw = _scaled_switch(kwargs, duration)
         jobs += [Job(key, name, kw) for name in names]
+        jobs += [Job(key, ctrl, kw, options=dict(opts), label=label)
+                 for label, (_, ctrl, opts) in COMMON_VARIANTS.items() if ctrl in names]
     if extra:
         for key, spec in EXTRA_SCENARIOS.items():
             kw = _scaled_switch(spec.kwargs, duration)
             jobs += [Job(key, name, kw, model_payload=spec.model_payload) for name in names]
             jobs += [Job(key, ctrl, kw, options=dict(opts), model_payload=spec.model_payload,
                          label=label)
-                     for label, (_, ctrl, opts) in spec.variants.items() if ctrl in names]
+                     for label, (_, ctrl, opts) in _variants(spec).items() if ctrl in names]
     return jobs
 
 
@@ -823,11 +835,11 @@ def run_paper(
         if spec is None:
             sc = PAPER_SCENARIOS[key]
             numbers = PAPER_FIGURES.get(sc["payload"]) if "payload_switch" not in sc else None
-            title, labels = key.replace("_", " "), None
+            title = key.replace("_", " ")
         else:
             numbers = None
             title = spec.short
-            labels = {k: v[0] for k, v in spec.variants.items()}
+        labels = {k: v[0] for k, v in _variants(spec).items()}
         figures[key] = comparison_figures(per_ctrl, out / "figures", key, title=title,
                                           figure_numbers=numbers, labels=labels)
         if save_runs:
