@@ -312,10 +312,9 @@ impl Nampc {
         reference: &[f64],
         out: &mut Solution,
     ) {
-        let (no, ni) = (self.system.n_outputs(), self.system.n_inputs());
+        let ni = self.system.n_inputs();
         let nc = self.settings.moves();
         let nv = ni * nc;
-        let np = self.settings.horizon;
         self.predictor.clear_future_errors();
         self.u_prev.copy_from_slice(self.predictor.u_prev());
         // constraint right-hand sides (x = 0 is feasible since u_prev is within limits)
@@ -344,26 +343,15 @@ impl Nampc {
             // H = J^T Q J + T^T Ru T + Rdu ;  g = J^T Q (r - yhat + J du) - T^T Ru u_prev
             self.h.fill(0.0);
             self.g.fill(0.0);
-            for jo in 0..np * no {
-                let qo = self.settings.q[jo % no];
-                if qo == 0.0 {
-                    continue;
-                }
-                let row = &jac[jo * nv..(jo + 1) * nv];
-                let lin: f64 = row.iter().zip(&self.du).map(|(a, b)| a * b).sum();
-                let resid = qo * (reference[jo] - yhat[jo] + lin);
-                for a in 0..nv {
-                    let ra = qo * row[a];
-                    if ra == 0.0 {
-                        continue;
-                    }
-                    for b in a..nv {
-                        self.h[a * nv + b] += ra * row[b];
-                    }
-                }
-                for a in 0..nv {
-                    self.g[a] += row[a] * resid;
-                }
+            let q = &self.settings.q;
+            let (h, g, du) = (&mut self.h[..], &mut self.g[..], &self.du[..]);
+            match nv {
+                2 => gauss_newton_sums::<2>(h, g, jac, yhat, reference, du, q),
+                3 => gauss_newton_sums::<3>(h, g, jac, yhat, reference, du, q),
+                4 => gauss_newton_sums::<4>(h, g, jac, yhat, reference, du, q),
+                6 => gauss_newton_sums::<6>(h, g, jac, yhat, reference, du, q),
+                8 => gauss_newton_sums::<8>(h, g, jac, yhat, reference, du, q),
+                _ => gauss_newton_sums::<0>(h, g, jac, yhat, reference, du, q),
             }
             for j in 0..ni {
                 let (ru, rdu, up) = (self.settings.r_u[j], self.settings.r_du[j], self.u_prev[j]);
@@ -452,6 +440,81 @@ impl Nampc {
             }
         }
         j
+    }
+}
+
+/// `h += J^T Q J` (whole rows; only the upper triangle is used afterwards) and
+/// `g += J^T Q (r - yhat + J du)` over the `Np x n_outputs` rows of `jac`, with `Q` the
+/// per-output weights `q`. `NV` is the row length `du.len()` when it is a constant (0: any).
+/// Picks the AVX2 build of the same code at run time where the CPU has it (the same
+/// operations in the same order, only wider vectors: identical results).
+fn gauss_newton_sums<const NV: usize>(
+    h: &mut [f64],
+    g: &mut [f64],
+    jac: &[f64],
+    yhat: &[f64],
+    reference: &[f64],
+    du: &[f64],
+    q: &[f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the only precondition of calling a `#[target_feature(enable = "avx2")]`
+        // function is that the running CPU supports AVX2, which the line above just checked.
+        // The function body is safe code (slice indexing is bounds-checked).
+        return unsafe { gauss_newton_sums_avx2::<NV>(h, g, jac, yhat, reference, du, q) };
+    }
+    gauss_newton_sums_body::<NV>(h, g, jac, yhat, reference, du, q)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn gauss_newton_sums_avx2<const NV: usize>(
+    h: &mut [f64],
+    g: &mut [f64],
+    jac: &[f64],
+    yhat: &[f64],
+    reference: &[f64],
+    du: &[f64],
+    q: &[f64],
+) {
+    gauss_newton_sums_body::<NV>(h, g, jac, yhat, reference, du, q)
+}
+
+#[inline(always)]
+fn gauss_newton_sums_body<const NV: usize>(
+    h: &mut [f64],
+    g: &mut [f64],
+    jac: &[f64],
+    yhat: &[f64],
+    reference: &[f64],
+    du: &[f64],
+    q: &[f64],
+) {
+    debug_assert!(NV == 0 || NV == du.len());
+    let nv = if NV == 0 { du.len() } else { NV };
+    let no = q.len();
+    let (h, g, du) = (&mut h[..nv * nv], &mut g[..nv], &du[..nv]);
+    for (jo, (row, (&rj, &yj))) in jac
+        .chunks_exact(nv)
+        .zip(reference.iter().zip(yhat))
+        .enumerate()
+    {
+        let qo = q[jo % no];
+        if qo == 0.0 {
+            continue;
+        }
+        let lin: f64 = row.iter().zip(du).map(|(a, b)| a * b).sum();
+        let resid = qo * (rj - yj + lin);
+        for (h_row, &ja) in h.chunks_exact_mut(nv).zip(row) {
+            let ra = qo * ja;
+            for (hb, &jb) in h_row.iter_mut().zip(row) {
+                *hb += ra * jb;
+            }
+        }
+        for (ga, &ja) in g.iter_mut().zip(row) {
+            *ga += ja * resid;
+        }
     }
 }
 

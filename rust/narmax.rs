@@ -604,7 +604,23 @@ pub struct System {
     factors: Vec<Factor>,
     term_ranges: Vec<(usize, usize)>,
     struct_terms: Vec<(usize, usize)>,
+    /// One op per term (parallel to `term_ranges`): the single-factor, power-1 terms of
+    /// y / dy / u get a direct form, everything else the general product.
+    ops: Vec<TermOp>,
     max_factors: usize,
+}
+
+/// A term compiled for the prediction loop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum TermOp {
+    /// `y_ch(t - lag)`; `back = lag * n_outputs - ch` (the value's distance before row t).
+    Output { ch: usize, lag: usize, back: usize },
+    /// `y_ch(t - lag) - y_ch(t - lag - 1)`; `back` as for `Output`.
+    OutputIncrement { ch: usize, lag: usize, back: usize },
+    /// `u_ch(t - lag)`; `back = lag * n_inputs - ch`.
+    Input { ch: usize, lag: usize, back: usize },
+    /// The product of `factors[f0..f1]` (any powers, error factors, constants).
+    General { f0: usize, f1: usize },
 }
 
 impl System {
@@ -637,6 +653,7 @@ impl System {
         let mut factors = Vec::new();
         let mut term_ranges = Vec::new();
         let mut struct_terms = Vec::new();
+        let mut ops = Vec::new();
         let mut max_factors = 0;
         for s in &structures {
             let t0 = term_ranges.len();
@@ -645,6 +662,33 @@ impl System {
                 factors.extend_from_slice(&term.factors);
                 term_ranges.push((f0, factors.len()));
                 max_factors = max_factors.max(term.factors.len());
+                ops.push(match term.factors.as_slice() {
+                    [f] if f.power == 1 => match f.kind {
+                        SignalKind::Output => TermOp::Output {
+                            ch: f.channel,
+                            lag: f.lag,
+                            back: f.lag * n_outputs - f.channel,
+                        },
+                        SignalKind::OutputIncrement => TermOp::OutputIncrement {
+                            ch: f.channel,
+                            lag: f.lag,
+                            back: f.lag * n_outputs - f.channel,
+                        },
+                        SignalKind::Input => TermOp::Input {
+                            ch: f.channel,
+                            lag: f.lag,
+                            back: f.lag * n_inputs - f.channel,
+                        },
+                        SignalKind::Error => TermOp::General {
+                            f0,
+                            f1: factors.len(),
+                        },
+                    },
+                    _ => TermOp::General {
+                        f0,
+                        f1: factors.len(),
+                    },
+                });
             }
             struct_terms.push((t0, term_ranges.len()));
         }
@@ -656,6 +700,7 @@ impl System {
             factors,
             term_ranges,
             struct_terms,
+            ops,
             max_factors,
         })
     }
@@ -819,6 +864,14 @@ pub struct Predictor {
     du: Vec<f64>,
     vals: Vec<f64>,
     dscale: Vec<f64>,
+    /// Moves started by step r: `#{m : starts[m] <= r}`, `np` entries.
+    started: Vec<usize>,
+    /// Per-run derivative coefficients of the linear terms (see `linear_coefficients`).
+    ycoef: Vec<(usize, usize, f64)>,
+    ycoef_ranges: Vec<(usize, usize)>,
+    ucoef: Vec<(usize, usize, f64)>,
+    ucoef_ranges: Vec<(usize, usize)>,
+    dense: Vec<f64>,
 }
 
 impl Predictor {
@@ -853,6 +906,9 @@ impl Predictor {
                 }
             }
         }
+        let started = (0..np)
+            .map(|r| starts.iter().filter(|&&sm| sm <= r).count())
+            .collect();
         Ok(Predictor {
             rows,
             np,
@@ -868,6 +924,12 @@ impl Predictor {
             du,
             vals: vec![0.0; system.max_factors.max(1)],
             dscale: vec![0.0; system.max_factors.max(1)],
+            started,
+            ycoef: Vec::new(),
+            ycoef_ranges: Vec::new(),
+            ucoef: Vec::new(),
+            ucoef_ranges: Vec::new(),
+            dense: Vec::new(),
         })
     }
 
@@ -965,8 +1027,55 @@ impl Predictor {
     /// Run the recursion (thetas unchecked: one per structure, right lengths). With
     /// `jacobian`, also propagate the derivatives with respect to the moves.
     pub fn run<T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T], jacobian: bool) {
-        let (l, no, ni, nv) = (self.rows, self.no, self.ni, self.nv);
+        // the derivative rows are `nv` long: common sizes get a copy with `nv` a constant
+        // (fully unrolled row updates), everything else the general one
+        if !(jacobian && self.nv > 0) {
+            return self.run_n::<0, T>(sys, thetas, false);
+        }
+        match self.nv {
+            2 => self.run_jacobian::<2, T>(sys, thetas),
+            3 => self.run_jacobian::<3, T>(sys, thetas),
+            4 => self.run_jacobian::<4, T>(sys, thetas),
+            6 => self.run_jacobian::<6, T>(sys, thetas),
+            8 => self.run_jacobian::<8, T>(sys, thetas),
+            _ => self.run_jacobian::<0, T>(sys, thetas),
+        }
+    }
+
+    /// The run with derivatives, in its AVX2 build where the CPU has it (the same operations
+    /// in the same order, only wider vectors for the derivative rows: identical results).
+    fn run_jacobian<const NV: usize, T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the only precondition of calling a `#[target_feature(enable = "avx2")]`
+            // function is that the running CPU supports AVX2, which the line above just
+            // checked. The function body is safe code (slice indexing is bounds-checked).
+            return unsafe { self.run_jacobian_avx2::<NV, T>(sys, thetas) };
+        }
+        self.run_n::<NV, T>(sys, thetas, true)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_jacobian_avx2<const NV: usize, T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T]) {
+        self.run_n::<NV, T>(sys, thetas, true)
+    }
+
+    /// [`Predictor::run`] with `nv == NV` (`NV = 0`: any `nv`).
+    #[inline(always)]
+    fn run_n<const NV: usize, T: AsRef<[f64]>>(
+        &mut self,
+        sys: &System,
+        thetas: &[T],
+        jacobian: bool,
+    ) {
+        debug_assert!(NV == 0 || NV == self.nv);
+        let nv = if NV == 0 { self.nv } else { NV };
+        let (l, no, ni, nc) = (self.rows, self.no, self.ni, self.nc);
         let jac = jacobian && nv > 0;
+        if jac {
+            self.linear_coefficients(sys, thetas);
+        }
         for j in 0..self.np {
             let tau_y = l + j;
             let tau_u = l + j + 1;
@@ -976,85 +1085,175 @@ impl Predictor {
                 dy_row.fill(0.0);
             }
             for (s, (&(t0, t1), theta)) in sys.struct_terms.iter().zip(thetas).enumerate() {
-                let theta = theta.as_ref();
-                let structure = &sys.structures[s];
+                let theta = &theta.as_ref()[..t1 - t0];
                 let out_grad = &mut dy_row[s * nv..(s + 1) * nv];
-                let mut acc = 0.0;
-                let base = match structure.target {
+                if jac {
+                    // the linear terms and the increment base, merged per (signal, lag)
+                    let (c0, c1) = self.ycoef_ranges[s];
+                    for &(ch, lag, c) in &self.ycoef[c0..c1] {
+                        if j >= lag {
+                            axpy(out_grad, c, &dy_prev[((j - lag) * no + ch) * nv..][..nv]);
+                        }
+                    }
+                    // d u_ch(k+r) / d dU is 1 at the moves of input ch started by step r
+                    let (c0, c1) = self.ucoef_ranges[s];
+                    for &(ch, lag, c) in &self.ucoef[c0..c1] {
+                        if j + 1 >= lag {
+                            let n = self.started[j + 1 - lag];
+                            for g in &mut out_grad[ch * nc..ch * nc + n] {
+                                *g += c;
+                            }
+                        }
+                    }
+                }
+                let base = match sys.structures[s].target {
                     Target::Level => 0.0,
-                    Target::Increment => {
-                        if jac && tau_y > l {
-                            let src = &dy_prev[((tau_y - 1 - l) * no + s) * nv..][..nv];
-                            for (g, d) in out_grad.iter_mut().zip(src) {
-                                *g += d;
-                            }
-                        }
-                        self.ybuf[(tau_y - 1) * no + s]
-                    }
+                    Target::Increment => self.ybuf[(tau_y - 1) * no + s],
                 };
-                for (k, &(f0, f1)) in sys.term_ranges[t0..t1].iter().enumerate() {
-                    let factors = &sys.factors[f0..f1];
-                    let th = theta[k];
-                    if f1 - f0 == 1 {
-                        // single-factor terms (the common case): no product rule needed
-                        let f = &factors[0];
-                        let x = factor_value(
-                            f, &self.ybuf, &self.ubuf, &self.ebuf, no, ni, tau_y, tau_u,
-                        );
-                        let (xp, ds) = match f.power {
-                            1 => (x, 1.0),
-                            2 => (x * x, 2.0 * x),
-                            p => (x.powi(p as i32), f64::from(p) * x.powi(p as i32 - 1)),
-                        };
-                        acc += th * xp;
-                        if jac {
-                            factor_grad(f, th * ds, j, (no, ni, nv), &self.du, dy_prev, out_grad);
+                let mut acc = 0.0;
+                // the rows a factor may read (lag >= 1): y before row tau_y, u before row tau_u
+                let (y_past, u_past) = (&self.ybuf[..tau_y * no], &self.ubuf[..tau_u * ni]);
+                for (&op, &th) in sys.ops[t0..t1].iter().zip(theta) {
+                    match op {
+                        TermOp::Output { back, .. } => {
+                            acc += th * y_past[y_past.len() - back];
                         }
-                        continue;
-                    }
-                    let mut value = 1.0;
-                    for (i, f) in factors.iter().enumerate() {
-                        let x = factor_value(
-                            f, &self.ybuf, &self.ubuf, &self.ebuf, no, ni, tau_y, tau_u,
-                        );
-                        let (xp, ds) = match f.power {
-                            1 => (x, 1.0),
-                            2 => (x * x, 2.0 * x),
-                            p => (x.powi(p as i32), f64::from(p) * x.powi(p as i32 - 1)),
-                        };
-                        self.vals[i] = xp;
-                        self.dscale[i] = ds;
-                        value *= xp;
-                    }
-                    acc += th * value;
-                    if !jac {
-                        continue;
-                    }
-                    for (i, f) in factors.iter().enumerate() {
-                        // does this factor depend on the moves?
-                        // y/dy at row tau_y - lag is predicted iff j >= lag; u at
-                        // tau_u - lag = l + j + 1 - lag is a future input iff j + 1 >= lag
-                        let future = match f.kind {
-                            SignalKind::Output | SignalKind::OutputIncrement => j >= f.lag,
-                            SignalKind::Input => j + 1 >= f.lag,
-                            SignalKind::Error => false,
-                        };
-                        if !future {
-                            continue;
+                        TermOp::OutputIncrement { back, .. } => {
+                            let i = y_past.len() - back;
+                            acc += th * (y_past[i] - y_past[i - no]);
                         }
-                        let mut coeff = th * self.dscale[i];
-                        for (m, v) in self.vals[..factors.len()].iter().enumerate() {
-                            if m != i {
-                                coeff *= v;
-                            }
+                        TermOp::Input { back, .. } => {
+                            acc += th * u_past[u_past.len() - back];
                         }
-                        factor_grad(f, coeff, j, (no, ni, nv), &self.du, dy_prev, out_grad);
+                        TermOp::General { f0, f1 } => {
+                            let factors = &sys.factors[f0..f1];
+                            acc += general_term(
+                                factors,
+                                th,
+                                (j, tau_y, tau_u),
+                                (no, ni, nv),
+                                (&self.ybuf, &self.ubuf, &self.ebuf),
+                                (&mut self.vals, &mut self.dscale),
+                                jac.then_some((&self.du[..], &*dy_prev, &mut *out_grad)),
+                            );
+                        }
                     }
                 }
                 self.ybuf[tau_y * no + s] = base + acc;
             }
         }
     }
+
+    /// The derivative coefficients of the linear terms (and the increment base) for `thetas`:
+    /// per structure, `(channel, lag, coefficient)` on the predicted `d y / d dU` rows and on
+    /// the future inputs, equal (channel, lag) pairs merged.
+    fn linear_coefficients<T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T]) {
+        let (no, ni) = (self.no, self.ni);
+        let w = sys.max_lag + 2;
+        self.dense.clear();
+        self.dense.resize((no + ni) * w, 0.0);
+        self.ycoef.clear();
+        self.ucoef.clear();
+        self.ycoef_ranges.clear();
+        self.ucoef_ranges.clear();
+        for (s, (&(t0, t1), theta)) in sys.struct_terms.iter().zip(thetas).enumerate() {
+            self.dense.fill(0.0);
+            let (dy, du) = self.dense.split_at_mut(no * w);
+            if sys.structures[s].target == Target::Increment {
+                dy[s * w + 1] += 1.0;
+            }
+            for (&op, &th) in sys.ops[t0..t1].iter().zip(theta.as_ref()) {
+                match op {
+                    TermOp::Output { ch, lag, .. } => dy[ch * w + lag] += th,
+                    TermOp::OutputIncrement { ch, lag, .. } => {
+                        dy[ch * w + lag] += th;
+                        dy[ch * w + lag + 1] -= th;
+                    }
+                    TermOp::Input { ch, lag, .. } => du[ch * w + lag] += th,
+                    TermOp::General { .. } => {}
+                }
+            }
+            let y0 = self.ycoef.len();
+            for ch in 0..no {
+                for lag in 1..w {
+                    let c = dy[ch * w + lag];
+                    if c != 0.0 {
+                        self.ycoef.push((ch, lag, c));
+                    }
+                }
+            }
+            self.ycoef_ranges.push((y0, self.ycoef.len()));
+            let u0 = self.ucoef.len();
+            for ch in 0..ni {
+                for lag in 1..w {
+                    let c = du[ch * w + lag];
+                    if c != 0.0 {
+                        self.ucoef.push((ch, lag, c));
+                    }
+                }
+            }
+            self.ucoef_ranges.push((u0, self.ucoef.len()));
+        }
+    }
+}
+
+/// Value of a general term `th * prod factors` at prediction step j; with `grad`
+/// (`du`, `dy_prev`, `out_grad`) also `out_grad += d value / d dU` (product rule).
+#[inline]
+#[allow(clippy::type_complexity)]
+fn general_term(
+    factors: &[Factor],
+    th: f64,
+    (j, tau_y, tau_u): (usize, usize, usize),
+    (no, ni, nv): (usize, usize, usize),
+    (y, u, e): (&[f64], &[f64], &[f64]),
+    (vals, dscale): (&mut [f64], &mut [f64]),
+    grad: Option<(&[f64], &[f64], &mut [f64])>,
+) -> f64 {
+    let power = |f: &Factor, x: f64| match f.power {
+        1 => (x, 1.0),
+        2 => (x * x, 2.0 * x),
+        p => (x.powi(p as i32), f64::from(p) * x.powi(p as i32 - 1)),
+    };
+    if factors.len() == 1 {
+        // single-factor terms: no product rule needed
+        let f = &factors[0];
+        let (xp, ds) = power(f, factor_value(f, y, u, e, no, ni, tau_y, tau_u));
+        if let Some((du, dy_prev, out_grad)) = grad {
+            factor_grad(f, th * ds, j, (no, ni, nv), du, dy_prev, out_grad);
+        }
+        return th * xp;
+    }
+    let mut value = 1.0;
+    for (i, f) in factors.iter().enumerate() {
+        let (xp, ds) = power(f, factor_value(f, y, u, e, no, ni, tau_y, tau_u));
+        vals[i] = xp;
+        dscale[i] = ds;
+        value *= xp;
+    }
+    if let Some((du, dy_prev, out_grad)) = grad {
+        for (i, f) in factors.iter().enumerate() {
+            // does this factor depend on the moves?
+            // y/dy at row tau_y - lag is predicted iff j >= lag; u at
+            // tau_u - lag = l + j + 1 - lag is a future input iff j + 1 >= lag
+            let future = match f.kind {
+                SignalKind::Output | SignalKind::OutputIncrement => j >= f.lag,
+                SignalKind::Input => j + 1 >= f.lag,
+                SignalKind::Error => false,
+            };
+            if !future {
+                continue;
+            }
+            let mut coeff = th * dscale[i];
+            for (m, v) in vals[..factors.len()].iter().enumerate() {
+                if m != i {
+                    coeff *= v;
+                }
+            }
+            factor_grad(f, coeff, j, (no, ni, nv), du, dy_prev, out_grad);
+        }
+    }
+    th * value
 }
 
 /// `out_grad += coeff * d signal / d dU` for one factor's signal at prediction step j
@@ -1373,6 +1572,41 @@ mod tests {
         assert!(worst < 1e-7, "jacobian mismatch {worst}");
         // some entries must be nonzero (the test must be able to fail)
         assert!(jac.iter().any(|v| v.abs() > 1e-3));
+    }
+
+    #[test]
+    fn fixed_width_and_general_jacobian_runs_agree() {
+        // every dispatched row width (2, 4, 6, 8 with two inputs) and undispatched ones (10),
+        // against the general build (NV = 0, no AVX2): same operations, so bit-identical
+        let sys = test_system();
+        let th = thetas(&sys);
+        let y = [0.1, 0.2, 0.15, 0.25, 0.18, 0.27];
+        let u = [0.3, -0.2, 0.1, 0.05, -0.1, 0.2];
+        let e = [0.01, -0.02, 0.0, 0.01, 0.02, 0.0];
+        for blocks in [
+            &[3][..],
+            &[1, 2],
+            &[1, 2, 3],
+            &[2, 1, 1, 3],
+            &[1, 1, 1, 1, 2],
+        ] {
+            let mut p = Predictor::new(&sys, 3, 12, Some(blocks)).unwrap();
+            p.load_history(&y, &u, &e);
+            let du: Vec<f64> = (0..2 * blocks.len())
+                .map(|i| 0.07 * (i as f64) - 0.1)
+                .collect();
+            p.set_moves(&du);
+            p.run(&sys, &th, true);
+            let (yhat, jac) = (p.predictions().to_vec(), p.jacobian().to_vec());
+            p.dy.fill(f64::NAN);
+            p.run_n::<0, _>(&sys, &th, true);
+            assert_eq!(yhat, p.predictions(), "blocks {blocks:?}");
+            assert_eq!(jac, p.jacobian(), "blocks {blocks:?}");
+            assert!(jac.iter().any(|v| v.abs() > 1e-3));
+            // the values do not depend on whether derivatives are propagated
+            p.run(&sys, &th, false);
+            assert_eq!(yhat, p.predictions(), "blocks {blocks:?}");
+        }
     }
 
     #[test]
