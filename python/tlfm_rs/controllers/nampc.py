@@ -268,10 +268,15 @@ class NampcLoop:
         self._y_hist = np.tile(y0, (rows, 1))
         self._u_hist = np.zeros((rows, 2))
         self._e_hist = np.zeros((rows, 2))
+        # ring buffer of the last `decimation` measurements (filter="mean")
         self._window = np.tile(y0, (self.decimation, 1))
-        self._last2 = np.tile(y0, (2, 1))
-        self._noise_ms = np.zeros(2)
+        self._slot = 0
+        # noise estimate on plain floats: this runs every 1 ms tick
+        a, b = (float(v) for v in y0)
+        self._last2 = [a, b, a, b]  # y1(t-2), y2(t-2), y1(t-1), y2(t-1)
+        self._noise_ms = [0.0, 0.0]
         self._noise_n = 0
+        self._r_model = np.zeros((self.settings["horizon"], 2))  # passed on hold ticks
         self._counter = 0
         self.updates = 0  # model steps with an RLS update since the reset
         self.skipped = 0  # ... and without one (inside the dead zone)
@@ -314,16 +319,18 @@ class NampcLoop:
         y = np.asarray(y, dtype=float)
         if y.shape != (2,):
             raise ShapeError(f"y must have shape (2,), got {y.shape}")
-        if not np.all(np.isfinite(y)):
+        y1, y2 = y.tolist()
+        if not (math.isfinite(y1) and math.isfinite(y2)):
             raise NonFiniteError(f"y holds a non-finite value: {y!r}")
-        self._track_noise(y)
+        self._track_noise(y1, y2)
         m = self.decimation
         if self.filter == "mean":
-            self._window[:-1] = self._window[1:]
-            self._window[-1] = y
+            self._window[self._slot] = y
+            self._slot = (self._slot + 1) % m
         if self._counter % m != 0:
+            # hold tick: the kernel returns the held torque; it only checks the reference
             self._counter += 1
-            return np.asarray(self._kernel.tick(y, ref[self._index]))
+            return np.asarray(self._kernel.tick(y, self._r_model))
         if self.filter == "mean":
             sample = self._window.mean(axis=0)
             # the averaged measurement of model step j + 1 covers reference[j*m : (j+1)*m]
@@ -335,6 +342,7 @@ class NampcLoop:
         if self.rls_settings["adapt"]:
             self._gate(errors)
         u = np.asarray(self._kernel.tick(sample, r_model))
+        self._r_model = r_model
         self._y_hist = np.vstack([self._y_hist[1:], sample])
         self._u_hist = np.vstack([self._u_hist[1:], u])
         self._e_hist = np.vstack([self._e_hist[1:], errors])
@@ -342,23 +350,26 @@ class NampcLoop:
         return u
 
     # ------------------------------------------------------------------ noise handling
-    def _track_noise(self, y: np.ndarray) -> None:
-        """Update the online estimate of the measurement-noise variance (rad²)."""
-        d2 = y - 2.0 * self._last2[1] + self._last2[0]
-        self._last2[0] = self._last2[1]
-        self._last2[1] = y
+    def _track_noise(self, y1: float, y2: float) -> None:
+        """Update the online estimate of the measurement-noise variance (rad²) from the second
+        difference of the 1 ms samples ``y1``, ``y2`` (rad)."""
+        p1, p2, q1, q2 = self._last2
+        d1 = y1 - 2.0 * q1 + p1
+        d2 = y2 - 2.0 * q2 + p2
+        self._last2 = [q1, q2, y1, y2]
         if self._counter < 2:
             return
         self._noise_n += 1
         w = max(1.0 / self._noise_n, 1.0 / NOISE_WINDOW)
-        self._noise_ms += w * (d2 * d2 - self._noise_ms)
+        ms = self._noise_ms
+        self._noise_ms = [ms[0] + w * (d1 * d1 - ms[0]), ms[1] + w * (d2 * d2 - ms[1])]
 
     @property
     def noise_estimate(self) -> np.ndarray:
         """Measurement-noise standard deviation per tip angle (rad) the dead zone uses."""
         if self.noise_settings["noise_std"] is not None:
             return np.full(2, self.noise_settings["noise_std"])
-        return np.sqrt(self._noise_ms / 6.0)
+        return np.sqrt(np.asarray(self._noise_ms) / 6.0)
 
     def _errors(self, sample: np.ndarray) -> np.ndarray:
         """A-priori one-step errors of the current models at the new sample (rad).
