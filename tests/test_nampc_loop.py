@@ -40,14 +40,21 @@ def test_acceptance(scenario: str) -> None:
     assert max(metrics["max_torque_nm"]) < 1.0
 
 
-def test_default_profile_mid_move_switch_and_mismatch(model: IdentifiedModel) -> None:
-    """Default profile from the shared 0.157 kg model: unannounced switch at 2 s (mid-move)
+@pytest.mark.parametrize("profile", ["sharp", "calm"])
+def test_profiles_mid_move_switch_and_mismatch(model: IdentifiedModel, profile: str) -> None:
+    """Both profiles from the shared 0.157 kg model: unannounced switch at 2 s (mid-move)
     and a 0.457 kg arm from the start (NAC: 29 / 33 mrad link-2 max error)."""
     for kwargs in ({"payload": 0.157, "payload_switch": (2.0, 0.457)}, {"payload": 0.457}):
-        metrics = run_scenario(make_controller("nampc", model=model), **kwargs).metrics()
+        loop = make_controller("nampc", model=model, profile=profile)
+        result = run_scenario(loop, **kwargs)
+        metrics = result.metrics()
         assert metrics["stable"]
         assert max(metrics["final_tracking_error_mrad"]) < 5.0
         assert metrics["max_tracking_error_mrad"][1] < 5.0
+        if profile == "sharp":
+            # the default settles completely: the last 2 s are still (measured: < 1e-3 mm)
+            tail = np.abs(result.tip_deflection[result.t >= 6.0, 1])
+            assert tail.max() < 0.02e-3
 
 
 def test_payload_mismatch_is_stable(model: IdentifiedModel) -> None:
@@ -143,15 +150,16 @@ def test_factory_identifies_when_no_model_given() -> None:
 
 
 def test_factory_profiles(model: IdentifiedModel) -> None:
-    """"default": 20 ms averaged model (re-identified from the shared point model), move
-    weight; "sharp": the shared 10 ms point model as given, no move weight."""
-    calm = make_nampc(model=model)
+    """"calm": 20 ms averaged model (re-identified from the shared point model), move
+    weight; "sharp" (the default): the shared 10 ms point model as given, no move weight."""
+    calm = make_nampc(model=model, profile="calm")
     assert calm.decimation == 2 * model.decimation and calm.filter == "mean"
     assert calm.model.payload == model.payload and calm.model.seed == model.seed
     assert calm.settings["r_du"] == (0.1, 0.1) and calm.preview == 300
     assert calm.noise_settings["noise_std"] is None  # dead zone from the online estimate
-    sharp = make_nampc(model=model, profile="sharp")
+    sharp = make_nampc(model=model)
     assert sharp.decimation == model.decimation and sharp.filter == "point"
+    assert make_nampc(model=model, noise_std=1e-4).filter == "mean"  # noise -> "calm"
     np.testing.assert_array_equal(sharp.model.thetas[1], model.thetas[1])
     assert sharp.settings == NampcLoop(model).settings  # the constructor defaults
     assert make_nampc(model=model, decimation=10, sampling="point").decimation == 10
@@ -161,16 +169,16 @@ def test_factory_profiles(model: IdentifiedModel) -> None:
 
 # ---------------------------------------------------------------------- measurement noise
 @pytest.mark.parametrize("payload", [0.157, 0.457])
-def test_default_settings_calm_under_noise(payload: float) -> None:
-    """0.1 mrad tip-angle noise, default settings, as `tlfm-rs compare` / `paper` build them
-    (the shared 10 ms model of the scenario handed to the registry factory).
+def test_calm_profile_under_noise(payload: float) -> None:
+    """0.1 mrad tip-angle noise, "calm" profile, built as `tlfm-rs compare` / `paper` build
+    their rows (the shared 10 ms model of the scenario handed to the registry factory).
 
     Measured: peak torque 0.048 / 0.068 N m, link-2 deflection 0.42 / 0.69 mm (the
     quasi-static floor is 0.16 / 0.43 mm); the sharp profile reaches the 2 N m clip and
     11.9 / 5.4 mm.
     """
     shared = identify_model(payload_hint=payload)
-    loop = make_controller("nampc", payload_hint=payload, model=shared)
+    loop = make_controller("nampc", payload_hint=payload, model=shared, profile="calm")
     result = run_scenario(loop, payload=payload, noise=1e-4, seed=0)
     metrics = result.metrics()
     assert metrics["stable"] and result.stopped_at is None
@@ -182,10 +190,10 @@ def test_default_settings_calm_under_noise(payload: float) -> None:
 def test_sharp_profile_is_sharper_noise_free_but_not_calm_under_noise(
     model: IdentifiedModel,
 ) -> None:
-    """The earlier default, kept as profile "sharp": lower noise-free error than the default
-    profile, but 0.1 mrad of noise drives the torque far above the default's."""
+    """The default profile "sharp": lower noise-free error than "calm", but 0.1 mrad of noise
+    drives the torque far above calm's."""
     sharp = make_nampc(model=model, profile="sharp")
-    calm = make_nampc(model=model)
+    calm = make_nampc(model=model, profile="calm")
     clean_sharp = run_scenario(sharp).metrics()["max_tracking_error_mrad"][1]
     clean_calm = run_scenario(calm).metrics()["max_tracking_error_mrad"][1]
     assert clean_sharp < clean_calm < 0.2

@@ -78,9 +78,9 @@ def test_study_jobs_paper_first_then_extras():
     keys = list(dict.fromkeys(j.scenario for j in jobs))
     assert keys == list(PAPER_SCENARIOS) + list(EXTRA_SCENARIOS)
     paper = [j for j in jobs if j.scenario in PAPER_SCENARIOS]
-    assert len(paper) == 12  # 3 scenarios x (3 controllers + NAMPC's sharp profile)
+    assert len(paper) == 12  # 3 scenarios x (3 controllers + NAMPC's calm profile)
     assert all(j.model_payload is None for j in paper)
-    assert all(not j.label and not j.options for j in paper if j.row != "nampc_sharp")
+    assert all(not j.label and not j.options for j in paper if j.row != "nampc_calm")
     assert all(j.kwargs == {**PAPER_SCENARIOS[j.scenario], "duration": 8.0} for j in paper)
     assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 12
 
@@ -88,25 +88,25 @@ def test_study_jobs_paper_first_then_extras():
     for j in jobs:
         by_key.setdefault(j.scenario, []).append(j)
     switch = by_key["switch_0.157_to_0.457_at_2s"]
-    assert [j.row for j in switch] == ["nampc", "stc", "nac", "nampc_sharp"]
+    assert [j.row for j in switch] == ["nampc", "stc", "nac", "nampc_calm"]
     assert all(j.kwargs["payload_switch"] == (2.0, 0.457) and j.kwargs["payload"] == 0.157
                for j in switch)
     mismatch = by_key["mismatch_model_0.157_arm_0.457"]
     assert all(j.kwargs["payload"] == 0.457 and j.model_payload == 0.157 for j in mismatch)
     noise = by_key["noise_0.1mrad_0.157"]
-    assert [j.row for j in noise] == ["nampc", "stc", "nac", "nampc_sharp"]
+    assert [j.row for j in noise] == ["nampc", "stc", "nac", "nampc_calm"]
     assert all(j.kwargs["noise"] == 1e-4 and j.kwargs["payload"] == 0.157 for j in noise)
     variant = noise[-1]
-    assert variant.controller == "nampc" and variant.options == {"profile": "sharp"}
+    assert variant.controller == "nampc" and variant.options == {"profile": "calm"}
     assert all(not j.options for j in noise[:-1])
-    # the sharp-profile row is in every scenario, paper ones included
+    # the calm-profile row is in every scenario, paper ones included
     for key in PAPER_SCENARIOS:
-        assert [j.row for j in by_key[key]][-1] == "nampc_sharp"
+        assert [j.row for j in by_key[key]][-1] == "nampc_calm"
 
 
 def test_study_jobs_variants_need_their_controller_and_switches_scale():
     jobs = study_jobs(("stc", "pd"), duration=2.0)
-    assert not any(j.row == "nampc_sharp" for j in jobs)
+    assert not any(j.row == "nampc_calm" for j in jobs)
     assert len(jobs) == 2 * (len(PAPER_SCENARIOS) + len(EXTRA_SCENARIOS))
     switches = {j.scenario: j.kwargs["payload_switch"] for j in jobs
                 if j.kwargs.get("payload_switch") is not None}
@@ -193,7 +193,7 @@ def test_report_puts_extra_scenarios_after_the_paper_without_paper_values(tmp_pa
                           (("nampc", 1.0), ("stc", 2.0), ("nac", 3.0))},
         "noise_0.1mrad_0.157": {"nampc": _fake("nampc", 4.0, **nz), "stc": _fake("stc", 2.0, **nz),
                                 "nac": _fake("nac", 3.0, **nz),
-                                "nampc_sharp": _fake("nampc", 1.0, **nz)},
+                                "nampc_calm": _fake("nampc", 1.0, **nz)},
     }
     path = write_report(tmp_path, runs, extra_scenarios=EXTRA_SCENARIOS)
     text = path.read_text()
@@ -206,16 +206,16 @@ def test_report_puts_extra_scenarios_after_the_paper_without_paper_values(tmp_pa
     assert "(0.2)" in paper_section and "Paper's experiment" in paper_section  # NAMPC 0.457
     assert "(0.2)" not in mm_section and "Paper's experiment" not in mm_section
     noise_section = text[noise_at:]
-    assert "| NAMPC (sharp profile) | yes |" in noise_section
-    assert "NAMPC (sharp profile) < STC < NAC < NAMPC" in noise_section
-    assert "NAMPC (sharp profile) against STC and NAC" in noise_section
+    assert "| NAMPC (calm profile) | yes |" in noise_section
+    assert "NAMPC (calm profile) < STC < NAC < NAMPC" in noise_section
+    assert "NAMPC (calm profile) against STC and NAC" in noise_section
     assert "the claim holds for it." in noise_section
     assert "The paper's claim (all three) does **not** fully hold" in noise_section
     data = json.loads((tmp_path / "results.json").read_text())
     assert list(data["results"]) == ["payload_0.457", "mismatch_model_0.157_arm_0.457",
                                      "noise_0.1mrad_0.157"]
     assert data["extra_scenarios"] == ["mismatch_model_0.157_arm_0.457", "noise_0.1mrad_0.157"]
-    assert set(data["results"]["noise_0.1mrad_0.157"]) == {"nampc", "stc", "nac", "nampc_sharp"}
+    assert set(data["results"]["noise_0.1mrad_0.157"]) == {"nampc", "stc", "nac", "nampc_calm"}
 
 
 def test_report_heading_names_a_mismatch_outside_the_extra_specs(tmp_path):

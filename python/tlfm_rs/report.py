@@ -166,20 +166,21 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
         description=(
             "Gaussian noise of standard deviation 0.1 mrad on both measured tip angles (seed "
             "0; the metrics use the true angles). Every controller runs at its default "
-            "settings (NAMPC's default profile estimates the noise online, docs/nampc.md)."
+            "settings (NAMPC's default is its sharp profile); 'NAMPC (calm profile)' is its "
+            "documented option for noisy sensors (docs/nampc.md)."
         ),
         kwargs={"payload": 0.157, "noise": 1e-4, "seed": 0},
     ),
 }
 
-#: Rows added to every scenario (paper and extra): NAMPC's sharp profile, the noise-free
-#: optimum on the shared 10 ms model (docs/nampc.md, "Profiles"), shown beside the default
-#: profile so that the trade-off between noise-free accuracy and noise calm is in every table.
+#: Rows added to every scenario (paper and extra): NAMPC's calm profile, its option for noisy
+#: sensors (docs/nampc.md, "Profiles"), shown beside the default (sharp) profile so that the
+#: trade-off between noise-free accuracy and noise calm is in every table.
 COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
-    "nampc_sharp": ("NAMPC (sharp profile)", "nampc", {"profile": "sharp"}),
+    "nampc_calm": ("NAMPC (calm profile)", "nampc", {"profile": "calm"}),
 }
 
-_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_sharp": "C4"}
+_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_calm": "C4"}
 
 
 # --------------------------------------------------------------------------------------------

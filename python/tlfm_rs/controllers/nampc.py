@@ -16,12 +16,14 @@ the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
 - measurement noise: an RLS dead zone (on by default, its level from an online noise estimate),
   optional anti-alias averaging of the 1 ms samples over each model period
   (``filter="mean"``, on a model identified with ``sampling="mean"``);
-- :func:`make_nampc` (the registry factory) picks one of :data:`PROFILES`: ``"default"``, a
-  20 ms model period fed with 20-tick averages and a move weight, calm under 0.1 mrad sensor
-  noise; ``"sharp"``, the 10 ms point-sampled loop without move weight (the earlier default:
-  more accurate noise-free, but it turns 0.1 mrad of noise into torque at the 2 N m clip).
-  The :class:`NampcLoop` constructor defaults (:data:`DEFAULT_SETTINGS`) are the kernel
-  settings of ``"sharp"``.
+- :func:`make_nampc` (the registry factory) picks one of :data:`PROFILES`: ``"sharp"`` (the
+  default), the 10 ms point-sampled loop on the shared model without move weight: the most
+  accurate, and it settles completely after a mid-move payload change, but it turns 0.1 mrad
+  of sensor noise into torque at the 2 N m clip; ``"calm"``, a 20 ms model period fed with
+  20-tick averages and a move weight: calm under 0.1 mrad noise, less accurate noise-free, and
+  after a payload increase in mid-move it is left with a slowly decaying ~10 Hz ripple of up to
+  0.8 mm for seconds (docs/nampc.md).  The :class:`NampcLoop` constructor defaults
+  (:data:`DEFAULT_SETTINGS`) are the kernel settings of ``"sharp"``.
 
 See ``docs/nampc.md`` for the settings, the tuning procedure and measured results.
 """
@@ -421,24 +423,24 @@ def _pair(value: Weights, name: str) -> tuple[float, float]:
 
 #: Factory profiles of :func:`make_nampc`: the model period (``decimation``, ticks) and
 #: ``sampling`` of the identified model, then :class:`NampcLoop` settings over
-#: :data:`DEFAULT_SETTINGS`.  ``"default"``: 20 ms model period fed with 20-tick averages
-#: (anti-alias), a 0.3 s horizon and a move weight; stays calm under 0.1 mrad tip-angle noise
-#: (peak torque ≈ the noise-free 0.05-0.07 N m) at link-2 max errors of 0.10 / 0.36 mrad
-#: noise-free (0.157 / 0.457 kg).  ``"sharp"``: 10 ms point samples, 0.3 s horizon, no move
-#: weight, the earlier default; 0.076 / 0.167 mrad noise-free but 0.1 mrad of noise drives the
-#: torque to the 2 N m clip.  See ``docs/nampc.md``, "Measurement noise".
+#: :data:`DEFAULT_SETTINGS`.  ``"sharp"`` (default): 10 ms point samples, 0.3 s horizon, no
+#: move weight; link-2 max errors 0.076 / 0.167 mrad noise-free (0.157 / 0.457 kg), but 0.1 mrad
+#: of noise drives the torque to the 2 N m clip.  ``"calm"``: 20 ms model period fed with
+#: 20-tick averages (anti-alias), a 0.3 s horizon and a move weight; calm under 0.1 mrad
+#: tip-angle noise (peak torque ≈ the noise-free 0.05-0.07 N m) at 0.10 / 0.36 mrad noise-free,
+#: but a mid-move payload increase leaves it with a slowly decaying ripple.  See
+#: ``docs/nampc.md``, "Measurement noise" and "Profiles".
 PROFILES: dict[str, dict[str, Any]] = {
-    "default": {"decimation": 20, "sampling": "mean", "horizon": 15, "r_du": (0.1, 0.1)},
     "sharp": {"decimation": 10, "sampling": "point", "horizon": 30, "r_du": (0.0, 0.0)},
+    "calm": {"decimation": 20, "sampling": "mean", "horizon": 15, "r_du": (0.1, 0.1)},
 }
 
-#: Profile :func:`make_nampc` uses when none is named.
-DEFAULT_PROFILE = "default"
+#: Profile :func:`make_nampc` uses when none is named and no ``noise_std`` is declared.
+DEFAULT_PROFILE = "sharp"
 
-#: The loop settings of the measurement-noise profile (kept for compatibility: since the
-#: ``"default"`` profile became the default it is that profile; ``make_nampc(noise_std=σ)``
-#: adds a declared noise level for the RLS dead zone).
-NOISE_PROFILE: dict[str, Any] = {k: v for k, v in PROFILES["default"].items() if k != "sampling"}
+#: The loop settings of the measurement-noise profile (``"calm"``); ``make_nampc(noise_std=σ)``
+#: selects it (unless a profile is named) and adds the declared level to the RLS dead zone.
+NOISE_PROFILE: dict[str, Any] = {k: v for k, v in PROFILES["calm"].items() if k != "sampling"}
 
 _MODEL_KEYS = ("decimation", "sampling")
 
@@ -448,7 +450,7 @@ def make_nampc(
     payload_hint: float | None = None,
     model: Any = None,
     noise_std: float | None = None,
-    profile: str = DEFAULT_PROFILE,
+    profile: str | None = None,
     **options: Any,
 ) -> NampcLoop:
     """Registry factory of :class:`NampcLoop`.
@@ -465,12 +467,13 @@ def make_nampc(
         and sampling.
     noise_std : float, optional
         Standard deviation of the tip-angle measurement noise (rad).  When given (> 0), the
-        RLS dead zone uses it instead of the online noise estimate.  With the default
-        profile, ``make_nampc(noise_std=σ)`` is the earlier "noise profile".
-    profile : {"default", "sharp"}
-        Factory profile, see :data:`PROFILES`: ``"default"`` (20 ms averaged samples, move
-        weight; robust to sensor noise) or ``"sharp"`` (10 ms point samples, no move weight;
-        the earlier default, most accurate noise-free, not robust to noise).
+        RLS dead zone uses it instead of the online noise estimate, and the profile defaults
+        to ``"calm"``.
+    profile : {"sharp", "calm"}, optional
+        Factory profile, see :data:`PROFILES`: ``"sharp"`` (10 ms point samples, no move
+        weight; most accurate noise-free, not robust to sensor noise) or ``"calm"`` (20 ms
+        averaged samples, move weight; robust to sensor noise).  Default: ``"calm"`` when
+        ``noise_std`` is given, else :data:`DEFAULT_PROFILE`.
     **options
         :class:`NampcLoop` settings, overriding the profile's; ``decimation`` and ``sampling``
         override the profile's model period and sampling; ``seed`` and ``dt`` are used for
@@ -481,6 +484,8 @@ def make_nampc(
     SettingError
         If ``profile`` is not one of :data:`PROFILES`.
     """
+    if profile is None:
+        profile = "calm" if noise_std is not None and float(noise_std) > 0.0 else DEFAULT_PROFILE
     if profile not in PROFILES:
         raise SettingError(f"profile must be one of {sorted(PROFILES)}, got {profile!r}")
     seed = int(options.pop("seed", getattr(model, "seed", 0)))
