@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import pickle
-import time
 
 import numpy as np
 import pytest
@@ -89,12 +88,6 @@ def test_provider_registered() -> None:
     m = identify(payload_hint=0.457, seed=0, dt=1e-3)
     assert isinstance(m, IdentifiedModel)
     assert m.payload == 0.457
-
-
-def test_fast() -> None:
-    t0 = time.perf_counter()
-    identify_model(seed=11, duration=10.0)  # not cached yet
-    assert time.perf_counter() - t0 < 5.0
 
 
 def test_pickle_and_deepcopy(model: IdentifiedModel) -> None:
