@@ -20,6 +20,9 @@ pub struct Rls {
     trace_max: f64,
     theta: Vec<f64>,
     p: Vec<f64>,
+    /// An upper bound on `max |P_ij|` (see [`Rls::prepare`]): lets the update skip the
+    /// per-entry finiteness test while the bound proves every entry finite.
+    p_bound: f64,
     n_updates: u64,
     scratch: RlsCandidate,
 }
@@ -29,6 +32,7 @@ pub struct Rls {
 pub struct RlsCandidate {
     theta: Vec<f64>,
     p: Vec<f64>,
+    p_bound: f64,
     pphi: Vec<f64>,
     eps: f64,
 }
@@ -38,6 +42,7 @@ impl RlsCandidate {
         RlsCandidate {
             theta: vec![0.0; n],
             p: vec![0.0; n * n],
+            p_bound: 0.0,
             pphi: vec![0.0; n],
             eps: 0.0,
         }
@@ -105,12 +110,14 @@ impl Rls {
             }
             None => vec![0.0; n],
         };
+        let p_bound = max_abs(&p);
         Ok(Rls {
             n,
             forgetting,
             trace_max,
             theta,
             p,
+            p_bound,
             n_updates: 0,
             scratch: RlsCandidate::new(n),
         })
@@ -170,6 +177,7 @@ impl Rls {
             }
             InitialCovariance::Matrix(m) => check_spd("p0", m, n)?,
         };
+        self.p_bound = max_abs(&m);
         self.p = m;
         Ok(())
     }
@@ -234,7 +242,20 @@ impl Rls {
         } else {
             1.0
         };
-        let (trace, nonfinite) = covariance_downdate(&self.p, h, inv, scale / lam, &mut cand.p);
+        // Finiteness of the new P without testing every entry: the committed P is finite with
+        // |P_ij| <= p_bound, so with h, 1/denom and s = scale/lam finite every new entry obeys
+        // |P'_ij| <= (p_bound + max|h|^2 |1/denom|) s (times 1 + a few ulps of rounding). While
+        // that bound is far below f64::MAX no entry can overflow, and without overflow finite
+        // operands give finite results (no inf - inf, no 0 * inf). When the bound is not small
+        // enough (it grows by 1/lam per update without the trace guard) the entries are tested
+        // one by one and the bound is reset to the exact max |P'_ij|.
+        let s = scale / lam;
+        let h_max = h.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        let h_finite = h.iter().all(|v| v.is_finite());
+        let bound = (self.p_bound + h_max * h_max * inv.abs()) * s * (1.0 + 1e-12);
+        let fast = h_finite && s.is_finite() && inv.is_finite() && bound < f64::MAX / 16.0;
+        let (trace, nonfinite, p_max) = covariance_downdate(&self.p, h, inv, s, !fast, &mut cand.p);
+        cand.p_bound = if fast { bound } else { p_max };
         bad |= nonfinite != 0 || !trace.is_finite() || !trace_new.is_finite();
         if bad || denom <= 0.0 {
             return Err(CoreError::NonFinite(format!(
@@ -250,6 +271,7 @@ impl Rls {
     pub fn commit(&mut self, cand: &mut RlsCandidate) {
         std::mem::swap(&mut self.theta, &mut cand.theta);
         std::mem::swap(&mut self.p, &mut cand.p);
+        self.p_bound = cand.p_bound;
         self.n_updates += 1;
     }
 }
@@ -370,6 +392,7 @@ pub fn batch_least_squares(
 #[cfg(test)]
 mod tests {
     use super::*;
+
     use crate::narmax::{Structure, Target};
 
     struct Lcg(u64);
@@ -552,19 +575,21 @@ fn covariance_times_body(p: &[f64], phi: &[f64], out: &mut [f64]) {
     }
 }
 
-/// `dst = (P - h h^T * inv) * inv_lam`; returns the trace of `dst` and a nonzero flag if any
-/// entry is inf or NaN. `h h^T` keeps `dst` exactly symmetric when `P` is.
+/// `dst = (P - h h^T * inv) * inv_lam`; returns the trace of `dst` and, when `CHECK`, a
+/// nonzero flag if any entry is inf or NaN and the largest |entry| (else 0 and 0).
+/// `h h^T` keeps `dst` exactly symmetric when `P` is.
 #[inline(always)]
-fn covariance_downdate_body(
+fn covariance_downdate_body<const CHECK: bool>(
     p: &[f64],
     h: &[f64],
     inv: f64,
     inv_lam: f64,
     dst: &mut [f64],
-) -> (f64, u64) {
+) -> (f64, u64, f64) {
     let n = h.len();
     let mut trace = 0.0;
     let mut nonfinite = 0u64;
+    let mut p_max = 0.0_f64;
     for i in 0..n {
         let hi = h[i];
         let src = &p[i * n..(i + 1) * n];
@@ -572,12 +597,15 @@ fn covariance_downdate_body(
         for ((d, &pv), &hj) in row.iter_mut().zip(src).zip(h.iter()) {
             let v = (pv - (hi * hj) * inv) * inv_lam;
             *d = v;
-            // exponent bits all ones <=> inf or NaN (integer OR vectorises)
-            nonfinite |= u64::from(v.to_bits() & EXP_MASK == EXP_MASK);
+            if CHECK {
+                // exponent bits all ones <=> inf or NaN (integer OR vectorises)
+                nonfinite |= u64::from(v.to_bits() & EXP_MASK == EXP_MASK);
+                p_max = p_max.max(v.abs());
+            }
         }
         trace += row[i];
     }
-    (trace, nonfinite)
+    (trace, nonfinite, p_max)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -593,9 +621,14 @@ fn covariance_downdate_avx2(
     h: &[f64],
     inv: f64,
     inv_lam: f64,
+    check: bool,
     dst: &mut [f64],
-) -> (f64, u64) {
-    covariance_downdate_body(p, h, inv, inv_lam, dst)
+) -> (f64, u64, f64) {
+    if check {
+        covariance_downdate_body::<true>(p, h, inv, inv_lam, dst)
+    } else {
+        covariance_downdate_body::<false>(p, h, inv, inv_lam, dst)
+    }
 }
 
 fn covariance_times(p: &[f64], phi: &[f64], out: &mut [f64]) {
@@ -614,13 +647,48 @@ fn covariance_downdate(
     h: &[f64],
     inv: f64,
     inv_lam: f64,
+    check: bool,
     dst: &mut [f64],
-) -> (f64, u64) {
+) -> (f64, u64, f64) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: as in `covariance_times`: AVX2 support was checked on the line above, and
         // that is the only precondition of the call; the body is safe code.
-        return unsafe { covariance_downdate_avx2(p, h, inv, inv_lam, dst) };
+        return unsafe { covariance_downdate_avx2(p, h, inv, inv_lam, check, dst) };
     }
-    covariance_downdate_body(p, h, inv, inv_lam, dst)
+    if check {
+        covariance_downdate_body::<true>(p, h, inv, inv_lam, dst)
+    } else {
+        covariance_downdate_body::<false>(p, h, inv, inv_lam, dst)
+    }
+}
+
+/// Largest |entry| of a finite matrix.
+fn max_abs(m: &[f64]) -> f64 {
+    m.iter().fold(0.0_f64, |acc, v| acc.max(v.abs()))
+}
+
+#[cfg(test)]
+mod overflow_tests {
+    use super::*;
+
+    #[test]
+    fn overflow_of_p_is_caught_on_the_fast_and_the_slow_path() {
+        // No trace bound, forgetting 0.5, phi = 0: P doubles on every update. The entry-free
+        // finiteness proof (p_bound) covers the first ~1020 updates; near f64::MAX the entries
+        // are tested one by one, and the update that would overflow is refused.
+        let inf = f64::INFINITY;
+        let mut rls = Rls::new(1, 0.5, InitialCovariance::Scalar(1.0), Some(inf), None).unwrap();
+        let mut refused_at = None;
+        for k in 0..1100 {
+            if rls.update(&[0.0], 0.0).is_err() {
+                refused_at = Some(k);
+                break;
+            }
+        }
+        let k = refused_at.expect("an overflowing update must be refused");
+        assert_eq!(k, 1023, "P = 2^k overflows at the 1024th doubling");
+        assert_eq!(rls.covariance()[0], 2f64.powi(1023));
+        assert_eq!(rls.n_updates(), 1023);
+    }
 }
