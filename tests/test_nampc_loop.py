@@ -9,6 +9,7 @@ from tlfm_rs.controllers import make_controller
 from tlfm_rs.controllers.nampc import NampcLoop, kernel_module, make_nampc
 from tlfm_rs.errors import SettingError, ShapeError
 from tlfm_rs.identification import IdentifiedModel, identify_model
+from tlfm_rs.scenario import ScenarioResult
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +56,66 @@ def test_profiles_mid_move_switch_and_mismatch(model: IdentifiedModel, profile: 
             # the default settles completely: the last 2 s are still (measured: < 1e-3 mm)
             tail = np.abs(result.tip_deflection[result.t >= 6.0, 1])
             assert tail.max() < 0.02e-3
+
+
+def _late_ripple_mm(result: ScenarioResult) -> float:
+    """Largest link-2 tip deflection (mm) over t in [6, 8] s, after the move has ended."""
+    return float(np.abs(result.tip_deflection[result.t >= 6.0, 1]).max()) * 1e3
+
+
+def test_balanced_profile_settles_after_mid_move_switch_and_mismatch(
+    model: IdentifiedModel,
+) -> None:
+    """"balanced" from the shared 0.157 kg model: unannounced switch to 0.457 kg at 2 s and a
+    0.457 kg arm from the start.  The link-2 ripple left over 6-8 s must stay below 0.05 mm
+    (measured: 0.029 / 0.042 mm); the calm profile, with the same 20 ms averaged model but
+    the lighter move weight, is left with 0.78 / 0.57 mm."""
+    for kwargs in ({"payload": 0.157, "payload_switch": (2.0, 0.457)}, {"payload": 0.457}):
+        result = run_scenario(make_controller("nampc", model=model, profile="balanced"), **kwargs)
+        metrics = result.metrics()
+        assert metrics["stable"] and result.stopped_at is None
+        assert max(metrics["final_tracking_error_mrad"]) < 5.0
+        assert metrics["max_tracking_error_mrad"][1] < 5.0
+        assert _late_ripple_mm(result) < 0.05
+        calm = run_scenario(make_controller("nampc", model=model, profile="calm"), **kwargs)
+        assert _late_ripple_mm(calm) > 0.2  # what "balanced" fixes
+
+
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+def test_balanced_profile_paper_scenarios_within_2x_of_sharp(scenario: str) -> None:
+    """Noise-free paper scenarios: "balanced" keeps the link-2 max error within 2x of the sharp
+    profile's (measured 0.064 / 0.297 / 0.148 mrad against 0.076 / 0.167 / 0.076)."""
+    kwargs = SCENARIOS[scenario]
+    shared = identify_model(payload_hint=kwargs["payload"])
+    errors = {}
+    for profile in ("sharp", "balanced"):
+        loop = make_controller("nampc", model=shared, profile=profile)
+        metrics = run_scenario(loop, **kwargs).metrics()
+        assert metrics["stable"]
+        assert max(metrics["final_tracking_error_mrad"]) < 5.0
+        errors[profile] = metrics["max_tracking_error_mrad"][1]
+    assert errors["balanced"] < 1.0
+    assert errors["balanced"] < 2.0 * errors["sharp"]
+
+
+@pytest.mark.parametrize("payload", [0.157, 0.457])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_balanced_profile_under_noise(payload: float, seed: int) -> None:
+    """0.1 mrad tip-angle noise, built as the report builds its rows (shared 10 ms model
+    handed to the registry): stable, peak torque < 0.3 N m, link-2 deflection < 1 mm
+    (measured: <= 0.066 N m, <= 0.60 mm); the sharp profile reaches the 2 N m clip."""
+    shared = identify_model(payload_hint=payload)
+    loop = make_controller("nampc", model=shared, profile="balanced")
+    result = run_scenario(loop, payload=payload, noise=1e-4, seed=seed)
+    metrics = result.metrics()
+    assert metrics["stable"] and result.stopped_at is None
+    assert max(metrics["final_tracking_error_mrad"]) < 5.0
+    assert max(metrics["max_torque_nm"]) < 0.3
+    assert metrics["max_tip_deflection_mm"] < 1.0
+    assert loop.skipped > loop.updates  # the 6-sigma dead zone holds the estimates
+    sharp = make_controller("nampc", model=shared, profile="sharp")
+    noisy = run_scenario(sharp, payload=payload, noise=1e-4, seed=seed).metrics()
+    assert max(noisy["max_torque_nm"]) > 1.0  # what "balanced" fixes
 
 
 def test_payload_mismatch_is_stable(model: IdentifiedModel) -> None:
@@ -162,6 +223,11 @@ def test_factory_profiles(model: IdentifiedModel) -> None:
     assert make_nampc(model=model, noise_std=1e-4).filter == "mean"  # noise -> "calm"
     np.testing.assert_array_equal(sharp.model.thetas[1], model.thetas[1])
     assert sharp.settings == NampcLoop(model).settings  # the constructor defaults
+    balanced = make_nampc(model=model, profile="balanced")
+    assert balanced.decimation == calm.decimation and balanced.filter == "mean"
+    assert balanced.settings["r_du"] == (0.3, 0.3) and balanced.settings["r_u"] == (1e-4, 1e-4)
+    assert balanced.rls_settings["p0"] == 1000.0
+    assert balanced.noise_settings == {"dead_zone": 6.0, "noise_std": None}
     assert make_nampc(model=model, decimation=10, sampling="point").decimation == 10
     with pytest.raises(SettingError, match="profile"):
         make_nampc(model=model, profile="blunt")

@@ -22,7 +22,11 @@ the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
   of sensor noise into torque at the 2 N m clip; ``"calm"``, a 20 ms model period fed with
   20-tick averages and a move weight: calm under 0.1 mrad noise, less accurate noise-free, and
   after a payload increase in mid-move it is left with a slowly decaying ~10 Hz ripple of up to
-  0.8 mm for seconds (docs/nampc.md).  The :class:`NampcLoop` constructor defaults
+  0.8 mm for seconds; ``"balanced"``, the calm profile's 20 ms averaged loop with a heavier
+  move weight, a lighter torque weight, a faster-starting RLS and a wider dead zone: calm
+  under 0.1 mrad noise (where its dead zone holds the estimates) and, noise-free, within 2x of
+  sharp's link-2 error with a mid-move ripple below 0.05 mm (docs/nampc.md, "Search for one
+  profile").  The :class:`NampcLoop` constructor defaults
   (:data:`DEFAULT_SETTINGS`) are the kernel settings of ``"sharp"``.
 
 See ``docs/nampc.md`` for the settings, the tuning procedure and measured results.
@@ -428,11 +432,24 @@ def _pair(value: Weights, name: str) -> tuple[float, float]:
 #: of noise drives the torque to the 2 N m clip.  ``"calm"``: 20 ms model period fed with
 #: 20-tick averages (anti-alias), a 0.3 s horizon and a move weight; calm under 0.1 mrad
 #: tip-angle noise (peak torque ≈ the noise-free 0.05-0.07 N m) at 0.10 / 0.36 mrad noise-free,
-#: but a mid-move payload increase leaves it with a slowly decaying ripple.  See
-#: ``docs/nampc.md``, "Measurement noise" and "Profiles".
+#: but a mid-move payload increase leaves it with a slowly decaying ripple.  ``"balanced"``:
+#: calm's model and horizon with ``r_du = 0.3`` (the move weight on joint 2 is what damps the
+#: ripple), ``r_u = 1e-4``, RLS ``p0 = 1000`` (the matched 0.457 kg error) and a dead zone of
+#: 6 standard deviations (under 0.1 mrad noise the estimates are then held); noise-free
+#: 0.064 / 0.30 mrad link-2 max, ripple after the mid-move switch < 0.05 mm, calm under noise.
+#: See ``docs/nampc.md``, "Measurement noise", "Profiles" and "Search for one profile".
 PROFILES: dict[str, dict[str, Any]] = {
     "sharp": {"decimation": 10, "sampling": "point", "horizon": 30, "r_du": (0.0, 0.0)},
     "calm": {"decimation": 20, "sampling": "mean", "horizon": 15, "r_du": (0.1, 0.1)},
+    "balanced": {
+        "decimation": 20,
+        "sampling": "mean",
+        "horizon": 15,
+        "r_du": (0.3, 0.3),
+        "r_u": (1e-4, 1e-4),
+        "p0": 1000.0,
+        "dead_zone": 6.0,
+    },
 }
 
 #: Profile :func:`make_nampc` uses when none is named and no ``noise_std`` is declared.
@@ -469,10 +486,12 @@ def make_nampc(
         Standard deviation of the tip-angle measurement noise (rad).  When given (> 0), the
         RLS dead zone uses it instead of the online noise estimate, and the profile defaults
         to ``"calm"``.
-    profile : {"sharp", "calm"}, optional
+    profile : {"sharp", "calm", "balanced"}, optional
         Factory profile, see :data:`PROFILES`: ``"sharp"`` (10 ms point samples, no move
-        weight; most accurate noise-free, not robust to sensor noise) or ``"calm"`` (20 ms
-        averaged samples, move weight; robust to sensor noise).  Default: ``"calm"`` when
+        weight; most accurate noise-free, not robust to sensor noise), ``"calm"`` (20 ms
+        averaged samples, move weight; robust to sensor noise) or ``"balanced"`` (calm's
+        model, heavier move weight, faster RLS start, wider dead zone; robust to sensor noise
+        and settled within 0.05 mm after a mid-move payload change).  Default: ``"calm"`` when
         ``noise_std`` is given, else :data:`DEFAULT_PROFILE`.
     **options
         :class:`NampcLoop` settings, overriding the profile's; ``decimation`` and ``sampling``
