@@ -78,35 +78,37 @@ def test_study_jobs_paper_first_then_extras():
     keys = list(dict.fromkeys(j.scenario for j in jobs))
     assert keys == list(PAPER_SCENARIOS) + list(EXTRA_SCENARIOS)
     paper = [j for j in jobs if j.scenario in PAPER_SCENARIOS]
-    assert len(paper) == 12  # 3 scenarios x (3 controllers + NAMPC's calm profile)
+    assert len(paper) == 15  # 3 scenarios x (3 controllers + NAMPC's calm and balanced)
     assert all(j.model_payload is None for j in paper)
-    assert all(not j.label and not j.options for j in paper if j.row != "nampc_calm")
+    assert all(not j.label and not j.options for j in paper
+               if j.row not in ("nampc_calm", "nampc_balanced"))
     assert all(j.kwargs == {**PAPER_SCENARIOS[j.scenario], "duration": 8.0} for j in paper)
-    assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 12
+    assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 15
 
     by_key: dict[str, list[Job]] = {}
     for j in jobs:
         by_key.setdefault(j.scenario, []).append(j)
     switch = by_key["switch_0.157_to_0.457_at_2s"]
-    assert [j.row for j in switch] == ["nampc", "stc", "nac", "nampc_calm"]
+    assert [j.row for j in switch] == ["nampc", "stc", "nac", "nampc_calm", "nampc_balanced"]
     assert all(j.kwargs["payload_switch"] == (2.0, 0.457) and j.kwargs["payload"] == 0.157
                for j in switch)
     mismatch = by_key["mismatch_model_0.157_arm_0.457"]
     assert all(j.kwargs["payload"] == 0.457 and j.model_payload == 0.157 for j in mismatch)
     noise = by_key["noise_0.1mrad_0.157"]
-    assert [j.row for j in noise] == ["nampc", "stc", "nac", "nampc_calm"]
+    assert [j.row for j in noise] == ["nampc", "stc", "nac", "nampc_calm", "nampc_balanced"]
     assert all(j.kwargs["noise"] == 1e-4 and j.kwargs["payload"] == 0.157 for j in noise)
-    variant = noise[-1]
-    assert variant.controller == "nampc" and variant.options == {"profile": "calm"}
-    assert all(not j.options for j in noise[:-1])
+    calm, balanced = noise[-2:]
+    assert calm.controller == "nampc" and calm.options == {"profile": "calm"}
+    assert balanced.controller == "nampc" and balanced.options == {"profile": "balanced"}
+    assert all(not j.options for j in noise[:-2])
     # the calm-profile row is in every scenario, paper ones included
     for key in PAPER_SCENARIOS:
-        assert [j.row for j in by_key[key]][-1] == "nampc_calm"
+        assert [j.row for j in by_key[key]][-2:] == ["nampc_calm", "nampc_balanced"]
 
 
 def test_study_jobs_variants_need_their_controller_and_switches_scale():
     jobs = study_jobs(("stc", "pd"), duration=2.0)
-    assert not any(j.row == "nampc_calm" for j in jobs)
+    assert not any(j.row.startswith("nampc") for j in jobs)
     assert len(jobs) == 2 * (len(PAPER_SCENARIOS) + len(EXTRA_SCENARIOS))
     switches = {j.scenario: j.kwargs["payload_switch"] for j in jobs
                 if j.kwargs.get("payload_switch") is not None}

@@ -173,14 +173,16 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
     ),
 }
 
-#: Rows added to every scenario (paper and extra): NAMPC's calm profile, its option for noisy
-#: sensors (docs/nampc.md, "Profiles"), shown beside the default (sharp) profile so that the
-#: trade-off between noise-free accuracy and noise calm is in every table.
+#: Rows added to every scenario (paper and extra): NAMPC's calm and balanced profiles, its
+#: options for noisy sensors (docs/nampc.md, "Profiles"), shown beside the default (sharp)
+#: profile so that the trade-off between noise-free accuracy and noise calm is in every table.
 COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "nampc_calm": ("NAMPC (calm profile)", "nampc", {"profile": "calm"}),
+    "nampc_balanced": ("NAMPC (balanced profile)", "nampc", {"profile": "balanced"}),
 }
 
-_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_calm": "C4"}
+_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_calm": "C4",
+           "nampc_balanced": "C5"}
 
 
 # --------------------------------------------------------------------------------------------
