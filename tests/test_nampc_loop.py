@@ -17,6 +17,23 @@ def model() -> IdentifiedModel:
     return identify_model(payload_hint=0.157)
 
 
+def _bare_kernel(model: IdentifiedModel, loop: NampcLoop) -> reference.NampcController:
+    """The numpy kernel with the loop's settings (horizon 5), fed by hand in the tests."""
+    return reference.NampcController(
+        model.structures_reference(),
+        model.thetas,
+        horizon=5,
+        moves=loop.settings["moves"],
+        q=loop.settings["q"],
+        r_u=loop.settings["r_u"],
+        u_min=loop.settings["u_min"],
+        u_max=loop.settings["u_max"],
+        decimation=model.decimation,
+        forgetting=loop.rls_settings["forgetting"],
+        p0=loop.rls_settings["p0"],
+    )
+
+
 SCENARIOS = {
     "0.157kg": {"payload": 0.157},
     "0.457kg": {"payload": 0.457},
@@ -132,19 +149,7 @@ def test_preview_subsampled_at_the_model_rate(model: IdentifiedModel) -> None:
     loop = NampcLoop(model, backend="reference", horizon=5, dead_zone=0.0)
     m = model.decimation
     assert loop.preview == 5 * m
-    kernel = reference.NampcController(
-        model.structures_reference(),
-        model.thetas,
-        horizon=5,
-        moves=loop.settings["moves"],
-        q=loop.settings["q"],
-        r_u=loop.settings["r_u"],
-        u_min=loop.settings["u_min"],
-        u_max=loop.settings["u_max"],
-        decimation=m,
-        forgetting=loop.rls_settings["forgetting"],
-        p0=loop.rls_settings["p0"],
-    )
+    kernel = _bare_kernel(model, loop)
     y0 = np.array([0.001, -0.002])
     loop.reset(y0, dt=1e-3)
     kernel.reset(y0)
@@ -343,19 +348,7 @@ def test_mean_filter_feeds_period_averages() -> None:
     loop = NampcLoop(m_model, backend="reference", horizon=5, dead_zone=0.0)
     assert loop.filter == "mean"
     m = m_model.decimation
-    kernel = reference.NampcController(
-        m_model.structures_reference(),
-        m_model.thetas,
-        horizon=5,
-        moves=loop.settings["moves"],
-        q=loop.settings["q"],
-        r_u=loop.settings["r_u"],
-        u_min=loop.settings["u_min"],
-        u_max=loop.settings["u_max"],
-        decimation=m,
-        forgetting=loop.rls_settings["forgetting"],
-        p0=loop.rls_settings["p0"],
-    )
+    kernel = _bare_kernel(m_model, loop)
     y0 = np.array([0.001, -0.002])
     loop.reset(y0, dt=1e-3)
     kernel.reset(y0)
