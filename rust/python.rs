@@ -96,16 +96,19 @@ fn fmt_shape(shape: &[usize]) -> String {
 fn read_array(obj: &Bound<'_, PyAny>, name: &str, out: &mut Vec<f64>) -> PyResult<Vec<usize>> {
     out.clear();
     if let Ok(arr) = obj.downcast::<PyArrayDyn<f64>>() {
+        // Fast path: a C-contiguous float64 array is copied straight out (`to_vec` copies
+        // while the GIL is held, without registering a borrow).
+        if arr.is_c_contiguous() {
+            if let Ok(v) = arr.to_vec() {
+                *out = v;
+                return Ok(arr.shape().to_vec());
+            }
+        }
+        // Strided views: element by element through a registered read-only borrow.
         let ro: PyReadonlyArrayDyn<'_, f64> = arr
             .try_readonly()
             .map_err(|e| PyValueError::new_err(format!("{name} cannot be read: {e}")))?;
         let shape = ro.shape().to_vec();
-        if ro.is_c_contiguous() {
-            if let Ok(s) = ro.as_slice() {
-                out.extend_from_slice(s);
-                return Ok(shape);
-            }
-        }
         out.extend(ro.as_array().iter().copied());
         return Ok(shape);
     }
