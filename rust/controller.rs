@@ -87,6 +87,8 @@ pub struct Controller {
     lin_e: Vec<f64>,
     phi: Vec<Vec<f64>>,
     eps: Vec<f64>,
+    /// Output buffer of `prediction_errors` (not state).
+    pred: Vec<f64>,
     held: Vec<f64>,
     counter: u64,
     solution: Solution,
@@ -158,6 +160,7 @@ impl Controller {
             lin_e: vec![0.0; rows * no],
             phi,
             eps: vec![0.0; no],
+            pred: vec![0.0; no],
             held: vec![0.0; ni],
             counter: 0,
             solution,
@@ -268,6 +271,40 @@ impl Controller {
         }
         self.counter += 1;
         Ok(&self.held)
+    }
+
+    /// The a-priori one-step errors `eps_i = target_i(y) - phi_i^T theta_i` (n_outputs) that
+    /// the next model step would compute for the measurement `y`: `phi_i` from the history
+    /// ending at the previous model step, `target_i` = `y_i` (level) or `y_i - y_i(k-1)`
+    /// (increment), the current estimates. Changes no state (only scratch buffers); `y` is
+    /// validated as in `tick`.
+    pub fn prediction_errors(&mut self, y: &[f64]) -> Result<&[f64]> {
+        let no = self.nampc.system().n_outputs();
+        check_len("y", y.len(), no)?;
+        check_finite("y", y)?;
+        let l = self.rows;
+        self.y_ring.copy_into(&mut self.lin_y, 0);
+        self.u_ring.copy_into(&mut self.lin_u, 0);
+        self.e_ring.copy_into(&mut self.lin_e, 0);
+        let y_prev = self.y_ring.newest();
+        for (i, s) in self.nampc.system().structures().iter().enumerate() {
+            let phi = &mut self.phi[i];
+            s.regressor(&self.lin_y, &self.lin_u, &self.lin_e, l, phi)?;
+            let target = match s.target() {
+                Target::Level => y[i],
+                Target::Increment => y[i] - y_prev[i],
+            };
+            let eps = self.rls[i]
+                .error(phi, target)
+                .map_err(|e| prefix(e, &format!("model {i}: ")))?;
+            if !eps.is_finite() {
+                return Err(CoreError::NonFinite(format!(
+                    "model {i}: a-priori error is not finite"
+                )));
+            }
+            self.pred[i] = eps;
+        }
+        Ok(&self.pred)
     }
 
     fn control_step(&mut self, y: &[f64], reference: &[f64]) -> Result<()> {
@@ -460,6 +497,44 @@ mod tests {
         for i in 0..2 {
             assert_eq!(c.rls()[i].theta(), &th[i][..]);
         }
+    }
+
+    #[test]
+    fn prediction_errors_are_the_next_model_steps_and_change_nothing() {
+        let m = 3;
+        let r = vec![0.1; 60];
+        for adapt in [true, false] {
+            let mut c = default_controller(m);
+            c.set_adapt(adapt);
+            let mut twin = c.clone();
+            for k in 0..40 {
+                let y = [0.01 * k as f64, -0.003 * (k * k) as f64 / 7.0];
+                let pred = c.prediction_errors(&y).unwrap().to_vec();
+                assert!(pred.iter().all(|v| v.is_finite()));
+                // no state change: the tick matches a twin that never asked
+                let a = c.tick(&y, &r).unwrap().to_vec();
+                let b = twin.tick(&y, &r).unwrap().to_vec();
+                assert_eq!(a, b);
+                for i in 0..2 {
+                    assert_eq!(c.rls()[i].theta(), twin.rls()[i].theta());
+                    assert_eq!(c.rls()[i].covariance(), twin.rls()[i].covariance());
+                }
+                assert_eq!(c.counter(), twin.counter());
+                if k % m == 0 {
+                    // the model step used exactly these errors
+                    assert_eq!(c.eps, pred);
+                }
+            }
+        }
+        let mut c = default_controller(1);
+        assert!(matches!(
+            c.prediction_errors(&[f64::NAN, 0.0]),
+            Err(CoreError::NonFinite(_))
+        ));
+        assert!(matches!(
+            c.prediction_errors(&[0.0]),
+            Err(CoreError::Shape(_))
+        ));
     }
 
     #[test]

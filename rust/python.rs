@@ -1127,6 +1127,26 @@ impl PyController {
         Ok(out1(py, held))
     }
 
+    /// The a-priori one-step errors (n_outputs,) the next model step would compute for the
+    /// measurement y (history ending at the previous model step, current estimates). Changes
+    /// no state.
+    fn prediction_errors<'py>(
+        &mut self,
+        py: Python<'py>,
+        y: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (no, _) = self.dims();
+        let shape = read_array(y, "y", &mut self.y)?;
+        if shape.len() != 1 || shape[0] != no {
+            return Err(shape_err(format!(
+                "y has shape {}, expected ({no},)",
+                fmt_shape(&shape)
+            )));
+        }
+        let errors = self.inner.prediction_errors(&self.y).py()?;
+        Ok(out1(py, errors))
+    }
+
     /// Replace the parameter estimates; optionally also the covariances.
     #[pyo3(signature = (thetas, *, p0 = None))]
     fn set_thetas(

@@ -393,3 +393,144 @@ def check_controller(case, seed):
     if py.last_solution is not None:
         note(f"last status {py.last_solution.status}")
         assert_same_solution(rs.last_solution, py.last_solution, py.nampc, u_prev, "last")
+
+
+def _state(kernel):
+    """Bit-exact snapshot of a controller's estimates, counter and held input."""
+    return (
+        [np.array(t, copy=True) for t in kernel.thetas],
+        [np.array(p, copy=True) for p in kernel.covariances],
+        kernel.counter,
+        np.array(kernel.held_input, copy=True),
+    )
+
+
+def assert_same_state(a, b, what):
+    for x, y in zip(a[0] + a[1], b[0] + b[1]):
+        np.testing.assert_array_equal(x, y, err_msg=what)
+    assert a[2] == b[2], what
+    np.testing.assert_array_equal(a[3], b[3], err_msg=what)
+
+
+@PROPERTY
+@given(case=controller_cases(), seed=seeds)
+def test_controller_prediction_errors_match(case, seed):
+    """``prediction_errors(y)``: Rust == numpy twin on random controllers and histories, no
+    state change in either, and in the twin exactly the errors its next model step records."""
+    specs, kw, ticks = case
+    rng = np.random.default_rng(seed)
+    thetas = small_thetas(rng, specs, scale=0.5)
+    rs = rust("NampcController")([build(core, s) for s in specs], thetas, **kw)
+    py = ref.NampcController([build(ref, s) for s in specs], thetas, **kw)
+    y0 = rng.uniform(-0.5, 0.5, N_OUT)
+    u0 = _previous_input(rng, kw)
+    rs.reset(y0, u0)
+    py.reset(y0, u0)
+    y = y0.copy()
+    for k in range(ticks):
+        y = y + rng.normal(scale=0.02, size=N_OUT)
+        reference = np.tile(rng.uniform(-0.5, 0.5, N_OUT), (kw["horizon"], 1))
+        before_rs, before_py = _state(rs), _state(py)
+        e_rs = rs.prediction_errors(y)
+        e_py = py.prediction_errors(y)
+        assert e_rs.shape == e_py.shape == (N_OUT,)
+        assert_close(e_rs, e_py, f"prediction errors at tick {k}", scale=1.0 + np.max(np.abs(y)))
+        assert_same_state(_state(rs), before_rs, f"rust state at tick {k}")
+        assert_same_state(_state(py), before_py, f"reference state at tick {k}")
+        model_step = py.counter % py.decimation == 0
+        py.tick(y, reference)
+        rs.tick(y, reference)
+        if model_step:
+            np.testing.assert_array_equal(py._e[-1], e_py)
+
+
+@pytest.mark.parametrize("lib", ["core", "reference"])
+def test_controller_prediction_errors_validate_y(lib):
+    module = ref if lib == "reference" else core
+    if lib == "core":
+        rust("NampcController")
+    specs = (
+        {"terms": ["y1[k-1]", "u1[k-1]"], "output": 0, "n_outputs": 2, "n_inputs": 2,
+         "target": "increment"},
+        {"terms": ["y2[k-1]", "u2[k-1]"], "output": 1, "n_outputs": 2, "n_inputs": 2,
+         "target": "level"},
+    )  # fmt: skip
+    kernel = module.NampcController(
+        [build(module, s) for s in specs], [np.array([0.5, 0.1]), np.array([0.4, 0.2])],
+        horizon=3, moves=1, decimation=2,
+    )  # fmt: skip
+    kernel.reset([0.1, 0.2])
+    before = _state(kernel)
+    for bad in ([0.0], [[0.0, 0.0]], [0.0, 0.0, 0.0]):
+        with pytest.raises(TlfmError):
+            kernel.prediction_errors(bad)
+    with pytest.raises(TlfmError):
+        kernel.prediction_errors([np.nan, 0.0])
+    assert_same_state(_state(kernel), before, "after rejected calls")
+    # increment target y1 - y1(k-1) and level target y2, both against the history at reset
+    e = kernel.prediction_errors([0.3, 0.5])
+    np.testing.assert_allclose(e, [0.3 - 0.1 - 0.5 * 0.1, 0.5 - 0.4 * 0.2], rtol=0, atol=1e-15)
+
+
+def _old_loop_errors(loop, y_hist, u_hist, e_hist, sample):
+    """``NampcLoop._errors`` as it was before the loop asked its kernel: the loop's own copies
+    of the histories, the kernel's current thetas."""
+    errors = np.zeros(2)
+    for i, (s, theta) in enumerate(zip(loop._structures, loop.kernel.thetas)):
+        phi = np.asarray(s.regressor(y_hist, u_hist, e_hist))
+        target = sample[i] - y_hist[-1, i] if s.target == "increment" else sample[i]
+        errors[i] = target - float(phi @ np.asarray(theta, dtype=float))
+    return errors
+
+
+class _GateSpy:
+    """Wraps a NampcLoop in the runner: at every model tick, the kernel's prediction errors
+    against the loop-side computation (from histories kept here, as the loop used to)."""
+
+    def __init__(self, loop):
+        self.loop, self.name, self.preview = loop, loop.name, loop.preview
+        self.rows = max(int(s.max_lag) for s in loop._structures)
+        self.steps, self.worst = 0, 0.0
+
+    def reset(self, y0, *, dt):
+        self.loop.reset(y0, dt=dt)
+        y0 = np.asarray(y0, dtype=float)
+        self.y_hist = np.tile(y0, (self.rows, 1))
+        self.u_hist = np.zeros((self.rows, 2))
+        self.e_hist = np.zeros((self.rows, 2))
+
+    def step(self, k, y, reference):
+        model_step = k % self.loop.decimation == 0
+        if model_step:
+            sample = np.asarray(y, dtype=float)
+            old = _old_loop_errors(self.loop, self.y_hist, self.u_hist, self.e_hist, sample)
+            new = np.asarray(self.loop.kernel.prediction_errors(sample))
+            np.testing.assert_allclose(new, old, rtol=1e-12, atol=1e-18, err_msg=f"tick {k}")
+            self.worst = max(self.worst, float(np.max(np.abs(new - old))))
+        u = self.loop.step(k, y, reference)
+        if model_step:
+            self.y_hist = np.vstack([self.y_hist[1:], sample])
+            self.u_hist = np.vstack([self.u_hist[1:], u])
+            self.e_hist = np.vstack([self.e_hist[1:], old])
+            self.steps += 1
+        return u
+
+
+@pytest.mark.parametrize("backend", ["core", "reference"])
+def test_nampc_loop_gates_on_the_kernels_prediction_errors(backend):
+    """The loop's dead-zone errors (the kernel's ``prediction_errors``) equal the loop-side
+    computation they replaced, over a closed-loop run with noise (dead zone active)."""
+    from tlfm_rs import run_scenario
+    from tlfm_rs.controllers.nampc import NampcLoop
+    from tlfm_rs.identification import identify_model
+
+    if backend == "core":
+        rust("NampcController")
+    model = identify_model(payload_hint=0.157)
+    loop = NampcLoop(model, horizon=10, backend=backend)
+    spy = _GateSpy(loop)
+    result = run_scenario(spy, duration=1.0, noise=1e-5, seed=4)
+    assert result.stopped_at is None
+    assert spy.steps == loop.updates + loop.skipped >= 1000 // loop.decimation
+    assert loop.updates > 0 and loop.skipped > 0
+    note(f"worst |new - old| {spy.worst:.3g}")

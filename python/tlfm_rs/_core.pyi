@@ -253,6 +253,8 @@ class NampcController:
         """Fill the history with y0, u0 (default 0) and zero errors; counter = 0; hold u0."""
     def tick(self, y: _ArrayLike, reference: _ArrayLike) -> _F64:
         """One 1 ms tick: y (n_outputs,), reference (Np, n_outputs); returns the held input."""
+    def prediction_errors(self, y: _ArrayLike) -> _F64:
+        """A-priori one-step errors (n_outputs,) the next model step would compute for y."""
     def set_thetas(
         self,
         thetas: Sequence[_ArrayLike],

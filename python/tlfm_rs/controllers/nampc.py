@@ -269,11 +269,8 @@ class NampcLoop:
         )
 
     def _start(self, y0: np.ndarray) -> None:
-        """Fresh histories, filter and noise-estimate state at measurement ``y0`` (rad)."""
-        rows = max(int(s.max_lag) for s in self._structures)
-        self._y_hist = np.tile(y0, (rows, 1))
-        self._u_hist = np.zeros((rows, 2))
-        self._e_hist = np.zeros((rows, 2))
+        """Fresh filter and noise-estimate state at measurement ``y0`` (rad); the model
+        histories live in the kernel."""
         # ring buffer of the last `decimation` measurements (filter="mean")
         self._window = np.tile(y0, (self.decimation, 1))
         self._slot = 0
@@ -344,14 +341,11 @@ class NampcLoop:
         else:
             sample = y
             r_model = ref[self._index]
-        errors = self._errors(sample)
         if self.rls_settings["adapt"]:
-            self._gate(errors)
+            # the a-priori errors the kernel's RLS update of this model step will compute
+            self._gate(np.asarray(self._kernel.prediction_errors(sample)))
         u = np.asarray(self._kernel.tick(sample, r_model))
         self._r_model = r_model
-        self._y_hist = np.vstack([self._y_hist[1:], sample])
-        self._u_hist = np.vstack([self._u_hist[1:], u])
-        self._e_hist = np.vstack([self._e_hist[1:], errors])
         self._counter += 1
         return u
 
@@ -376,19 +370,6 @@ class NampcLoop:
         if self.noise_settings["noise_std"] is not None:
             return np.full(2, self.noise_settings["noise_std"])
         return np.sqrt(np.asarray(self._noise_ms) / 6.0)
-
-    def _errors(self, sample: np.ndarray) -> np.ndarray:
-        """A-priori one-step errors of the current models at the new sample (rad).
-
-        The same errors the kernel computes from its history (ending at the previous model
-        step) before its RLS update.
-        """
-        errors = np.zeros(2)
-        for i, (s, theta) in enumerate(zip(self._structures, self._kernel.thetas)):
-            phi = np.asarray(s.regressor(self._y_hist, self._u_hist, self._e_hist))
-            target = sample[i] - self._y_hist[-1, i] if s.target == "increment" else sample[i]
-            errors[i] = target - float(phi @ np.asarray(theta, dtype=float))
-        return errors
 
     def _gate(self, errors: np.ndarray) -> None:
         """Dead zone: let the kernel's RLS update this model step only if some output's a-priori

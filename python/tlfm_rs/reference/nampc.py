@@ -519,6 +519,28 @@ class NampcController:
         self._counter += 1
         return self._held.copy()
 
+    def prediction_errors(self, y: np.ndarray) -> np.ndarray:
+        """A-priori one-step errors (n_outputs,), rad, the next model step would compute for ``y``.
+
+        ``eps_i = target_i(y) - phi_i^T theta_i`` with ``phi_i`` from the history ending at the
+        previous model step, ``target_i = y_i`` (level) or ``y_i - y_i(k-1)`` (increment) and
+        the current estimates.  Changes no state.
+
+        Raises
+        ------
+        ShapeError, NonFiniteError
+            On a wrong-length or non-finite ``y``, or a non-finite error.
+        """
+        y = as_vector("y", y, self._system.n_outputs)
+        errors = np.zeros(self._system.n_outputs)
+        for i, (s, rls) in enumerate(zip(self._system.structures, self._rls)):
+            phi = s._phi(self._y, self._u, self._e)  # histories end at k-1
+            target = y[i] - self._y[-1, i] if s.target == "increment" else y[i]
+            errors[i] = target - rls.predict(phi)
+            if not np.isfinite(errors[i]):
+                raise NonFiniteError(f"model {i}: the a-priori error is not finite")
+        return errors
+
     def _model_step(self, y: np.ndarray, reference: np.ndarray) -> None:
         # 1. identification on copies, committed only if every update is accepted
         rls_next = [copy.deepcopy(r) for r in self._rls]
