@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from tlfm_rs._validate import integer, real
 from tlfm_rs.errors import SettingError
 
 __all__ = [
@@ -635,7 +636,17 @@ def identify_model(
     SettingError
         On an argument out of range or a record too short for the fit.
     """
-    payload = DEFAULT_PAYLOAD if payload_hint is None else float(payload_hint)
+    payload_hint = None if payload_hint is None else real(payload_hint, "payload_hint")
+    seed = integer(seed, "seed")
+    dt = real(dt, "dt")
+    decimation = integer(decimation, "decimation")
+    ny, nu = integer(ny, "ny"), integer(nu, "nu")
+    validation_horizon = integer(validation_horizon, "validation_horizon")
+    duration = real(duration, "duration")
+    holdout = real(holdout, "holdout")
+    ridge = real(ridge, "ridge")
+    noise = real(noise, "noise")
+    payload = DEFAULT_PAYLOAD if payload_hint is None else payload_hint
     if not (math.isfinite(payload) and payload >= 0.0):
         raise SettingError(f"payload_hint must be finite and >= 0, got {payload_hint!r}")
     if int(seed) != seed or seed < 0:

@@ -15,6 +15,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from tlfm_rs._validate import real
 from tlfm_rs.errors import SettingError
 
 __all__ = ["QUANSER_PAYLOAD_BLOCK", "PlantParams"]
@@ -102,7 +103,9 @@ class PlantParams:
     Raises
     ------
     tlfm_rs.errors.SettingError
-        (a :class:`ValueError`) naming the field, if a value is NaN or infinite, if a length,
+        (a :class:`ValueError`) naming the field, if a value is not a real number (strings such
+        as ``'1'``, booleans and complex numbers are rejected, not converted), if it is NaN or
+        infinite, if a length,
         rigidity, density or torque constant is not strictly positive, or if a mass, inertia or
         damping value is negative.
     """
@@ -133,14 +136,7 @@ class PlantParams:
             )
         for name, low, inclusive in _BOUNDS:
             raw = getattr(self, name)
-            try:
-                value = float(raw)
-            except (TypeError, ValueError):
-                raise SettingError(
-                    f"PlantParams.{name} must be a real number, got {raw!r}"
-                ) from None
-            if not math.isfinite(value):
-                raise SettingError(f"PlantParams.{name} must be finite, got {raw!r}")
+            value = real(raw, f"PlantParams.{name}")
             if value < low or (value == low and not inclusive):
                 relation = ">=" if inclusive else ">"
                 raise SettingError(f"PlantParams.{name} must be {relation} {low}, got {raw!r}")
@@ -157,7 +153,8 @@ class PlantParams:
             Payload mass at the tip of link 2 (kg); 0.157 kg nominal, 0.457 kg heavy.  The
             payload inertia is that of the maker's 44.5 x 22.4 mm block scaled with its mass.
         """
-        return cls(payload=payload, payload_inertia=_block_inertia(float(payload)))
+        kg = real(payload, "payload")
+        return cls(payload=kg, payload_inertia=_block_inertia(kg))
 
     @classmethod
     def de_luca_siciliano(cls) -> PlantParams:
@@ -194,17 +191,18 @@ class PlantParams:
         mass (same block geometry, ``Jp`` proportional to ``Mp``), or kept if the current
         payload is zero.
         """
-        kg = float(kg)
+        kg = real(kg, "payload")
         if inertia is None:
             if self.payload > 0.0 and math.isfinite(kg):
                 inertia = self.payload_inertia * kg / self.payload
             else:
                 inertia = self.payload_inertia
-        return dataclasses.replace(self, payload=kg, payload_inertia=float(inertia))
+        inertia = real(inertia, "payload_inertia")
+        return dataclasses.replace(self, payload=kg, payload_inertia=inertia)
 
     def with_damping(self, damping_ratio: float) -> PlantParams:
         """Copy with another modal damping ratio (dimensionless); 0 switches damping off."""
-        return dataclasses.replace(self, damping_ratio=float(damping_ratio))
+        return dataclasses.replace(self, damping_ratio=real(damping_ratio, "damping_ratio"))
 
     @property
     def link_masses(self) -> tuple[float, float]:

@@ -42,8 +42,14 @@ import numpy as np
 from scipy.linalg import lapack
 from scipy.optimize import brentq
 
-from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError, SolverError
+from tlfm_rs._validate import integer, real
+from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError, SolverError, TlfmError
 from tlfm_rs.params import PlantParams
+
+#: Largest payload (kg) the plant model accepts, in :class:`FlexibleArm` and
+#: :meth:`FlexibleArm.set_payload`: about 20 times the Quanser rig's heavy 0.457 kg payload,
+#: far beyond the small-deflection regime the assumed-modes model describes.
+MAX_PAYLOAD_KG = 10.0
 
 __all__ = [
     "ClampedMassModes",
@@ -369,11 +375,63 @@ class FlexibleArm:
             raise SettingError(f"modes_per_link must be an integer in 1..6, got {modes_per_link}")
         self._n = n
         self._N = 2 + 2 * n
-        self._build(params)
+        self.__dict__.update(self._checked_build(params))
         self._x = np.zeros(2 * self._N)
         self._t = 0.0
 
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_lapack_posv", None)  # a LAPACK routine: looked up again on unpickling
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lapack_posv = lapack.dposv
+
     # ------------------------------------------------------------------ construction
+    def _checked_build(self, params: PlantParams) -> dict:
+        """Build every block for ``params`` on a scratch object and return its attributes.
+
+        Nothing of ``self`` changes, so a failure leaves the arm as it was.
+
+        Raises
+        ------
+        SettingError
+            If the payload is outside ``0 .. MAX_PAYLOAD_KG`` kg, or the parameters give a
+            model that cannot be computed or is not finite (e.g. a 1e300 m link).
+        """
+        if not params.payload <= MAX_PAYLOAD_KG:
+            raise SettingError(
+                f"payload {params.payload:g} kg is outside the supported range "
+                f"0-{MAX_PAYLOAD_KG:g} kg"
+            )
+        scratch = object.__new__(type(self))
+        scratch._n, scratch._N = self._n, self._N
+        try:
+            with np.errstate(all="ignore"):
+                scratch._build(params)
+        except TlfmError:
+            raise
+        except (ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
+            raise SettingError(
+                f"the plant model cannot be computed from these PlantParams "
+                f"({type(exc).__name__}: {exc}); a length, rigidity, density, mass or inertia "
+                "is far outside the physical range"
+            ) from None
+        for name, value in scratch.__dict__.items():
+            if (
+                isinstance(value, np.ndarray)
+                and value.dtype.kind == "f"
+                and not np.all(np.isfinite(value))
+            ):
+                raise SettingError(
+                    f"the plant model is not finite for these PlantParams ({name} holds NaN "
+                    "or infinity); a length, rigidity, density, mass or inertia is far "
+                    "outside the physical range"
+                )
+        return scratch.__dict__
+
     def _build(self, params: PlantParams) -> None:
         """Compute the modes and every configuration-independent block."""
         p = params
@@ -844,8 +902,12 @@ class FlexibleArm:
             t1, t2 = tt.tolist()
         if not (math.isfinite(t1) and math.isfinite(t2)):
             raise NonFiniteError("tau holds NaN or infinity")
+        if dt.__class__ is not float:
+            dt = real(dt, "dt")
         if not dt > 0.0 or not math.isfinite(dt):
             raise SettingError(f"dt must be a positive finite number, got {dt}")
+        if substeps.__class__ is not int:
+            substeps = integer(substeps, "substeps", 1)
         if substeps < 1:
             raise SettingError(f"substeps must be >= 1, got {substeps}")
         h = dt / substeps
@@ -955,18 +1017,43 @@ class FlexibleArm:
         ``delta'`` are kept as they are (the read-outs then jump).  The payload inertia follows
         :meth:`PlantParams.with_payload` unless ``inertia`` (kg m^2) is given.  The
         instantaneous change of kinetic energy is that of a parameter switch (no impact model).
+
+        The change is atomic: the new model is computed and checked first, and on any error the
+        arm (parameters, modes, state) is left exactly as it was.
+
+        Raises
+        ------
+        SettingError
+            If ``kg`` is not a real number in ``0 .. MAX_PAYLOAD_KG`` (10 kg), ``inertia`` is
+            negative or not finite, or the new model cannot be computed.
         """
+        kg = real(kg, "payload")
+        if not 0.0 <= kg <= MAX_PAYLOAD_KG:
+            raise SettingError(
+                f"payload {kg:g} kg is outside the supported range 0-{MAX_PAYLOAD_KG:g} kg"
+            )
         new_params = self._params.with_payload(kg, inertia=inertia)
-        old_modes = self._modes
+        built = self._checked_build(new_params)
         x = self._x.copy()
-        self._build(new_params)
         if reexpress:
-            N, i1, i2 = self._N, self._i1, self._i2
-            T1 = self._reexpression(old_modes[0], self._modes[0])
-            T2 = self._reexpression(old_modes[1], self._modes[1])
+            N, i1, i2 = self._N, built["_i1"], built["_i2"]
+            new_modes = built["_modes"]
+            try:
+                with np.errstate(all="ignore"):
+                    T1 = self._reexpression(self._modes[0], new_modes[0])
+                    T2 = self._reexpression(self._modes[1], new_modes[1])
+            except np.linalg.LinAlgError as exc:
+                raise SettingError(
+                    f"payload {kg:g} kg: the state cannot be re-expressed in the new modes ({exc})"
+                ) from None
             for off in (0, N):
                 x[off + i1.start : off + i1.stop] = T1 @ x[off + i1.start : off + i1.stop]
                 x[off + i2.start : off + i2.stop] = T2 @ x[off + i2.start : off + i2.stop]
+            if not np.all(np.isfinite(x)):
+                raise SettingError(
+                    f"payload {kg:g} kg: the re-expressed state is not finite"
+                )
+        self.__dict__.update(built)
         self._x = x
 
     # ------------------------------------------------------------------ deflection floor

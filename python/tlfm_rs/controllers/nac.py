@@ -26,6 +26,7 @@ RLS (Rust :class:`tlfm_rs._core.Rls`), as in the STC; torques are clipped to the
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -202,6 +203,20 @@ class NacController:
         self.preview = self.horizon * self.view.decimation
         self._u = np.zeros(2)
         self.fallbacks = 0
+
+    def __copy__(self) -> NacController:
+        """An independent copy (as :func:`copy.deepcopy`): the run state is nested mutable
+        data, and a shallow copy would share it with the original."""
+        return copy.deepcopy(self)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        del state["system"]  # stateless: rebuilt from the structures
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.system = _core.NarmaxSystem(self.view.structures)
 
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
         """Start a run from tip angles ``y0`` (rad) with loop tick ``dt`` (s)."""

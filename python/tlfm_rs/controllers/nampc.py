@@ -195,12 +195,7 @@ class NampcLoop:
         backend: str = "auto",
         name: str = "nampc",
     ) -> None:
-        for attr in ("structures", "targets", "thetas", "decimation", "tick"):
-            if not hasattr(model, attr):
-                raise SettingError(
-                    f"model must be an IdentifiedModel (missing {attr!r}); "
-                    "get one from tlfm_rs.identification.identify_model"
-                )
+        _check_model(model)
         if not isinstance(name, str) or not name:
             raise SettingError("name must be a non-empty string")
         self.name = name
@@ -255,6 +250,21 @@ class NampcLoop:
             self._gains = self._gains / self.decimation
         self._kernel = self._build()  # validates every setting now, not at the first tick
         self._start(np.zeros(2))
+
+    def __copy__(self) -> NampcLoop:
+        """An independent copy (as :func:`copy.deepcopy`): the run state is nested mutable
+        data, and a shallow copy would share it with the original."""
+        return copy.deepcopy(self)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_module"] = self.backend  # a module: looked up again on unpickling
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        state["_module"] = kernel_module(state["backend"])
+        self.__dict__.update(state)
 
     def _build(self) -> Any:
         kwargs = dict(self.settings)
@@ -443,6 +453,16 @@ NOISE_PROFILE: dict[str, Any] = {k: v for k, v in PROFILES["calm"].items() if k 
 _MODEL_KEYS = ("decimation", "sampling")
 
 
+def _check_model(model: Any) -> None:
+    """Raise SettingError naming ``model`` unless it looks like an IdentifiedModel."""
+    for attr in ("structures", "targets", "thetas", "decimation", "tick"):
+        if not hasattr(model, attr):
+            raise SettingError(
+                f"model must be an IdentifiedModel (missing {attr!r}), got "
+                f"{type(model).__name__}; get one from tlfm_rs.identification.identify_model"
+            )
+
+
 def make_nampc(
     *,
     payload_hint: float | None = None,
@@ -488,6 +508,8 @@ def make_nampc(
         profile = "calm" if noise_std is not None and float(noise_std) > 0.0 else DEFAULT_PROFILE
     if profile not in PROFILES:
         raise SettingError(f"profile must be one of {sorted(PROFILES)}, got {profile!r}")
+    if model is not None:
+        _check_model(model)
     seed = int(options.pop("seed", getattr(model, "seed", 0)))
     dt = float(options.pop("dt", getattr(model, "tick", 1e-3)))
     chosen = dict(PROFILES[profile])

@@ -19,6 +19,7 @@ integrator is frozen while the runner would clip the output (simple anti-windup 
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Union
 
@@ -98,6 +99,11 @@ class PdController:
         self._r_prev: np.ndarray | None = None
         self._rate = np.zeros(2)
         self._integral = np.zeros(2)
+
+    def __copy__(self) -> PdController:
+        """An independent copy (as :func:`copy.deepcopy`): the run state is nested mutable
+        data, and a shallow copy would share it with the original."""
+        return copy.deepcopy(self)
 
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
         """Start a run at measured tip angles ``y0`` (rad) with tick ``dt`` (s)."""

@@ -48,6 +48,7 @@ accumulated torque makes the velocity form its own anti-windup.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -57,6 +58,7 @@ import numpy as np
 
 from tlfm_rs import _core
 from tlfm_rs.controllers._checks import reset_arguments
+from tlfm_rs.controllers._state import rls_from_state, rls_state
 from tlfm_rs.diophantine import (
     DELTA,
     FixedDegreeDiophantine,
@@ -170,9 +172,13 @@ def model_view(model: Any) -> ModelView:
         targets, thetas = model.targets, model.thetas
         decimation, tick = int(model.decimation), float(model.tick)
     except AttributeError as exc:
-        raise SettingError(f"not an identified model: {exc}") from None
+        raise SettingError(
+            f"model must be an IdentifiedModel, got {type(model).__name__} ({exc})"
+        ) from None
     if terms is None:
-        raise SettingError("not an identified model: no term structures")
+        raise SettingError(
+            f"model must be an IdentifiedModel, got {type(model).__name__} (no term structures)"
+        )
     terms = [list(getattr(t, "term_names", t)) for t in terms]
     n_out = len(terms)
     structures = [
@@ -384,6 +390,16 @@ class ModelTracker:
         self.rejected = 0
         self.reset(np.zeros(view.n_outputs))
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["rls"] = [rls_state(r) for r in self.rls]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        state["rls"] = [rls_from_state(r) for r in state["rls"]]
+        self.__dict__.update(state)
+
     @property
     def thetas(self) -> list[np.ndarray]:
         """Current (adapted) parameters per output."""
@@ -533,6 +549,11 @@ class StcController:
             except SolverError:
                 out.append(None)
         return out
+
+    def __copy__(self) -> StcController:
+        """An independent copy (as :func:`copy.deepcopy`): the run state is nested mutable
+        data, and a shallow copy would share it with the original."""
+        return copy.deepcopy(self)
 
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
         """Start a run from tip angles ``y0`` (rad) with loop tick ``dt`` (s)."""
