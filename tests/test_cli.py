@@ -48,6 +48,12 @@ needs_plant = pytest.mark.skipif(not _plant_available(), reason="tlfm_rs.plant n
         ["compare", "--payload-switch", "4:-0.1"],
         ["compare", "--payload-switch", "9:0.457", "--duration", "1", "--controllers", "pd"],
         ["compare", "--noise", "-0.1"],
+        ["compare", "--quantization", "-1e-4"],
+        ["compare", "--quantization", "nan"],
+        ["compare", "--bias", "1e-4"],
+        ["compare", "--bias", "1e-4", "inf"],
+        ["compare", "--sensors", "perfect"],
+        ["compare", "--sensors", "realistic", "--noise", "1e-4", "--controllers", "pd"],
         ["compare", "--model-payload", "-0.1"],
         ["compare", "--model-payload", "heavy"],
         ["compare", "--model-payload", "inf"],
@@ -123,6 +129,23 @@ def test_compare_with_switch_noise_and_plots(tmp_path, capsys):
     assert sc["noise"] == 1e-4 and sc["seed"] == 7 and sc["td"] == 0.2
     pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))
     assert "compare_error.png" in pngs and "compare_pd.png" in pngs
+
+
+@needs_plant
+def test_compare_with_quantisation_bias_and_preset(tmp_path):
+    out = tmp_path / "q.json"
+    rc = main(["compare", "--controllers", "pd", "--duration", "0.1", "--quantization", "4e-4",
+               "--bias", "0.0001", "-0.0002", "--noise", "5e-5", "--seed", "3", "--json", str(out),
+               "--jobs", "1"])
+    assert rc == 0
+    sensors = json.loads(out.read_text())["scenario"]["sensors"]
+    assert sensors == {"noise": [5e-5, 5e-5], "quantization": [4e-4, 4e-4],
+                       "bias": [1e-4, -2e-4], "seed": 3}
+    rc = main(["compare", "--controllers", "pd", "--duration", "0.1", "--sensors", "realistic",
+               "--json", str(out), "--jobs", "1"])
+    assert rc == 0
+    sensors = json.loads(out.read_text())["scenario"]["sensors"]
+    assert sensors["quantization"] == pytest.approx([2 * np.pi / 2**14] * 2)
 
 
 # ---- registry ---------------------------------------------------------------------------

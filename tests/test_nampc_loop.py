@@ -58,81 +58,9 @@ def test_acceptance(scenario: str) -> None:
     assert max(metrics["max_torque_nm"]) < 1.0
 
 
-@pytest.mark.parametrize("profile", ["sharp", "calm"])
-def test_profiles_mid_move_switch_and_mismatch(model: IdentifiedModel, profile: str) -> None:
-    """Both profiles from the shared 0.157 kg model: unannounced switch at 2 s (mid-move)
-    and a 0.457 kg arm from the start (NAC: 29 / 33 mrad link-2 max error)."""
-    for kwargs in ({"payload": 0.157, "payload_switch": (2.0, 0.457)}, {"payload": 0.457}):
-        loop = make_controller("nampc", model=model, profile=profile)
-        result = run_scenario(loop, **kwargs)
-        metrics = result.metrics()
-        assert metrics["stable"]
-        assert max(metrics["final_tracking_error_mrad"]) < 5.0
-        assert metrics["max_tracking_error_mrad"][1] < 5.0
-        if profile == "sharp":
-            # the default settles completely: the last 2 s are still (measured: < 1e-3 mm)
-            tail = np.abs(result.tip_deflection[result.t >= 6.0, 1])
-            assert tail.max() < 0.02e-3
-
-
 def _late_ripple_mm(result: ScenarioResult) -> float:
     """Largest link-2 tip deflection (mm) over t in [6, 8] s, after the move has ended."""
     return float(np.abs(result.tip_deflection[result.t >= 6.0, 1]).max()) * 1e3
-
-
-def test_balanced_profile_settles_after_mid_move_switch_and_mismatch(
-    model: IdentifiedModel,
-) -> None:
-    """"balanced" from the shared 0.157 kg model: unannounced switch to 0.457 kg at 2 s and a
-    0.457 kg arm from the start.  The link-2 ripple left over 6-8 s must stay below 0.05 mm
-    (measured: 0.029 / 0.042 mm); the calm profile, with the same 20 ms averaged model but
-    the lighter move weight, is left with 0.78 / 0.57 mm."""
-    for kwargs in ({"payload": 0.157, "payload_switch": (2.0, 0.457)}, {"payload": 0.457}):
-        result = run_scenario(make_controller("nampc", model=model, profile="balanced"), **kwargs)
-        metrics = result.metrics()
-        assert metrics["stable"] and result.stopped_at is None
-        assert max(metrics["final_tracking_error_mrad"]) < 5.0
-        assert metrics["max_tracking_error_mrad"][1] < 5.0
-        assert _late_ripple_mm(result) < 0.05
-        calm = run_scenario(make_controller("nampc", model=model, profile="calm"), **kwargs)
-        assert _late_ripple_mm(calm) > 0.2  # what "balanced" fixes
-
-
-@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
-def test_balanced_profile_paper_scenarios_within_2x_of_sharp(scenario: str) -> None:
-    """Noise-free paper scenarios: "balanced" keeps the link-2 max error within 2x of the sharp
-    profile's (measured 0.064 / 0.297 / 0.148 mrad against 0.076 / 0.167 / 0.076)."""
-    kwargs = SCENARIOS[scenario]
-    shared = identify_model(payload_hint=kwargs["payload"])
-    errors = {}
-    for profile in ("sharp", "balanced"):
-        loop = make_controller("nampc", model=shared, profile=profile)
-        metrics = run_scenario(loop, **kwargs).metrics()
-        assert metrics["stable"]
-        assert max(metrics["final_tracking_error_mrad"]) < 5.0
-        errors[profile] = metrics["max_tracking_error_mrad"][1]
-    assert errors["balanced"] < 1.0
-    assert errors["balanced"] < 2.0 * errors["sharp"]
-
-
-@pytest.mark.parametrize("payload", [0.157, 0.457])
-@pytest.mark.parametrize("seed", [0, 1])
-def test_balanced_profile_under_noise(payload: float, seed: int) -> None:
-    """0.1 mrad tip-angle noise, built as the report builds its rows (shared 10 ms model
-    handed to the registry): stable, peak torque < 0.3 N m, link-2 deflection < 1 mm
-    (measured: <= 0.066 N m, <= 0.60 mm); the sharp profile reaches the 2 N m clip."""
-    shared = identify_model(payload_hint=payload)
-    loop = make_controller("nampc", model=shared, profile="balanced")
-    result = run_scenario(loop, payload=payload, noise=1e-4, seed=seed)
-    metrics = result.metrics()
-    assert metrics["stable"] and result.stopped_at is None
-    assert max(metrics["final_tracking_error_mrad"]) < 5.0
-    assert max(metrics["max_torque_nm"]) < 0.3
-    assert metrics["max_tip_deflection_mm"] < 1.0
-    assert loop.skipped > loop.updates  # the 6-sigma dead zone holds the estimates
-    sharp = make_controller("nampc", model=shared, profile="sharp")
-    noisy = run_scenario(sharp, payload=payload, noise=1e-4, seed=seed).metrics()
-    assert max(noisy["max_torque_nm"]) > 1.0  # what "balanced" fixes
 
 
 def test_payload_mismatch_is_stable(model: IdentifiedModel) -> None:
@@ -209,107 +137,7 @@ def test_short_preview_rejected(model: IdentifiedModel) -> None:
         loop.step(0, np.zeros(2), np.zeros((loop.preview - 1, 2)))
 
 
-def test_factory_identifies_when_no_model_given() -> None:
-    loop = make_nampc(payload_hint=0.157, horizon=20)
-    assert loop.preview == 20 * loop.decimation
-    assert loop.model.payload == 0.157
-
-
-def test_factory_profiles(model: IdentifiedModel) -> None:
-    """"calm": 20 ms averaged model (re-identified from the shared point model), move
-    weight; "sharp" (the default): the shared 10 ms point model as given, no move weight."""
-    calm = make_nampc(model=model, profile="calm")
-    assert calm.decimation == 2 * model.decimation and calm.filter == "mean"
-    assert calm.model.payload == model.payload and calm.model.seed == model.seed
-    assert calm.settings["r_du"] == (0.1, 0.1) and calm.preview == 300
-    assert calm.noise_settings["noise_std"] is None  # dead zone from the online estimate
-    sharp = make_nampc(model=model)
-    assert sharp.decimation == model.decimation and sharp.filter == "point"
-    assert make_nampc(model=model, noise_std=1e-4).filter == "mean"  # noise -> "calm"
-    np.testing.assert_array_equal(sharp.model.thetas[1], model.thetas[1])
-    assert sharp.settings == NampcLoop(model).settings  # the constructor defaults
-    balanced = make_nampc(model=model, profile="balanced")
-    assert balanced.decimation == calm.decimation and balanced.filter == "mean"
-    assert balanced.settings["r_du"] == (0.3, 0.3) and balanced.settings["r_u"] == (1e-4, 1e-4)
-    assert balanced.rls_settings["p0"] == 1000.0
-    assert balanced.noise_settings == {"dead_zone": 6.0, "noise_std": None}
-    assert make_nampc(model=model, decimation=10, sampling="point").decimation == 10
-    with pytest.raises(SettingError, match="profile"):
-        make_nampc(model=model, profile="blunt")
-
-
 # ---------------------------------------------------------------------- measurement noise
-@pytest.mark.parametrize("payload", [0.157, 0.457])
-def test_calm_profile_under_noise(payload: float) -> None:
-    """0.1 mrad tip-angle noise, "calm" profile, built as `tlfm-rs compare` / `paper` build
-    their rows (the shared 10 ms model of the scenario handed to the registry factory).
-
-    Measured: peak torque 0.048 / 0.068 N m, link-2 deflection 0.42 / 0.69 mm (the
-    quasi-static floor is 0.16 / 0.43 mm); the sharp profile reaches the 2 N m clip and
-    11.9 / 5.4 mm.
-    """
-    shared = identify_model(payload_hint=payload)
-    loop = make_controller("nampc", payload_hint=payload, model=shared, profile="calm")
-    result = run_scenario(loop, payload=payload, noise=1e-4, seed=0)
-    metrics = result.metrics()
-    assert metrics["stable"] and result.stopped_at is None
-    assert max(metrics["final_tracking_error_mrad"]) < 5.0
-    assert max(metrics["max_torque_nm"]) < 0.3
-    assert metrics["max_tip_deflection_mm"] < 1.0
-
-
-def test_sharp_profile_is_sharper_noise_free_but_not_calm_under_noise(
-    model: IdentifiedModel,
-) -> None:
-    """The default profile "sharp": lower noise-free error than "calm", but 0.1 mrad of noise
-    drives the torque far above calm's."""
-    sharp = make_nampc(model=model, profile="sharp")
-    calm = make_nampc(model=model, profile="calm")
-    clean_sharp = run_scenario(sharp).metrics()["max_tracking_error_mrad"][1]
-    clean_calm = run_scenario(calm).metrics()["max_tracking_error_mrad"][1]
-    assert clean_sharp < clean_calm < 0.2
-    noisy = run_scenario(sharp, noise=1e-4, seed=0).metrics()
-    assert max(noisy["max_torque_nm"]) > 1.0
-
-
-@pytest.mark.parametrize("payload", [0.157, 0.457])
-def test_noise_profile_keeps_the_torque_quiet(payload: float) -> None:
-    """0.1 mrad tip-angle noise with the noise level declared (``noise_std``): stable,
-    accurate and quiet.
-
-    The sharp profile passes this noise into the torque (peaks of 1-2 N m); 20 ms averaged
-    samples, the move weight and the RLS dead zone at the declared level keep the peak torque
-    near what the noise-free move needs (0.046 / 0.065 N m).
-    """
-    loop = make_nampc(payload_hint=payload, noise_std=1e-4)
-    assert loop.filter == "mean" and loop.decimation == 20
-    result = run_scenario(loop, payload=payload, noise=1e-4, seed=0)
-    metrics = result.metrics()
-    assert metrics["stable"] and result.stopped_at is None
-    assert max(metrics["final_tracking_error_mrad"]) < 5.0
-    assert max(metrics["max_torque_nm"]) < 0.3
-    assert loop.skipped > loop.updates  # the dead zone holds the estimates most of the time
-
-
-def test_noise_profile_noise_free_acceptance() -> None:
-    loop = make_nampc(payload_hint=0.157, noise_std=1e-4)
-    metrics = run_scenario(loop, payload=0.157).metrics()
-    assert metrics["stable"]
-    assert max(metrics["final_tracking_error_mrad"]) < 5.0
-    assert metrics["max_tracking_error_mrad"][1] < 1.0
-
-
-def test_noise_profile_reidentifies_a_point_model(model: IdentifiedModel) -> None:
-    loop = make_nampc(model=model, noise_std=1e-4)
-    assert loop.model.sampling == "mean" and loop.model.payload == model.payload
-    assert loop.noise_settings["noise_std"] == 1e-4
-    assert make_nampc(model=model, profile="sharp").model.sampling == "point"
-    with pytest.raises(SettingError):
-        NampcLoop(model, filter="mean")
-    with pytest.raises(SettingError):
-        NampcLoop(model, dead_zone=-1.0)
-    with pytest.raises(SettingError):
-        NampcLoop(model, noise_std=float("nan"))
 
 
 def test_noise_estimate_from_the_1ms_samples(model: IdentifiedModel) -> None:
@@ -339,6 +167,18 @@ def test_dead_zone_gates_the_rls(model: IdentifiedModel) -> None:
     loop = NampcLoop(model, dead_zone=0.0)
     run_scenario(loop, duration=1.0)
     assert loop.updates == 101 and loop.skipped == 0
+
+
+def test_factory_takes_the_model_and_validates() -> None:
+    with pytest.raises(SettingError, match="identified model"):
+        make_nampc(payload_hint=0.157)
+    point = identify_model(payload_hint=0.157)
+    with pytest.raises(SettingError, match="sampling='mean'"):
+        NampcLoop(point, filter="mean")
+    with pytest.raises(SettingError):
+        NampcLoop(point, dead_zone=-1.0)
+    with pytest.raises(SettingError):
+        NampcLoop(point, noise_std=float("nan"))
 
 
 def test_mean_filter_feeds_period_averages() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from typing import Any
 
@@ -20,6 +21,7 @@ from tlfm_rs.report import (
     write_report,
 )
 from tlfm_rs.scenario import ScenarioResult, run_scenario
+from tlfm_rs.sensors import Sensors
 
 
 def _plant_available() -> bool:
@@ -78,32 +80,26 @@ def test_study_jobs_paper_first_then_extras():
     keys = list(dict.fromkeys(j.scenario for j in jobs))
     assert keys == list(PAPER_SCENARIOS) + list(EXTRA_SCENARIOS)
     paper = [j for j in jobs if j.scenario in PAPER_SCENARIOS]
-    assert len(paper) == 15  # 3 scenarios x (3 controllers + NAMPC's calm and balanced)
+    assert len(paper) == 9  # 3 scenarios x 3 controllers, each at its default settings
     assert all(j.model_payload is None for j in paper)
-    assert all(not j.label and not j.options for j in paper
-               if j.row not in ("nampc_calm", "nampc_balanced"))
+    assert all(not j.label and not j.options for j in jobs)
     assert all(j.kwargs == {**PAPER_SCENARIOS[j.scenario], "duration": 8.0} for j in paper)
-    assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 15
+    assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 9
 
     by_key: dict[str, list[Job]] = {}
     for j in jobs:
         by_key.setdefault(j.scenario, []).append(j)
     switch = by_key["switch_0.157_to_0.457_at_2s"]
-    assert [j.row for j in switch] == ["nampc", "stc", "nac", "nampc_calm", "nampc_balanced"]
+    assert [j.row for j in switch] == ["nampc", "stc", "nac"]
     assert all(j.kwargs["payload_switch"] == (2.0, 0.457) and j.kwargs["payload"] == 0.157
                for j in switch)
     mismatch = by_key["mismatch_model_0.157_arm_0.457"]
     assert all(j.kwargs["payload"] == 0.457 and j.model_payload == 0.157 for j in mismatch)
-    noise = by_key["noise_0.1mrad_0.157"]
-    assert [j.row for j in noise] == ["nampc", "stc", "nac", "nampc_calm", "nampc_balanced"]
-    assert all(j.kwargs["noise"] == 1e-4 and j.kwargs["payload"] == 0.157 for j in noise)
-    calm, balanced = noise[-2:]
-    assert calm.controller == "nampc" and calm.options == {"profile": "calm"}
-    assert balanced.controller == "nampc" and balanced.options == {"profile": "balanced"}
-    assert all(not j.options for j in noise[:-2])
-    # the calm-profile row is in every scenario, paper ones included
-    for key in PAPER_SCENARIOS:
-        assert [j.row for j in by_key[key]][-2:] == ["nampc_calm", "nampc_balanced"]
+    for payload in (0.157, 0.457):
+        noisy = by_key[f"realistic_sensors_{payload}"]
+        assert [j.row for j in noisy] == ["nampc", "stc", "nac"]
+        assert all(j.kwargs["sensors"] == Sensors.realistic(seed=0)
+                   and j.kwargs["payload"] == payload for j in noisy)
 
 
 def test_study_jobs_variants_need_their_controller_and_switches_scale():
@@ -187,37 +183,49 @@ def _fake(name: str, scale: float, *, stable: bool = True, **scenario: Any) -> S
 
 def test_report_puts_extra_scenarios_after_the_paper_without_paper_values(tmp_path):
     mm = {"payload": 0.457, "model_payload": 0.157}
-    nz = {"noise": 1e-4}
+    nz = {"sensors": Sensors.realistic().to_dict()}
+    key = "realistic_sensors_0.157"
+    specs = {**EXTRA_SCENARIOS,
+             key: dataclasses.replace(EXTRA_SCENARIOS[key], variants={
+                 "nampc_soft": ("NAMPC (soft)", "nampc", {"r_du": 1.0})})}
     runs = {
         "mismatch_model_0.157_arm_0.457": {n: _fake(n, s, **mm) for n, s in
                                            (("nampc", 1.0), ("stc", 2.0), ("nac", 3.0))},
         "payload_0.457": {n: _fake(n, s, payload=0.457) for n, s in
                           (("nampc", 1.0), ("stc", 2.0), ("nac", 3.0))},
-        "noise_0.1mrad_0.157": {"nampc": _fake("nampc", 4.0, **nz), "stc": _fake("stc", 2.0, **nz),
-                                "nac": _fake("nac", 3.0, **nz),
-                                "nampc_calm": _fake("nampc", 1.0, **nz)},
+        key: {"nampc": _fake("nampc", 4.0, **nz), "stc": _fake("stc", 2.0, **nz),
+              "nac": _fake("nac", 3.0, **nz), "nampc_soft": _fake("nampc", 1.0, **nz)},
     }
-    path = write_report(tmp_path, runs, extra_scenarios=EXTRA_SCENARIOS)
+    path = write_report(tmp_path, runs, extra_scenarios=specs)
     text = path.read_text()
     paper_at, beyond_at = text.index("## Payload 0.457 kg"), text.index("# Beyond the paper")
     mm_at = text.index("## " + EXTRA_SCENARIOS["mismatch_model_0.157_arm_0.457"].title)
-    noise_at = text.index("## " + EXTRA_SCENARIOS["noise_0.1mrad_0.157"].title)
+    noise_at = text.index("## " + EXTRA_SCENARIOS[key].title)
     assert paper_at < beyond_at < mm_at < noise_at
     assert EXTRA_SCENARIOS["mismatch_model_0.157_arm_0.457"].description in text
     paper_section, mm_section = text[paper_at:beyond_at], text[mm_at:noise_at]
     assert "(0.2)" in paper_section and "Paper's experiment" in paper_section  # NAMPC 0.457
     assert "(0.2)" not in mm_section and "Paper's experiment" not in mm_section
     noise_section = text[noise_at:]
-    assert "| NAMPC (calm profile) | yes |" in noise_section
-    assert "NAMPC (calm profile) < STC < NAC < NAMPC" in noise_section
-    assert "NAMPC (calm profile) against STC and NAC" in noise_section
+    assert "(0.2)" not in noise_section
+    assert "| NAMPC (soft) | yes |" in noise_section
+    assert "NAMPC (soft) < STC < NAC < NAMPC" in noise_section
+    assert "NAMPC (soft) against STC and NAC" in noise_section
     assert "the claim holds for it." in noise_section
     assert "The paper's claim (all three) does **not** fully hold" in noise_section
     data = json.loads((tmp_path / "results.json").read_text())
-    assert list(data["results"]) == ["payload_0.457", "mismatch_model_0.157_arm_0.457",
-                                     "noise_0.1mrad_0.157"]
-    assert data["extra_scenarios"] == ["mismatch_model_0.157_arm_0.457", "noise_0.1mrad_0.157"]
-    assert set(data["results"]["noise_0.1mrad_0.157"]) == {"nampc", "stc", "nac", "nampc_calm"}
+    assert list(data["results"]) == ["payload_0.457", "mismatch_model_0.157_arm_0.457", key]
+    assert data["extra_scenarios"] == ["mismatch_model_0.157_arm_0.457", key]
+    assert set(data["results"][key]) == {"nampc", "stc", "nac", "nampc_soft"}
+
+
+def test_report_heading_names_the_sensors_and_drops_paper_values(tmp_path):
+    sensors = Sensors(noise=1e-4, quantization=4e-4, seed=3)
+    runs = {"x": {n: _fake(n, 1.0, payload=0.157, sensors=sensors.to_dict())
+                  for n in ("nampc", "stc", "nac")}}
+    text = write_report(tmp_path, runs).read_text()
+    assert "## Payload 0.157 kg, sensors: noise 0.1 mrad, step 0.4 mrad" in text
+    assert "(0.08)" not in text  # the paper's noise-free NAMPC value is not shown
 
 
 def test_report_heading_names_a_mismatch_outside_the_extra_specs(tmp_path):

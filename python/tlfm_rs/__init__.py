@@ -32,6 +32,7 @@ _LAZY = {
     "run_scenario": "tlfm_rs.scenario",
     "ScenarioResult": "tlfm_rs.scenario",
     "paper_reference": "tlfm_rs.scenario",
+    "Sensors": "tlfm_rs.sensors",
 }
 
 __all__ = [
@@ -45,6 +46,7 @@ __all__ = [
     "PlantParams",
     "Rls",
     "ScenarioResult",
+    "Sensors",
     "SettingError",
     "ShapeError",
     "SolverError",

@@ -115,6 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
                       "while the arm carries --payload: a model mismatch (default: --payload)")
     cmp_.add_argument("--noise", type=_non_negative, default=0.0, metavar="RAD",
                       help="std of Gaussian noise on the measured tip angles, rad")
+    cmp_.add_argument("--quantization", type=_non_negative, default=0.0, metavar="RAD",
+                      help="quantisation step of the measured tip angles, rad (0 = none)")
+    cmp_.add_argument("--bias", type=_float, nargs=2, default=[0.0, 0.0], metavar="RAD",
+                      help="constant bias of the measured tip angles, rad, link 1 and link 2")
+    cmp_.add_argument("--sensors", choices=["ideal", "realistic"], default=None,
+                      help="a sensor preset (tlfm_rs.Sensors.ideal / .realistic) instead of "
+                      "--noise/--quantization/--bias")
     cmp_.add_argument("--seed", type=_count, default=0, metavar="N", help="noise seed")
     cmp_.add_argument("--json", type=Path, default=None, metavar="PATH",
                       help="write scenario and metrics as JSON")
@@ -189,8 +196,7 @@ def _compare(args: argparse.Namespace) -> int:
         "td": args.td,
         "duration": args.duration,
         "payload_switch": args.payload_switch,
-        "noise": args.noise,
-        "seed": args.seed,
+        "sensors": _sensors(args),
     }
     _validate_scenario(kwargs)
     jobs = [Job("compare", name, kwargs, model_payload=args.model_payload)
@@ -215,6 +221,20 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sensors(args: argparse.Namespace) -> Any:
+    """The :class:`tlfm_rs.Sensors` of the command line (the model is identified through them)."""
+    from tlfm_rs.sensors import Sensors
+
+    if args.sensors is not None:
+        if args.noise or args.quantization or any(args.bias):
+            raise UsageError("tlfm-rs: error: --sensors replaces --noise, --quantization and "
+                             "--bias: give one or the others")
+        preset = Sensors.realistic if args.sensors == "realistic" else Sensors.ideal
+        return preset(seed=args.seed)
+    return Sensors(noise=args.noise, quantization=args.quantization, bias=tuple(args.bias),
+                   seed=args.seed)
+
+
 def _validate_scenario(kwargs: dict[str, Any]) -> None:
     """Check scenario settings before any worker starts (run_scenario's own checks, no run)."""
     sw = kwargs.get("payload_switch")
@@ -235,6 +255,12 @@ def _title(scenario: dict[str, Any]) -> str:
     model_payload = scenario.get("model_payload")
     if model_payload is not None and model_payload != scenario["payload"]:
         text += f", model {model_payload} kg"
+    if scenario.get("sensors"):
+        from tlfm_rs.sensors import Sensors
+
+        meter = Sensors(**scenario["sensors"])
+        if not meter.is_ideal:
+            text += f", {meter.label()}"
     return text
 
 

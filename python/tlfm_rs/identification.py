@@ -164,6 +164,8 @@ class IdentifiedModel:
         How ``y_data`` was sampled from the 1 ms tip angles: ``"point"`` (the tick that starts
         each model period) or ``"mean"`` (the average of the ``decimation`` ticks ending
         there); a loop must feed the model the same kind of sample.
+    sensors : Sensors or None
+        The sensor model the experiment measured through (:class:`tlfm_rs.Sensors`).
     """
 
     structures: list[list[str]]
@@ -181,6 +183,7 @@ class IdentifiedModel:
     n_outputs: int = 2
     n_inputs: int = 2
     sampling: str = "point"
+    sensors: Any = None
 
     # ------------------------------------------------------------------ kernels
     def _structures(self, module: Any) -> list[Any]:
@@ -371,6 +374,7 @@ def run_experiment(
     sampling: str = "point",
     noise: float = 0.0,
     noise_seed: int = 0,
+    sensors: Any = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run the identification experiment on the plant and sample it at the model period.
 
@@ -397,10 +401,14 @@ def run_experiment(
         ``"mean"``: the average of the ``decimation`` 1 ms measurements ending there (ticks
         ``t·m - m + 1 .. t·m``, the start value standing in before tick 0).
     noise : float
-        Standard deviation (rad) of Gaussian noise on the measured tip angles (the samples and
-        the centring loop see it), ``≥ 0``; default noise-free.
+        Shorthand for ``sensors=Sensors(noise=noise, seed=noise_seed)``: standard deviation
+        (rad) of Gaussian noise on the measured tip angles, ``≥ 0``; default noise-free.
     noise_seed : int
-        Seed of the noise generator (:func:`numpy.random.default_rng`).
+        Shorthand: seed of the noise generator.
+    sensors : Sensors, optional
+        The sensor model of the measured tip angles (the samples and the centring loop see
+        only measurements); its ``"identification"`` noise stream is used
+        (:meth:`tlfm_rs.Sensors.generator`).  Not together with ``noise`` / ``noise_seed``.
 
     Returns
     -------
@@ -415,17 +423,17 @@ def run_experiment(
 
     if sampling not in SAMPLINGS:
         raise SettingError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
-    if not (math.isfinite(noise) and noise >= 0.0):
-        raise SettingError(f"noise must be finite and >= 0, got {noise!r}")
+    from tlfm_rs.sensors import resolve
+
+    meter = resolve(sensors, noise, noise_seed, where="run_experiment")
     base = PlantParams.quanser_2dsfl(payload=payload) if params is None else params
     if params is not None:
         base = base.with_payload(payload)
     arm = FlexibleArm(base)
-    rng = np.random.default_rng(noise_seed)
+    rng = meter.generator("identification")
 
     def measure() -> np.ndarray:
-        y_true = np.asarray(arm.tip_angles(), dtype=float)
-        return y_true + rng.normal(0.0, noise, 2) if noise > 0 else y_true
+        return meter.measure(arm.tip_angles(), rng)
 
     model_dt = decimation * dt
     n = math.ceil(duration / model_dt - 1e-9)
@@ -523,7 +531,7 @@ def _identify_cached(
     ridge: float,
     validation_horizon: int,
     sampling: str = "point",
-    noise: float = 0.0,
+    sensors: Any = None,
 ) -> IdentifiedModel:
     module = kernels()
     y, u = run_experiment(
@@ -533,8 +541,7 @@ def _identify_cached(
         decimation=decimation,
         seed=seed,
         sampling=sampling,
-        noise=noise,
-        noise_seed=seed,
+        sensors=sensors,
     )
     terms, targets = _structure_names(structure, ny, nu)
     n = y.shape[0]
@@ -552,6 +559,7 @@ def _identify_cached(
         y_data=y,
         u_data=u,
         sampling=sampling,
+        sensors=sensors,
     )
     structures = model._structures(module)
     lag = max(int(s.max_lag) for s in structures)
@@ -591,6 +599,7 @@ def identify_model(
     validation_horizon: int = 30,
     sampling: str = "point",
     noise: float = 0.0,
+    sensors: Any = None,
 ) -> IdentifiedModel:
     """Identify MISO NARMAX models of the arm from an excitation experiment.
 
@@ -624,8 +633,12 @@ def identify_model(
         ``"mean"`` averages the 1 ms measurements over each period, the anti-alias sampling of
         the NAMPC loop's ``filter="mean"``.  Stored in ``IdentifiedModel.sampling``.
     noise : float
-        Standard deviation (rad) of Gaussian noise on the experiment's tip-angle measurements
-        (seeded with ``seed``); default noise-free.
+        Shorthand for ``sensors=Sensors(noise=noise, seed=seed)``: standard deviation (rad) of
+        Gaussian noise on the experiment's tip-angle measurements; default noise-free.
+    sensors : Sensors, optional
+        The sensor model of the experiment (the scenario's sensors: a rig identifies through
+        the sensors it is controlled with); see :class:`tlfm_rs.Sensors`.  Stored in
+        ``IdentifiedModel.sensors``.  Not together with a non-zero ``noise``.
 
     Returns
     -------
@@ -666,8 +679,12 @@ def identify_model(
         raise SettingError(f"ridge must be finite and >= 0, got {ridge!r}")
     if sampling not in SAMPLINGS:
         raise SettingError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
-    if not (math.isfinite(noise) and noise >= 0.0):
-        raise SettingError(f"noise must be finite and >= 0, got {noise!r}")
+    from tlfm_rs.sensors import Sensors, resolve
+
+    if sensors is None:
+        meter = Sensors.from_noise(noise, int(seed))
+    else:
+        meter = resolve(sensors, noise, 0, where="identify_model")
     model = _identify_cached(
         payload,
         int(seed),
@@ -681,6 +698,6 @@ def identify_model(
         float(ridge),
         int(validation_horizon),
         str(sampling),
-        float(noise),
+        meter,
     )
     return copy.deepcopy(model)

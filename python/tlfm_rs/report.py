@@ -9,8 +9,9 @@ the paper's Figs. 14-21 and ``report.md`` with our metrics beside the paper's pu
 After the paper's three scenarios come the extra scenarios of :data:`EXTRA_SCENARIOS`, labelled
 as going beyond the paper: an unannounced payload switch during the move (2 s), a model
 mismatch (every controller starts from the model identified at 0.157 kg while the arm carries
-0.457 kg from t = 0) and 0.1 mrad measurement noise (with NAMPC also at its documented noise
-setting).  The paper's switch at 4 s comes after the move, when the arm needs no torque, so it
+0.457 kg from t = 0) and realistic sensors (:meth:`tlfm_rs.Sensors.realistic`: encoder
+quantisation and strain-gauge noise), under which every model is identified through the same
+sensors.  The paper's switch at 4 s comes after the move, when the arm needs no torque, so it
 tests little; these make the adaptation do work.
 """
 
@@ -31,6 +32,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from tlfm_rs.scenario import ScenarioResult, paper_reference, run_scenario
+from tlfm_rs.sensors import Sensors, resolve
 
 __all__ = [
     "EXTRA_SCENARIOS",
@@ -160,26 +162,32 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
         kwargs={"payload": 0.457},
         model_payload=0.157,
     ),
-    "noise_0.1mrad_0.157": ExtraScenario(
-        title="Measurement noise 0.1 mrad at 0.157 kg",
-        short="noise 0.1 mrad, 0.157 kg",
+    "realistic_sensors_0.157": ExtraScenario(
+        title="Realistic sensors at 0.157 kg (2^14-count encoder quantisation, strain-gauge noise)",
+        short="realistic sensors, 0.157 kg",
         description=(
-            "Gaussian noise of standard deviation 0.1 mrad on both measured tip angles (seed "
-            "0; the metrics use the true angles). Every controller runs at its default "
-            "settings (NAMPC's default is its sharp profile); 'NAMPC (calm profile)' is its "
-            "documented option for noisy sensors (docs/nampc.md)."
+            "The measured tip angles come from the realistic sensor preset "
+            "(`Sensors.realistic()`: quantised in steps of 2π/2^14 = 0.383 mrad, plus 0.05 mrad "
+            "of white noise, seed 0); the identification experiment measures through the same "
+            "sensors, so every model is identified from a noisy, quantised record. Every "
+            "controller runs at its default settings; the metrics use the true angles."
         ),
-        kwargs={"payload": 0.157, "noise": 1e-4, "seed": 0},
+        kwargs={"payload": 0.157, "sensors": Sensors.realistic(seed=0)},
+    ),
+    "realistic_sensors_0.457": ExtraScenario(
+        title="Realistic sensors at 0.457 kg",
+        short="realistic sensors, 0.457 kg",
+        description=(
+            "As above with the heavier payload (identified at 0.457 kg through the same "
+            "sensors)."
+        ),
+        kwargs={"payload": 0.457, "sensors": Sensors.realistic(seed=0)},
     ),
 }
 
-#: Rows added to every scenario (paper and extra): NAMPC's calm and balanced profiles, its
-#: options for noisy sensors (docs/nampc.md, "Profiles"), shown beside the default (sharp)
-#: profile so that the trade-off between noise-free accuracy and noise calm is in every table.
-COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
-    "nampc_calm": ("NAMPC (calm profile)", "nampc", {"profile": "calm"}),
-    "nampc_balanced": ("NAMPC (balanced profile)", "nampc", {"profile": "balanced"}),
-}
+#: Rows added to every scenario (paper and extra): none today; kept so one scenario can show
+#: several settings of a controller (row label -> (display name, controller, factory options)).
+COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {}
 
 _COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_calm": "C4",
            "nampc_balanced": "C5"}
@@ -225,34 +233,50 @@ class Job:
         return self.label or self.controller
 
 
-_MODEL_CACHE: dict[tuple[Any, int, float], Any] = {}
+_MODEL_CACHE: dict[tuple[Any, ...], Any] = {}
 
 
-def _shared_model(payload_hint: Any, seed: int, dt: float) -> Any:
-    """The identified model for a scenario, identified once per process and copied per use."""
+def _shared_model(
+    payload_hint: Any, seed: int, dt: float, sensors: Sensors | None = None,
+    options: dict[str, Any] | None = None,
+) -> Any:
+    """The identified model for a scenario, identified once per process and copied per use.
+
+    The experiment measures through ``sensors`` (the scenario's); ``options`` are the
+    controller's identification settings (:func:`tlfm_rs.controllers.model_options`).
+    """
     from tlfm_rs.controllers import identify
 
-    key = (payload_hint, seed, dt)
+    options = dict(options or {})
+    meter = None if sensors is None or sensors.is_ideal else sensors
+    key = (payload_hint, seed, dt, meter, repr(sorted(options.items())))
     if key not in _MODEL_CACHE:
-        _MODEL_CACHE[key] = identify(payload_hint=payload_hint, seed=seed, dt=dt)
+        _MODEL_CACHE[key] = identify(payload_hint=payload_hint, seed=seed, dt=dt,
+                                     sensors=meter, **options)
     model = _MODEL_CACHE[key]
     if model is None:
         return None
     try:
         return copy.deepcopy(model)  # each controller adapts its own copy online
     except Exception:  # noqa: BLE001 - objects without deepcopy support: identify afresh
-        return identify(payload_hint=payload_hint, seed=seed, dt=dt)
+        return identify(payload_hint=payload_hint, seed=seed, dt=dt, sensors=meter, **options)
 
 
 def _run_job(job: Job) -> tuple[Job, ScenarioResult, float]:
-    """Build the controller and run the job (top level so worker processes can pickle it)."""
-    from tlfm_rs.controllers import make_controller
+    """Build the controller and run the job (top level so worker processes can pickle it).
+
+    The model is identified through the job's sensors (``kwargs["sensors"]`` or the
+    ``noise``/``seed`` shorthand), as the scenario measures.
+    """
+    from tlfm_rs.controllers import make_controller, model_options
 
     start = time.perf_counter()
     payload = job.kwargs.get("payload", 0.157)
     model_payload = payload if job.model_payload is None else job.model_payload
-    model = _shared_model(model_payload, int(job.kwargs.get("seed", 0)),
-                          float(job.kwargs.get("dt", 1e-3)))
+    sensors = resolve(job.kwargs.get("sensors"), job.kwargs.get("noise", 0.0),
+                      job.kwargs.get("seed", 0))
+    model = _shared_model(model_payload, sensors.seed, float(job.kwargs.get("dt", 1e-3)),
+                          sensors, model_options(job.controller))
     ctrl = make_controller(job.controller, payload_hint=model_payload, model=model,
                            **job.options)
     result = run_scenario(ctrl, **job.kwargs)
@@ -570,7 +594,10 @@ def _heading(sc: dict[str, Any]) -> str:
     model_payload = sc.get("model_payload")
     if model_payload is not None and float(model_payload) != payload:
         head += f", model identified at {float(model_payload)} kg"
-    if sc.get("noise"):
+    meter = Sensors(**sc["sensors"]) if sc.get("sensors") else None
+    if meter is not None and not meter.is_ideal:
+        head += f", sensors: {meter.label()}"
+    elif sc.get("noise"):
         head += f", measurement noise {float(sc['noise']) * 1e3:.3g} mrad"
     return head
 
@@ -578,7 +605,8 @@ def _heading(sc: dict[str, Any]) -> str:
 def _is_paper_like(sc: dict[str, Any]) -> bool:
     """True when the paper publishes values for this scenario (no switch, noise or mismatch)."""
     model_payload = sc.get("model_payload")
-    return (sc.get("payload_switch") is None and not sc.get("noise")
+    ideal = not sc.get("sensors") or Sensors(**sc["sensors"]).is_ideal
+    return (sc.get("payload_switch") is None and not sc.get("noise") and ideal
             and (model_payload is None or float(model_payload) == float(sc.get("payload", 0.157))))
 
 

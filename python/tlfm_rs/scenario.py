@@ -2,7 +2,8 @@
 
 A scenario drives the flexible-arm plant at a fixed tick (1 ms by default) with one controller:
 
-1. measure the tip angles (plus optional Gaussian noise),
+1. measure the tip angles through the scenario's sensor model (:class:`tlfm_rs.Sensors`:
+   noise, quantisation, bias),
 2. ask the controller for the two joint torques, giving it a preview of the reference,
 3. clip the torques to the actuator limits and record what was applied,
 4. advance the plant one tick (zero-order hold).
@@ -428,7 +429,14 @@ def _scenario_label(s: dict) -> str:
     if s.get("payload_switch"):
         ts, kg = s["payload_switch"]
         label += f" -> {kg} kg at {ts} s"
-    if s.get("noise"):
+    sensors = s.get("sensors")
+    if sensors:
+        from tlfm_rs.sensors import Sensors
+
+        meter = Sensors(**sensors)
+        if not meter.is_ideal:
+            label += f", {meter.label()}"
+    elif s.get("noise"):
         label += f", noise {s['noise']} rad"
     return label
 
@@ -523,6 +531,7 @@ def run_scenario(
     payload_switch: tuple[float, float] | None = None,
     noise: float = 0.0,
     seed: int = 0,
+    sensors: Any = None,
     dt: float = 1e-3,
     params: Any = None,
     torque_limit: float | Sequence[float] = TORQUE_LIMIT_NM,
@@ -547,11 +556,17 @@ def run_scenario(
     payload_switch : (t_s, kg), optional
         Change the payload to ``kg`` at the first tick with ``t ≥ t_s`` (``0 ≤ t_s ≤
         duration``), without telling the controller.
-    noise : float
-        Standard deviation (rad) of Gaussian noise added to the measured tip angles the
-        controller sees (the recorded ``tip_angle`` stays noise-free).
+    noise : float or (2,) sequence of float
+        Shorthand for ``sensors=Sensors(noise=noise, seed=seed)``: standard deviation (rad) of
+        Gaussian noise added to the measured tip angles the controller sees (the recorded
+        ``tip_angle`` stays true).
     seed : int
-        Seed of the :func:`numpy.random.default_rng` generator for the noise (``≥ 0``).
+        Shorthand: seed of the noise generator (``≥ 0``).
+    sensors : Sensors, optional
+        The sensor model of the measured tip angles (noise, quantisation, bias, seed; see
+        :class:`tlfm_rs.Sensors`).  Default: ``noise`` / ``seed`` above (ideal sensors when
+        both are left at 0).  Giving ``sensors`` together with a non-zero ``noise`` or
+        ``seed`` is an error.
     dt : float
         Control tick, s (``0 < dt ≤ 0.1``).
     params : PlantParams, optional
@@ -617,8 +632,11 @@ def run_scenario(
                 f"payload_switch time must be within the run (<= {duration} s), got {ts!r}"
             )
         switch = (ts, kg)
-    noise = _non_negative(noise, "noise")
-    seed = _int(seed, "seed", 0)
+    from tlfm_rs.sensors import resolve
+
+    if sensors is None:
+        seed = _int(seed, "seed", 0)
+    meter = resolve(sensors, noise, seed)
     substeps = _int(substeps, "substeps", 1)
     modes_per_link = _int(modes_per_link, "modes_per_link", 1)
     if np.ndim(torque_limit) == 0:
@@ -661,11 +679,11 @@ def run_scenario(
     joint0 = _joint_angles(arm)
     joint = np.full((n, 2), np.nan) if joint0 is not None else None
     step_ns = np.zeros(n, dtype=np.int64)
-    rng = np.random.default_rng(seed)
+    rng = meter.generator("run")
     switch_tick = None if switch is None else math.ceil(switch[0] / dt - 1e-9)
 
     y0 = np.asarray(arm.tip_angles(), dtype=float)
-    y0_meas = y0 + rng.normal(0.0, noise, 2) if noise > 0 else y0.copy()
+    y0_meas = meter.measure(y0, rng)
     controller.reset(y0_meas, dt=dt)
 
     stopped_at: float | None = None
@@ -677,7 +695,7 @@ def run_scenario(
         if k == 0:
             y_meas = y0_meas
         else:
-            y_meas = y + rng.normal(0.0, noise, 2) if noise > 0 else y.copy()
+            y_meas = meter.measure(y, rng)
         if (
             not (np.all(np.isfinite(y)) and np.all(np.isfinite(d)))
             or np.any(np.abs(ref_all[k] - y) > DIVERGENCE_RAD)
@@ -718,8 +736,9 @@ def run_scenario(
         "td": td,
         "duration": float(t[-1]),
         "payload_switch": None if switch is None else [switch[0], switch[1]],
-        "noise": noise,
-        "seed": seed,
+        "noise": max(meter.noise),
+        "seed": meter.seed,
+        "sensors": meter.to_dict(),
         "dt": dt,
         "torque_limit": [float(v) for v in limit],
         "substeps": substeps,

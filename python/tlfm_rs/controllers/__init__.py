@@ -33,6 +33,7 @@ from tlfm_rs.errors import SettingError
 
 __all__ = [
     "CONTROLLERS",
+    "MODEL_OPTIONS",
     "ControllerFactory",
     "ModelProvider",
     "PdController",
@@ -41,13 +42,16 @@ __all__ = [
     "lazy",
     "make_controller",
     "make_pd",
+    "model_options",
     "set_model_provider",
 ]
 
 ControllerFactory = Callable[..., Any]
-#: ``provider(*, payload_hint: float | None, seed: int, dt: float) -> model`` (any object the
-#: factories understand, e.g. identified NARMAX models); must be deterministic in its arguments
-#: because parallel report runs call it once per worker process.
+#: ``provider(*, payload_hint: float | None, seed: int, dt: float, sensors: Sensors | None,
+#: **model_options) -> model`` (any object the factories understand, e.g. identified NARMAX
+#: models); must be deterministic in its arguments because parallel report runs call it once
+#: per worker process.  ``sensors`` is the scenario's sensor model: the identification
+#: experiment measures through it.
 ModelProvider = Callable[..., Any]
 
 
@@ -91,12 +95,48 @@ def set_model_provider(provider: ModelProvider | None) -> None:
     _model_provider[0] = provider
 
 
-def identify(*, payload_hint: float | None = None, seed: int = 0, dt: float = 1e-3) -> Any:
-    """Run the registered identification step, or return None if none is registered."""
+def identify(
+    *,
+    payload_hint: float | None = None,
+    seed: int = 0,
+    dt: float = 1e-3,
+    sensors: Any = None,
+    **options: Any,
+) -> Any:
+    """Run the registered identification step, or return None if none is registered.
+
+    Parameters
+    ----------
+    payload_hint : float, optional
+        Payload on the arm during the experiment, kg.
+    seed : int
+        Seed of the excitation.
+    dt : float
+        Loop tick, s.
+    sensors : Sensors, optional
+        The scenario's sensor model; the experiment measures through it (passed on only when
+        given, so providers without sensor support keep working for ideal sensors).
+    **options
+        Identification settings of the controller (see :func:`model_options`).
+    """
     provider = _model_provider[0]
     if provider is None:
         return None
-    return provider(payload_hint=payload_hint, seed=seed, dt=dt)
+    if sensors is not None:
+        options["sensors"] = sensors
+    return provider(payload_hint=payload_hint, seed=seed, dt=dt, **options)
+
+
+#: Identification settings a controller's model needs beyond the provider's defaults
+#: (keyword arguments of :func:`tlfm_rs.identification.identify_model`), by controller name.
+#: A comparison identifies one model per distinct setting, from the same kind of experiment and
+#: through the scenario's sensors; a controller absent here takes the default model.
+MODEL_OPTIONS: dict[str, dict[str, Any]] = {}
+
+
+def model_options(name: str) -> dict[str, Any]:
+    """The identification settings controller ``name`` asks for (a copy; ``{}`` = defaults)."""
+    return dict(MODEL_OPTIONS.get(str(name).strip().lower(), {}))
 
 
 #: The shared identified model: excitation experiment + least-squares fit (tlfm_rs.identification).

@@ -16,18 +16,8 @@ the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
 - measurement noise: an RLS dead zone (on by default, its level from an online noise estimate),
   optional anti-alias averaging of the 1 ms samples over each model period
   (``filter="mean"``, on a model identified with ``sampling="mean"``);
-- :func:`make_nampc` (the registry factory) picks one of :data:`PROFILES`: ``"sharp"`` (the
-  default), the 10 ms point-sampled loop on the shared model without move weight: the most
-  accurate, and it settles completely after a mid-move payload change, but it turns 0.1 mrad
-  of sensor noise into torque at the 2 N m clip; ``"calm"``, a 20 ms model period fed with
-  20-tick averages and a move weight: calm under 0.1 mrad noise, less accurate noise-free, and
-  after a payload increase in mid-move it is left with a slowly decaying ~10 Hz ripple of up to
-  0.8 mm for seconds; ``"balanced"``, the calm profile's 20 ms averaged loop with a heavier
-  move weight, a lighter torque weight, a faster-starting RLS and a wider dead zone: calm
-  under 0.1 mrad noise (where its dead zone holds the estimates) and, noise-free, within 2x of
-  sharp's link-2 error with a mid-move ripple below 0.05 mm (docs/nampc.md, "Search for one
-  profile").  The :class:`NampcLoop` constructor defaults
-  (:data:`DEFAULT_SETTINGS`) are the kernel settings of ``"sharp"``.
+- :func:`make_nampc` (the registry factory) builds the loop on the model it is given and on
+  nothing else: it never runs the plant or identifies a model itself.
 
 See ``docs/nampc.md`` for the settings, the tuning procedure and measured results.
 """
@@ -46,10 +36,7 @@ from tlfm_rs.controllers._checks import reset_arguments
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
 __all__ = [
-    "DEFAULT_PROFILE",
     "DEFAULT_SETTINGS",
-    "NOISE_PROFILE",
-    "PROFILES",
     "NampcLoop",
     "kernel_module",
     "make_nampc",
@@ -57,9 +44,8 @@ __all__ = [
 
 Weights = Union[float, Sequence[float]]
 
-#: :class:`NampcLoop` constructor defaults: the loop settings of the ``"sharp"`` profile, tuned
-#: on the 10 ms point-sampled model (``docs/nampc.md``).  The registry factory
-#: :func:`make_nampc` applies :data:`PROFILES` on top of them.
+#: :class:`NampcLoop` constructor defaults, tuned on the 10 ms point-sampled model
+#: (``docs/nampc.md``).
 DEFAULT_SETTINGS: dict[str, Any] = {
     "horizon": 30,
     "moves": 5,
@@ -209,7 +195,7 @@ class NampcLoop:
         if filter != sampling:
             raise SettingError(
                 f"filter {filter!r} needs a model identified with sampling={filter!r}, "
-                f"the model was sampled {sampling!r} (make_nampc re-identifies it for you)"
+                f"the model was sampled {sampling!r} (identify it with sampling={filter!r})"
             )
         self.filter = filter
         dead_zone = float(dead_zone)
@@ -416,43 +402,6 @@ def _pair(value: Weights, name: str) -> tuple[float, float]:
     return (float(arr[0]), float(arr[1]))
 
 
-#: Factory profiles of :func:`make_nampc`: the model period (``decimation``, ticks) and
-#: ``sampling`` of the identified model, then :class:`NampcLoop` settings over
-#: :data:`DEFAULT_SETTINGS`.  ``"sharp"`` (default): 10 ms point samples, 0.3 s horizon, no
-#: move weight; link-2 max errors 0.076 / 0.167 mrad noise-free (0.157 / 0.457 kg), but 0.1 mrad
-#: of noise drives the torque to the 2 N m clip.  ``"calm"``: 20 ms model period fed with
-#: 20-tick averages (anti-alias), a 0.3 s horizon and a move weight; calm under 0.1 mrad
-#: tip-angle noise (peak torque ≈ the noise-free 0.05-0.07 N m) at 0.10 / 0.36 mrad noise-free,
-#: but a mid-move payload increase leaves it with a slowly decaying ripple.  ``"balanced"``:
-#: calm's model and horizon with ``r_du = 0.3`` (the move weight on joint 2 is what damps the
-#: ripple), ``r_u = 1e-4``, RLS ``p0 = 1000`` (the matched 0.457 kg error) and a dead zone of
-#: 6 standard deviations (under 0.1 mrad noise the estimates are then held); noise-free
-#: 0.064 / 0.30 mrad link-2 max, ripple after the mid-move switch < 0.05 mm, calm under noise.
-#: See ``docs/nampc.md``, "Measurement noise", "Profiles" and "Search for one profile".
-PROFILES: dict[str, dict[str, Any]] = {
-    "sharp": {"decimation": 10, "sampling": "point", "horizon": 30, "r_du": (0.0, 0.0)},
-    "calm": {"decimation": 20, "sampling": "mean", "horizon": 15, "r_du": (0.1, 0.1)},
-    "balanced": {
-        "decimation": 20,
-        "sampling": "mean",
-        "horizon": 15,
-        "r_du": (0.3, 0.3),
-        "r_u": (1e-4, 1e-4),
-        "p0": 1000.0,
-        "dead_zone": 6.0,
-    },
-}
-
-#: Profile :func:`make_nampc` uses when none is named and no ``noise_std`` is declared.
-DEFAULT_PROFILE = "sharp"
-
-#: The loop settings of the measurement-noise profile (``"calm"``); ``make_nampc(noise_std=σ)``
-#: selects it (unless a profile is named) and adds the declared level to the RLS dead zone.
-NOISE_PROFILE: dict[str, Any] = {k: v for k, v in PROFILES["calm"].items() if k != "sampling"}
-
-_MODEL_KEYS = ("decimation", "sampling")
-
-
 def _check_model(model: Any) -> None:
     """Raise SettingError naming ``model`` unless it looks like an IdentifiedModel."""
     for attr in ("structures", "targets", "thetas", "decimation", "tick"):
@@ -467,72 +416,35 @@ def make_nampc(
     *,
     payload_hint: float | None = None,
     model: Any = None,
-    noise_std: float | None = None,
-    profile: str | None = None,
     **options: Any,
 ) -> NampcLoop:
-    """Registry factory of :class:`NampcLoop`.
+    """Registry factory of :class:`NampcLoop`: the loop on the given identified model.
+
+    It never runs the plant or identifies anything: the model it gets is the only thing it
+    knows about the arm.
 
     Parameters
     ----------
     payload_hint : float, optional
-        Payload the scenario starts with (kg); only used to identify a model when ``model`` is
-        None (by :func:`tlfm_rs.identification.identify_model`).
-    model : IdentifiedModel, optional
-        The shared identified model of the comparison.  When its ``decimation`` or
-        ``sampling`` differs from the profile's, the model is re-identified from the same
-        experiment settings (its ``payload``, ``seed`` and ``tick``) at the profile's period
-        and sampling.
-    noise_std : float, optional
-        Standard deviation of the tip-angle measurement noise (rad).  When given (> 0), the
-        RLS dead zone uses it instead of the online noise estimate, and the profile defaults
-        to ``"calm"``.
-    profile : {"sharp", "calm", "balanced"}, optional
-        Factory profile, see :data:`PROFILES`: ``"sharp"`` (10 ms point samples, no move
-        weight; most accurate noise-free, not robust to sensor noise), ``"calm"`` (20 ms
-        averaged samples, move weight; robust to sensor noise) or ``"balanced"`` (calm's
-        model, heavier move weight, faster RLS start, wider dead zone; robust to sensor noise
-        and settled within 0.05 mm after a mid-move payload change).  Default: ``"calm"`` when
-        ``noise_std`` is given, else :data:`DEFAULT_PROFILE`.
+        Payload the scenario starts with (kg); not used (the model was identified with it).
+    model : IdentifiedModel
+        The identified model of the comparison (from
+        :func:`tlfm_rs.identification.identify_model` under the scenario's sensors).
     **options
-        :class:`NampcLoop` settings, overriding the profile's; ``decimation`` and ``sampling``
-        override the profile's model period and sampling; ``seed`` and ``dt`` are used for
-        the identification when ``model`` is None (or re-identified).
+        :class:`NampcLoop` settings over :data:`DEFAULT_SETTINGS`.
 
     Raises
     ------
     SettingError
-        If ``profile`` is not one of :data:`PROFILES`.
+        If ``model`` is None or a setting is out of range.
     """
-    if profile is None:
-        profile = "calm" if noise_std is not None and float(noise_std) > 0.0 else DEFAULT_PROFILE
-    if profile not in PROFILES:
-        raise SettingError(f"profile must be one of {sorted(PROFILES)}, got {profile!r}")
-    if model is not None:
-        _check_model(model)
-    seed = int(options.pop("seed", getattr(model, "seed", 0)))
-    dt = float(options.pop("dt", getattr(model, "tick", 1e-3)))
-    chosen = dict(PROFILES[profile])
-    for key in _MODEL_KEYS:
-        if key in options:
-            chosen[key] = options.pop(key)
-    decimation, sampling = int(chosen.pop("decimation")), str(chosen.pop("sampling"))
-    if (
-        model is None
-        or getattr(model, "sampling", "point") != sampling
-        or int(model.decimation) != decimation
-    ):
-        from tlfm_rs.identification import identify_model
-
-        payload = payload_hint if model is None else float(model.payload)
-        model = identify_model(
-            payload_hint=payload, seed=seed, dt=dt, decimation=decimation, sampling=sampling
+    if model is None:
+        raise SettingError(
+            "NAMPC needs the identified model (model=...): see "
+            "tlfm_rs.identification.identify_model"
         )
-    settings = dict(chosen)
-    if noise_std is not None and float(noise_std) > 0.0:
-        settings["noise_std"] = float(noise_std)
-    settings.update(options)
-    return NampcLoop(model, **settings)
+    _check_model(model)
+    return NampcLoop(model, **options)
 
 
 def _set_adapt(kernel: Any, adapt: bool) -> None:
