@@ -340,7 +340,7 @@ impl Structure {
         Structure::new(terms, output, n_outputs, n_inputs, Target::Level)
     }
 
-    /// The increment form (DESIGN section 5), term order as in core-spec.md.
+    /// The increment form (docs/model.md), term order as in docs/core-spec.md.
     #[allow(clippy::too_many_arguments)]
     pub fn increment(
         output: usize,

@@ -52,7 +52,7 @@ def test_cantilever_roots():
 
 @pytest.mark.parametrize("M,J", [(0.0, 0.0), (1.2, 0.134), (0.1, 5e-4), (3.0, 0.0), (0.0, 0.2)])
 def test_frequency_equation_matches_boundary_determinant(M, J):
-    """The design brief's closed-form equation (with the corrected sign) is the 2x2 determinant."""
+    """The closed-form frequency equation (docs/model.md, corrected sign) is the 2x2 determinant."""
     bl = np.linspace(0.1, 12.0, 97)
     lhs = frequency_determinant(bl, 0.5, 0.2, M, J)
     rhs = -2.0 * frequency_equation(bl, 0.5, 0.2, M, J) / np.cosh(bl) ** 2

@@ -16,7 +16,7 @@ Main entry points
     bit-for-bit those of :func:`solve_diophantine`.
 :func:`stc_diophantine`
     The self-tuning controller's form ``P = Δ A E + z^-d F`` with ``Δ = 1 − z⁻¹``
-    (Pradhan & Subudhi 2014, eqs. 54-55 as restated in DESIGN §4).
+    (Pradhan & Subudhi 2014, eqs. 54-55, written out in ``docs/model.md``, "Controllers").
 :func:`pid_gains` / :func:`pid_polynomial`
     The map between ``F`` (scaled by ``v = E(1) B(1) + λ``) and the discrete PID gains
     ``K``, ``T_I``, ``T_D`` of eqs. 46-48 and 59-61.

@@ -2,7 +2,8 @@
 
 Every controller of a comparison starts from the same :class:`IdentifiedModel`, produced by
 :func:`identify_model` (registered as the model provider of :mod:`tlfm_rs.controllers`).
-The workflow follows what the feasibility study found to work (``DESIGN.md`` section 5):
+The workflow follows what a prototype of the design found to work (``docs/model.md``,
+"Prototype findings"):
 
 1. **Experiment.**  The plant runs at the loop tick (1 ms) with the input held over each
    *model period* of ``decimation`` ticks (zero-order hold).  The torque is the excitation plus
@@ -616,7 +617,7 @@ def identify_model(
     decimation : int
         Model period in ticks (``≥ 1``); the model period is ``decimation * dt``.
     structure : {"increment", "increment-nonlinear", "paper"}
-        Structure family of each output's model: the increment form (DESIGN §5), the same with
+        Structure family of each output's model: the increment form (docs/model.md), the same with
         the input-nonlinear terms, or the paper's eq. (25) level form (without noise terms).
     ny, nu : int
         Output and input orders of the structure (lags).

@@ -4,7 +4,7 @@
 (:class:`tlfm_rs.plant.FlexibleArm`) needs.  Two named presets are provided:
 
 * :meth:`PlantParams.quanser_2dsfl` -- the Quanser 2-DOF Serial Flexible Link robot, the rig of
-  Pradhan & Subudhi (2014), with the values and sources of the design brief (section 2);
+  Pradhan & Subudhi (2014), with the values and sources listed in ``docs/model.md``;
 * :meth:`PlantParams.de_luca_siciliano` -- the reference arm of De Luca & Siciliano (1991),
   whose published clamped-mass frequencies and mode-shape values serve as a test oracle.
 """
@@ -98,7 +98,7 @@ class PlantParams:
         ``theta2'`` (the paper's eq. 14, ``J_h2 theta2'^2 / 2``).  ``"absolute"`` (De Luca &
         Siciliano's direct-drive hub): it turns with link 2's base,
         ``theta1' + theta2' + w1'(l1)'``.  The clamped-mass tip load of link 1 includes ``J_h2``
-        in both cases (the design brief's formula); it shapes the modal basis only.
+        in both cases (the tip loads of ``docs/model.md``); it shapes the modal basis only.
 
     Raises
     ------
@@ -145,7 +145,7 @@ class PlantParams:
     # ------------------------------------------------------------------ presets
     @classmethod
     def quanser_2dsfl(cls, payload: float = 0.157) -> PlantParams:
-        """The Quanser 2-DOF Serial Flexible Link robot (design brief section 2).
+        """The Quanser 2-DOF Serial Flexible Link robot (sources: ``docs/model.md``).
 
         Parameters
         ----------

@@ -114,7 +114,7 @@ def frequency_determinant(
 def frequency_equation(
     beta_l: ArrayLike, length: float, rho: float, tip_mass: float, tip_inertia: float
 ) -> np.ndarray:
-    """The clamped-mass frequency equation in the closed form of the design brief.
+    """The clamped-mass frequency equation in closed form (``docs/model.md``, "Mode shapes").
 
     ``(1 + c ch) - (M beta/rho)(s ch - c sh) - (J beta^3/rho)(s ch + c sh)
     + (M J beta^4/rho^2)(1 - c ch)``, with ``c, s, ch, sh`` the cosine, sine, hyperbolic cosine

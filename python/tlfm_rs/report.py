@@ -52,10 +52,10 @@ __all__ = [
 ]
 
 #: Values the paper publishes (Pradhan & Subudhi 2014, Section V-C/D simulation, Section VI
-#: experiment; restated in DESIGN §6).  Keys: ``"simulation"`` / ``"experiment"`` → payload (kg)
-#: → controller → metric, with the metric names of :meth:`ScenarioResult.metrics`:
-#: ``max_tip_deflection_mm`` (link 2), ``max_tracking_error_mm`` (link 2 tip) and
-#: ``max_torque_nm`` ([joint 1, joint 2]; the experiment section gives no torques).
+#: experiment; tabulated in ``docs/model.md``, "Published results").  Keys: ``"simulation"`` /
+#: ``"experiment"`` → payload (kg) → controller → metric, with the metric names of
+#: :meth:`ScenarioResult.metrics`: ``max_tip_deflection_mm`` (link 2), ``max_tracking_error_mm``
+#: (link 2 tip) and ``max_torque_nm`` ([joint 1, joint 2]; the experiment section gives no torques).
 PAPER_RESULTS: dict[str, dict[float, dict[str, dict[str, Any]]]] = {
     "simulation": {
         0.157: {
@@ -653,7 +653,8 @@ def write_report(
         ("Reproduction of Pradhan & Subudhi (2014), simulation section: quintic reference "
         "(eq. 62) to (π/4, π/6) rad in 4 s, 8 s runs, 1 ms tick, on the assumed-modes plant "
         "with the Quanser 2DSFL parameters. Our values come first in each cell, the paper's "
-        "published simulation value (DESIGN §6) second where it gives one. Tracking error is "
+        "published simulation value (`docs/model.md`, \"Published results\") second where it "
+        "gives one. Tracking error is "
         "e = reference − tip angle; metric definitions are in `docs/study.md`."),
         "",
     ]
@@ -741,7 +742,8 @@ def write_report(
         "## Reading the numbers",
         "",
         ("- The paper's 0.01 mm deflection needs a stiffer arm than the Quanser set: compare "
-        "controllers by ratios and rankings, and against the deflection floor (DESIGN §5)."),
+        "controllers by ratios and rankings, and against the deflection floor "
+        "(`docs/plant.md`, \"Deflection floor\")."),
         ("- Peak torques are after the runner's actuator clip; step times are wall-clock "
         "per-tick controller cost measured while worker processes share the machine."),
         "",

@@ -40,7 +40,8 @@ __all__ = [
 ]
 
 #: Default actuator limits (N m) per joint.  The paper's published torque peaks are 0.32-1.75 N m
-#: (DESIGN §6), so 2 N m leaves every controller the headroom it used in the paper.
+#: (``docs/model.md``, "Published results"), so 2 N m leaves every controller the headroom it
+#: used in the paper.
 TORQUE_LIMIT_NM: tuple[float, float] = (2.0, 2.0)
 
 #: A run is *stable* when every sample is finite and every tracking error stays below this (rad).

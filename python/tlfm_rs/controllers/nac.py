@@ -4,7 +4,7 @@ The regressor-based NAC of Pradhan & Subudhi 2014 chooses the torque by certaint
 the input that makes the adapted model's prediction meet the reference.  Its one-step form
 (``ŷ(t+1) = r(t+1)``, solved for ``u(t)``) inverts the model's input polynomial and therefore
 cancels its zeros; on this arm link 1's sampled tip-angle model has a zero outside the unit
-circle (near −3 to −6), so the one-step inverse is unstable (DESIGN §5).  This NAC is the
+circle (near −3 to −6), so the one-step inverse is unstable (``docs/model.md``).  This NAC is the
 *extended-horizon* inverse instead (Ydstie 1984): at model tick ``t`` it chooses one torque
 pair ``u(t)``, held over ``N`` model periods, such that the nonlinear MIMO prediction ``N``
 steps ahead meets the reference::

@@ -1,7 +1,7 @@
 """Self-tuning PID controller (STC) from the identified model, with online RLS.
 
 The baseline of Pradhan & Subudhi 2014, section IV-B (eqs. 45-61), engineered so that it works
-on the flexible arm (DESIGN §5; ``docs/baselines.md`` lists every departure from the paper).
+on the flexible arm (``docs/model.md``; ``docs/baselines.md`` lists every departure from the paper).
 Everything runs at the identified model's period (``decimation`` loop ticks; the torque is held
 in between).
 

@@ -233,7 +233,7 @@ class NarmaxStructure:
         n_outputs: int = 2,
         n_inputs: int = 2,
     ) -> NarmaxStructure:
-        """The increment form (DESIGN section 5): target ``y_o(t) - y_o(t-1)``.
+        """The increment form (``docs/model.md``): target ``y_o(t) - y_o(t-1)``.
 
         Order: ``dy[k-a]`` (a = 1..ny); if ``cross``: ``dy_other[k-a]`` (a outer, other outputs
         inner); ``uj[k-b]`` (j outer, b = 1..nu inner); if ``nonlinear``: per input j
