@@ -204,3 +204,23 @@ def test_mean_filter_feeds_period_averages() -> None:
         r_avg = window.reshape(-1, m, 2).mean(axis=1)
         u_ref = kernel.tick(np.mean(history, axis=0), r_avg)
         np.testing.assert_allclose(u_loop, u_ref, rtol=1e-10, atol=1e-14)
+
+
+def test_short_run_sees_the_long_runs_preview(model: IdentifiedModel) -> None:
+    """A 2 s run (shorter than the 4 s move) behaves as the first 2 s of the 8 s run.
+
+    The preview beyond the run's end continues the analytic reference, so NAMPC is not told to
+    stop at t = 2 s; holding the reference there made it brake with about 6x the torque.
+    """
+    short = run_scenario(NampcLoop(model), payload=0.157, duration=2.0)
+    full = run_scenario(NampcLoop(model), payload=0.157, duration=8.0)
+    window = full.t <= 2.0 + 1e-9
+    assert short.t.shape == full.t[window].shape
+    peak_short = np.abs(short.torque).max(axis=0)
+    peak_full = np.abs(full.torque[window]).max(axis=0)
+    np.testing.assert_allclose(peak_short, peak_full, rtol=0.10)
+    d_short = np.abs(short.tip_deflection[:, 1]).max()
+    d_full = np.abs(full.tip_deflection[window, 1]).max()
+    assert abs(d_short - d_full) <= 0.10 * d_full
+    # the controller cannot tell the two runs apart: the same torques to rounding
+    np.testing.assert_allclose(short.torque, full.torque[window], rtol=0, atol=1e-12)

@@ -124,7 +124,8 @@ class Controller(Protocol):
     Tick ``k`` is time ``k·dt``.  At tick ``k`` the runner calls ``step(k, y, reference)`` with
     the measured tip angles ``y`` (rad, shape ``(2,)``, noisy if the scenario says so) and
     ``reference[i] = r(k + 1 + i)``, ``i = 0 … preview−1`` (rad, shape ``(preview, 2)``;
-    beyond the end of the run the reference is held at its final value).  The returned torques
+    beyond the end of the run the preview continues the analytic reference, so a short run
+    sees the same preview as the same window of a long one).  The returned torques
     (N m, shape ``(2,)``) are held over ``[k·dt, (k+1)·dt)``; the runner clips them to its
     ``torque_limit`` and records the clipped values.  The controller is never told about a
     payload change.  ``reset`` is called once before tick 0.
@@ -672,8 +673,9 @@ def run_scenario(
     n_ticks = round(duration / dt)
     n = n_ticks + 1
     t = np.arange(n) * dt
+    # The reference is analytic: the preview past the run's last tick continues it, so a run
+    # shorter than the move is not told to stop where the run happens to end.
     ref_all = paper_reference(np.arange(n + preview) * dt, target=target_arr, td=td)
-    ref_all[n:] = ref_all[n - 1]  # hold the final value beyond the end of the run
     tip = np.full((n, 2), np.nan)
     defl = np.full((n, 2), np.nan)
     tau_rec = np.full((n, 2), np.nan)
