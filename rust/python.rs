@@ -5,10 +5,10 @@ use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::GILOnceCell;
-use pyo3::types::{PyDict, PyList, PyTuple, PyType};
+use pyo3::types::{PyBool, PyComplex, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
 
 use crate::controller::{Controller, ControllerSettings};
 use crate::error::CoreError;
@@ -18,9 +18,25 @@ use crate::rls::{batch_least_squares, InitialCovariance, Rls};
 
 // ---------------------------------------------------------------- errors
 
-static ERROR_CLASSES: GILOnceCell<[Py<PyType>; 4]> = GILOnceCell::new();
+/// The classes of `tlfm_rs.errors` the bindings raise, in the order of [`Kind`].
+static ERROR_CLASSES: GILOnceCell<[Py<PyType>; 7]> = GILOnceCell::new();
 
-fn error_classes(py: Python<'_>) -> PyResult<&'static [Py<PyType>; 4]> {
+/// Which class of `tlfm_rs.errors` an error becomes.
+#[derive(Clone, Copy)]
+enum Kind {
+    Shape = 0,
+    NonFinite = 1,
+    Setting = 2,
+    Solver = 3,
+    /// An array of the wrong kind of values (a `ShapeError` and a `TypeError`).
+    ArrayType = 4,
+    /// A setting of the wrong type (a `SettingError` and a `TypeError`).
+    SettingType = 5,
+    /// A caught panic (a `RuntimeError`): a bug of the library, not of the caller.
+    Internal = 6,
+}
+
+fn error_classes(py: Python<'_>) -> PyResult<&'static [Py<PyType>; 7]> {
     ERROR_CLASSES.get_or_try_init(py, || {
         let m = py.import("tlfm_rs.errors")?;
         let get = |name: &str| -> PyResult<Py<PyType>> {
@@ -31,24 +47,33 @@ fn error_classes(py: Python<'_>) -> PyResult<&'static [Py<PyType>; 4]> {
             get("NonFiniteError")?,
             get("SettingError")?,
             get("SolverError")?,
+            get("ArrayTypeError")?,
+            get("SettingTypeError")?,
+            get("InternalError")?,
         ])
     })
 }
 
-fn to_py(e: CoreError) -> PyErr {
-    Python::with_gil(|py| {
-        let idx = match e {
-            CoreError::Shape(_) => 0,
-            CoreError::NonFinite(_) => 1,
-            CoreError::Setting(_) => 2,
-            CoreError::Solver(_) => 3,
-        };
-        let msg = e.message().to_string();
-        match error_classes(py) {
-            Ok(classes) => PyErr::from_type(classes[idx].bind(py).clone(), msg),
-            Err(_) => PyValueError::new_err(msg),
-        }
+/// A Python exception of class `kind` (acquires the GIL; call it with or without).
+fn err(kind: Kind, msg: String) -> PyErr {
+    Python::with_gil(|py| match error_classes(py) {
+        Ok(classes) => PyErr::from_type(classes[kind as usize].bind(py).clone(), msg),
+        Err(_) => match kind {
+            Kind::Internal | Kind::Solver => PyRuntimeError::new_err(msg),
+            Kind::ArrayType | Kind::SettingType => PyTypeError::new_err(msg),
+            _ => PyValueError::new_err(msg),
+        },
     })
+}
+
+fn to_py(e: CoreError) -> PyErr {
+    let kind = match e {
+        CoreError::Shape(_) => Kind::Shape,
+        CoreError::NonFinite(_) => Kind::NonFinite,
+        CoreError::Setting(_) => Kind::Setting,
+        CoreError::Solver(_) => Kind::Solver,
+    };
+    err(kind, e.message().to_string())
 }
 
 trait OrPy<T> {
@@ -62,11 +87,200 @@ impl<T> OrPy<T> for Result<T, CoreError> {
 }
 
 fn shape_err(msg: String) -> PyErr {
-    to_py(CoreError::Shape(msg))
+    err(Kind::Shape, msg)
 }
 
 fn setting_err(msg: String) -> PyErr {
-    to_py(CoreError::Setting(msg))
+    err(Kind::Setting, msg)
+}
+
+fn array_type_err(msg: String) -> PyErr {
+    err(Kind::ArrayType, msg)
+}
+
+fn setting_type_err(msg: String) -> PyErr {
+    err(Kind::SettingType, msg)
+}
+
+/// The last line of defence at the boundary: run `f`, and turn a Rust panic (a bug of this
+/// library: the kernels return errors for every bad input they know of) into
+/// `tlfm_rs.errors.InternalError`, an ordinary `Exception`, instead of pyo3's
+/// `PanicException` (a `BaseException` that `except Exception` does not catch).
+fn guard<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+        Ok(r) => r,
+        Err(payload) => {
+            let what = payload
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".to_string());
+            Err(err(
+                Kind::Internal,
+                format!("internal error in the compiled core ({what}); please report it"),
+            ))
+        }
+    }
+}
+
+/// Test hook, not part of the API: panics inside Rust so that the tests can check that the
+/// boundary turns a panic into `tlfm_rs.errors.InternalError`.
+#[pyfunction(name = "_force_panic")]
+fn py_force_panic() -> PyResult<()> {
+    guard(|| -> PyResult<()> { panic!("forced by the test hook _force_panic") })
+}
+
+// ---------------------------------------------------------------- scalars in
+
+fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "?".to_string())
+}
+
+/// The numpy dtype kind of a numpy scalar (`np.generic`), `None` for anything else.
+fn numpy_scalar_kind(obj: &Bound<'_, PyAny>) -> PyResult<Option<char>> {
+    let py = obj.py();
+    let generic = py.import("numpy")?.getattr("generic")?;
+    if !obj.is_instance(&generic)? {
+        return Ok(None);
+    }
+    Ok(Some(obj.getattr("dtype")?.getattr("kind")?.extract()?))
+}
+
+/// Whether `obj` is a single number-like value (bool included, to be rejected by the caller).
+fn is_scalar(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
+    Ok(obj.is_instance_of::<PyFloat>()
+        || obj.is_instance_of::<PyInt>()
+        || obj.is_instance_of::<PyComplex>()
+        || numpy_scalar_kind(obj)?.is_some())
+}
+
+/// A real number: a Python float or int (not a bool), or a numpy integer/float scalar.
+fn float_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    if let Ok(f) = obj.downcast::<PyFloat>() {
+        return Ok(f.value());
+    }
+    let bad = || {
+        setting_type_err(format!(
+            "{name} is {} of type {}, expected a real number",
+            obj.repr().map(|r| r.to_string()).unwrap_or_default(),
+            type_name(obj)
+        ))
+    };
+    if obj.is_instance_of::<PyBool>() {
+        return Err(bad());
+    }
+    if obj.is_instance_of::<PyInt>() {
+        return obj.extract::<f64>().map_err(|_| {
+            setting_err(format!(
+                "{name} is {}, too large for a float64",
+                obj.repr().map(|r| r.to_string()).unwrap_or_default()
+            ))
+        });
+    }
+    match numpy_scalar_kind(obj)? {
+        Some('f' | 'i' | 'u') => obj
+            .call_method0("__float__")?
+            .extract::<f64>()
+            .map_err(|_| bad()),
+        _ => Err(bad()),
+    }
+}
+
+/// An integer: a Python int (not a bool) or a numpy integer scalar, within i64.
+fn int_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<i64> {
+    let repr = || obj.repr().map(|r| r.to_string()).unwrap_or_default();
+    let is_int = !obj.is_instance_of::<PyBool>()
+        && (obj.is_instance_of::<PyInt>() || matches!(numpy_scalar_kind(obj)?, Some('i' | 'u')));
+    if !is_int {
+        return Err(setting_type_err(format!(
+            "{name} is {} of type {}, expected an integer",
+            repr(),
+            type_name(obj)
+        )));
+    }
+    let index = obj.call_method0("__index__")?;
+    index.extract::<i64>().map_err(|_| {
+        setting_err(format!(
+            "{name} is {}, outside the range of a 64-bit integer",
+            repr()
+        ))
+    })
+}
+
+/// A non-negative integer setting.
+fn count_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<usize> {
+    nonneg(int_arg(obj, name)?, name)
+}
+
+/// A non-negative integer setting with a default (`None` or absent: the default).
+fn count_or(obj: Option<&Bound<'_, PyAny>>, name: &str, default: usize) -> PyResult<usize> {
+    match obj {
+        Some(o) if !o.is_none() => count_arg(o, name),
+        _ => Ok(default),
+    }
+}
+
+/// A real setting with a default (`None` or absent: the default).
+fn float_or(obj: Option<&Bound<'_, PyAny>>, name: &str, default: f64) -> PyResult<f64> {
+    match obj {
+        Some(o) if !o.is_none() => float_arg(o, name),
+        _ => Ok(default),
+    }
+}
+
+/// A bool setting with a default (`None` or absent: the default).
+fn bool_or(obj: Option<&Bound<'_, PyAny>>, name: &str, default: bool) -> PyResult<bool> {
+    match obj {
+        Some(o) if !o.is_none() => bool_arg(o, name),
+        _ => Ok(default),
+    }
+}
+
+/// A bool: Python `True`/`False` or a numpy bool (not an int).
+fn bool_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<bool> {
+    if let Ok(b) = obj.downcast::<PyBool>() {
+        return Ok(b.is_true());
+    }
+    if numpy_scalar_kind(obj)? == Some('b') {
+        return obj.is_truthy();
+    }
+    Err(setting_type_err(format!(
+        "{name} is {} of type {}, expected True or False",
+        obj.repr().map(|r| r.to_string()).unwrap_or_default(),
+        type_name(obj)
+    )))
+}
+
+/// A string (a Python `str`).
+fn str_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<String> {
+    match obj.downcast::<PyString>() {
+        Ok(s) => Ok(s.to_cow()?.into_owned()),
+        Err(_) => Err(setting_type_err(format!(
+            "{name} is of type {}, expected a str",
+            type_name(obj)
+        ))),
+    }
+}
+
+/// A list (any iterable but a str) of strings.
+fn str_list_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<String>> {
+    if obj.is_instance_of::<PyString>() {
+        return Err(setting_type_err(format!(
+            "{name} is a str, expected a list of str"
+        )));
+    }
+    let iter = obj.try_iter().map_err(|_| {
+        setting_type_err(format!(
+            "{name} is of type {}, expected a list of str",
+            type_name(obj)
+        ))
+    })?;
+    iter.enumerate()
+        .map(|(i, item)| str_arg(&item?, &format!("{name}[{i}]")))
+        .collect()
 }
 
 // ---------------------------------------------------------------- arrays in
@@ -107,24 +321,48 @@ fn read_array(obj: &Bound<'_, PyAny>, name: &str, out: &mut Vec<f64>) -> PyResul
         // Strided views: element by element through a registered read-only borrow.
         let ro: PyReadonlyArrayDyn<'_, f64> = arr
             .try_readonly()
-            .map_err(|e| PyValueError::new_err(format!("{name} cannot be read: {e}")))?;
+            .map_err(|e| shape_err(format!("{name} cannot be read: {e}")))?;
         let shape = ro.shape().to_vec();
         out.extend(ro.as_array().iter().copied());
         return Ok(shape);
     }
+    // Anything else: numpy's own reading of it, then a check of what kind of values it holds
+    // before converting (numpy would truncate complex numbers, parse numeric strings and turn
+    // datetimes and bools into numbers).
     let py = obj.py();
     let np = py.import("numpy")?;
+    let converted = np
+        .call_method1("asarray", (obj,))
+        .map_err(|e| array_type_err(format!("{name} is not an array of numbers: {e}")))?;
+    let dtype = converted.getattr("dtype")?;
+    let kind: char = dtype.getattr("kind")?.extract()?;
+    let what = match kind {
+        'f' | 'i' | 'u' => None,
+        'b' => Some("booleans"),
+        'c' => Some("complex numbers"),
+        'U' | 'S' => Some("strings"),
+        'M' => Some("datetimes"),
+        'm' => Some("timedeltas"),
+        'O' => Some("Python objects"),
+        _ => Some("non-numeric values"),
+    };
+    if let Some(what) = what {
+        return Err(array_type_err(format!(
+            "{name} holds {what} (dtype {}), expected real numbers",
+            dtype.str()?
+        )));
+    }
     let kwargs = PyDict::new(py);
     kwargs.set_item("dtype", "float64")?;
     let converted = np
-        .call_method("asarray", (obj,), Some(&kwargs))
-        .map_err(|e| PyTypeError::new_err(format!("{name} is not an array of numbers: {e}")))?;
+        .call_method("asarray", (converted,), Some(&kwargs))
+        .map_err(|e| array_type_err(format!("{name} is not an array of numbers: {e}")))?;
     let arr = converted
         .downcast::<PyArrayDyn<f64>>()
-        .map_err(|_| PyTypeError::new_err(format!("{name} is not an array of numbers")))?;
+        .map_err(|_| array_type_err(format!("{name} is not an array of numbers")))?;
     let ro = arr
         .try_readonly()
-        .map_err(|e| PyValueError::new_err(format!("{name} cannot be read: {e}")))?;
+        .map_err(|e| shape_err(format!("{name} cannot be read: {e}")))?;
     let shape = ro.shape().to_vec();
     out.extend(ro.as_array().iter().copied());
     Ok(shape)
@@ -191,8 +429,13 @@ fn arr2(
 
 /// A float or a sequence of `n` floats.
 fn per_channel(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
-    if let Ok(v) = obj.extract::<f64>() {
-        return Ok(vec![v; n]);
+    if is_scalar(obj)? {
+        return Ok(vec![float_arg(obj, name)?; n]);
+    }
+    if obj.is_instance_of::<PyString>() {
+        return Err(setting_type_err(format!(
+            "{name} is a str, expected a float or a sequence of {n} floats"
+        )));
     }
     arr1(obj, name, Some(n))
 }
@@ -202,7 +445,7 @@ fn thetas_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Vec<f64>>> {
     let mut out = Vec::new();
     let iter = obj
         .try_iter()
-        .map_err(|_| PyTypeError::new_err(format!("{name} must be a list of 1-D arrays")))?;
+        .map_err(|_| array_type_err(format!("{name} must be a list of 1-D arrays")))?;
     for (i, item) in iter.enumerate() {
         out.push(arr1(&item?, &format!("{name}[{i}]"), None)?);
     }
@@ -236,22 +479,66 @@ fn histories(
     Ok((yv, uv, ev, rows))
 }
 
-fn blocks_arg(blocks: Option<Vec<i64>>, moves: usize) -> PyResult<Vec<usize>> {
-    match blocks {
-        None => Ok(vec![1; moves]),
-        Some(b) => b
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| {
-                if v >= 1 {
-                    Ok(v as usize)
-                } else {
-                    Err(setting_err(format!(
-                        "blocks[{i}] is {v}, expected block lengths >= 1"
-                    )))
-                }
-            })
-            .collect(),
+fn blocks_arg(blocks: Option<&Bound<'_, PyAny>>, moves: usize) -> PyResult<Vec<usize>> {
+    let b = match blocks {
+        None => return Ok(vec![1; moves]),
+        Some(b) if b.is_none() => return Ok(vec![1; moves]),
+        Some(b) => b,
+    };
+    if b.is_instance_of::<PyString>() || is_scalar(b)? {
+        return Err(setting_type_err(format!(
+            "blocks is {} of type {}, expected a sequence of integers",
+            b.repr().map(|r| r.to_string()).unwrap_or_default(),
+            type_name(b)
+        )));
+    }
+    let iter = b.try_iter().map_err(|_| {
+        setting_type_err(format!(
+            "blocks is of type {}, expected a sequence of integers",
+            type_name(b)
+        ))
+    })?;
+    iter.enumerate()
+        .map(|(i, item)| {
+            let name = format!("blocks[{i}]");
+            let v = int_arg(&item?, &name)?;
+            if v >= 1 {
+                usize::try_from(v).map_err(|_| setting_err(format!("{name} is {v}, too large")))
+            } else {
+                Err(setting_err(format!(
+                    "{name} is {v}, expected block lengths >= 1"
+                )))
+            }
+        })
+        .collect()
+}
+
+/// Work units (multiply-adds, roughly) above which a call releases the GIL: about 50 us on the
+/// machines this was measured on; below it, releasing and re-taking the GIL costs more than the
+/// other threads gain.
+const GIL_WORK: usize = 20_000;
+
+/// Run `f` without the GIL when `release` (long computations), with it otherwise.
+fn release_if<T: Send>(py: Python<'_>, release: bool, f: impl FnOnce() -> T + Send) -> T {
+    if release {
+        py.allow_threads(f)
+    } else {
+        f()
+    }
+}
+
+/// `NonFiniteError` when a computation on finite inputs overflowed to inf or NaN.
+fn finite_out(what: &str, values: &[f64]) -> PyResult<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(err(
+            Kind::NonFinite,
+            format!(
+                "{what}: finite inputs gave a non-finite result ({}) at flat index {i} \
+                 (the values overflow float64)",
+                values[i]
+            ),
+        )),
     }
 }
 
@@ -298,75 +585,85 @@ pub struct PyStructure {
 #[pymethods]
 impl PyStructure {
     #[new]
-    #[pyo3(signature = (terms, *, output, n_outputs = 2, n_inputs = 2, target = "increment"))]
+    #[pyo3(signature = (terms, *, output, n_outputs = None, n_inputs = None, target = None))]
     fn new(
-        terms: Vec<String>,
-        output: i64,
-        n_outputs: i64,
-        n_inputs: i64,
-        target: &str,
+        terms: &Bound<'_, PyAny>,
+        output: &Bound<'_, PyAny>,
+        n_outputs: Option<&Bound<'_, PyAny>>,
+        n_inputs: Option<&Bound<'_, PyAny>>,
+        target: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let target = Target::parse(target).py()?;
-        let inner = Structure::from_names(
-            &terms,
-            nonneg(output, "output")?,
-            nonneg(n_outputs, "n_outputs")?,
-            nonneg(n_inputs, "n_inputs")?,
-            target,
-        )
-        .py()?;
-        Ok(PyStructure { inner })
+        guard(|| {
+            let terms = str_list_arg(terms, "terms")?;
+            let target = match target {
+                Some(t) if !t.is_none() => Target::parse(&str_arg(t, "target")?).py()?,
+                _ => Target::Increment,
+            };
+            let inner = Structure::from_names(
+                &terms,
+                count_arg(output, "output")?,
+                count_or(n_outputs, "n_outputs", 2)?,
+                count_or(n_inputs, "n_inputs", 2)?,
+                target,
+            )
+            .py()?;
+            Ok(PyStructure { inner })
+        })
     }
 
     /// The paper's eq. (25) structure (level target).
     #[staticmethod]
-    #[pyo3(signature = (output, *, ny = 2, nu = 2, ne = 1, n_outputs = 2, n_inputs = 2))]
+    #[pyo3(signature = (output, *, ny = None, nu = None, ne = None, n_outputs = None, n_inputs = None))]
     fn paper(
-        output: i64,
-        ny: i64,
-        nu: i64,
-        ne: i64,
-        n_outputs: i64,
-        n_inputs: i64,
+        output: &Bound<'_, PyAny>,
+        ny: Option<&Bound<'_, PyAny>>,
+        nu: Option<&Bound<'_, PyAny>>,
+        ne: Option<&Bound<'_, PyAny>>,
+        n_outputs: Option<&Bound<'_, PyAny>>,
+        n_inputs: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let inner = Structure::paper(
-            nonneg(output, "output")?,
-            nonneg(ny, "ny")?,
-            nonneg(nu, "nu")?,
-            nonneg(ne, "ne")?,
-            nonneg(n_outputs, "n_outputs")?,
-            nonneg(n_inputs, "n_inputs")?,
-        )
-        .py()?;
-        Ok(PyStructure { inner })
+        guard(|| {
+            let inner = Structure::paper(
+                count_arg(output, "output")?,
+                count_or(ny, "ny", 2)?,
+                count_or(nu, "nu", 2)?,
+                count_or(ne, "ne", 1)?,
+                count_or(n_outputs, "n_outputs", 2)?,
+                count_or(n_inputs, "n_inputs", 2)?,
+            )
+            .py()?;
+            Ok(PyStructure { inner })
+        })
     }
 
     /// The increment form (target y(t) - y(t-1)).
     #[staticmethod]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (output, *, ny = 2, nu = 2, ne = 0, nonlinear = false, cross = true, n_outputs = 2, n_inputs = 2))]
+    #[pyo3(signature = (output, *, ny = None, nu = None, ne = None, nonlinear = None, cross = None, n_outputs = None, n_inputs = None))]
     fn increment(
-        output: i64,
-        ny: i64,
-        nu: i64,
-        ne: i64,
-        nonlinear: bool,
-        cross: bool,
-        n_outputs: i64,
-        n_inputs: i64,
+        output: &Bound<'_, PyAny>,
+        ny: Option<&Bound<'_, PyAny>>,
+        nu: Option<&Bound<'_, PyAny>>,
+        ne: Option<&Bound<'_, PyAny>>,
+        nonlinear: Option<&Bound<'_, PyAny>>,
+        cross: Option<&Bound<'_, PyAny>>,
+        n_outputs: Option<&Bound<'_, PyAny>>,
+        n_inputs: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let inner = Structure::increment(
-            nonneg(output, "output")?,
-            nonneg(ny, "ny")?,
-            nonneg(nu, "nu")?,
-            nonneg(ne, "ne")?,
-            nonlinear,
-            cross,
-            nonneg(n_outputs, "n_outputs")?,
-            nonneg(n_inputs, "n_inputs")?,
-        )
-        .py()?;
-        Ok(PyStructure { inner })
+        guard(|| {
+            let inner = Structure::increment(
+                count_arg(output, "output")?,
+                count_or(ny, "ny", 2)?,
+                count_or(nu, "nu", 2)?,
+                count_or(ne, "ne", 0)?,
+                bool_or(nonlinear, "nonlinear", false)?,
+                bool_or(cross, "cross", true)?,
+                count_or(n_outputs, "n_outputs", 2)?,
+                count_or(n_inputs, "n_inputs", 2)?,
+            )
+            .py()?;
+            Ok(PyStructure { inner })
+        })
     }
 
     #[getter]
@@ -406,11 +703,14 @@ impl PyStructure {
         u_hist: &Bound<'py, PyAny>,
         e_hist: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let s = &self.inner;
-        let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, s.n_outputs(), s.n_inputs())?;
-        let mut phi = vec![0.0; s.n_params()];
-        s.regressor(&y, &u, &e, rows, &mut phi).py()?;
-        Ok(out1(py, &phi))
+        guard(|| {
+            let s = &self.inner;
+            let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, s.n_outputs(), s.n_inputs())?;
+            let mut phi = vec![0.0; s.n_params()];
+            s.regressor(&y, &u, &e, rows, &mut phi).py()?;
+            finite_out("regressor", &phi)?;
+            Ok(out1(py, &phi))
+        })
     }
 
     /// Regression rows for every t in start..N (default start = max_lag): (phi, target).
@@ -422,22 +722,26 @@ impl PyStructure {
         y: &Bound<'py, PyAny>,
         u: &Bound<'py, PyAny>,
         e: Option<&Bound<'py, PyAny>>,
-        start: Option<i64>,
+        start: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
-        let s = &self.inner;
-        let (yv, n, _) = arr2(y, "y", None, Some(s.n_outputs()))?;
-        let (uv, _, _) = arr2(u, "u", Some(n), Some(s.n_inputs()))?;
-        let ev = match e {
-            Some(e) => arr2(e, "e", Some(n), Some(s.n_outputs()))?.0,
-            None => vec![0.0; n * s.n_outputs()],
-        };
-        let start = match start {
-            Some(v) => nonneg(v, "start")?,
-            None => s.max_lag(),
-        };
-        let (phi, target) = s.regressor_matrix(&yv, &uv, &ev, n, start).py()?;
-        let rows = target.len();
-        Ok((out2(py, &phi, rows, s.n_params())?, out1(py, &target)))
+        guard(|| {
+            let s = &self.inner;
+            let (yv, n, _) = arr2(y, "y", None, Some(s.n_outputs()))?;
+            let (uv, _, _) = arr2(u, "u", Some(n), Some(s.n_inputs()))?;
+            let ev = match e {
+                Some(e) if !e.is_none() => arr2(e, "e", Some(n), Some(s.n_outputs()))?.0,
+                _ => vec![0.0; n * s.n_outputs()],
+            };
+            let start = count_or(start, "start", s.max_lag())?;
+            // O(rows x terms): without the GIL, so other Python threads keep running
+            let (phi, target) = py
+                .allow_threads(|| s.regressor_matrix(&yv, &uv, &ev, n, start))
+                .py()?;
+            finite_out("regressor_matrix (phi)", &phi)?;
+            finite_out("regressor_matrix (target)", &target)?;
+            let rows = target.len();
+            Ok((out2(py, &phi, rows, s.n_params())?, out1(py, &target)))
+        })
     }
 
     fn __repr__(&self) -> String {
@@ -463,12 +767,15 @@ impl PyStructure {
 fn structures_arg(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Structure>> {
     let iter = obj
         .try_iter()
-        .map_err(|_| PyTypeError::new_err("structures must be a list of NarmaxStructure"))?;
+        .map_err(|_| setting_type_err("structures must be a list of NarmaxStructure".into()))?;
     let mut out = Vec::new();
     for (i, item) in iter.enumerate() {
         let item = item?;
         let s = item.downcast::<PyStructure>().map_err(|_| {
-            PyTypeError::new_err(format!("structures[{i}] is not a NarmaxStructure"))
+            setting_type_err(format!(
+                "structures[{i}] is of type {}, expected a NarmaxStructure",
+                type_name(&item)
+            ))
         })?;
         out.push(s.get().inner.clone());
     }
@@ -485,8 +792,10 @@ pub struct PySystem {
 impl PySystem {
     #[new]
     fn new(structures: &Bound<'_, PyAny>) -> PyResult<Self> {
-        let inner = System::new(structures_arg(structures)?).py()?;
-        Ok(PySystem { inner })
+        guard(|| {
+            let inner = System::new(structures_arg(structures)?).py()?;
+            Ok(PySystem { inner })
+        })
     }
 
     #[getter]
@@ -524,12 +833,20 @@ impl PySystem {
         e_hist: &Bound<'py, PyAny>,
         u_future: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let sys = &self.inner;
-        let th = thetas_arg(thetas, "thetas")?;
-        let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, sys.n_outputs(), sys.n_inputs())?;
-        let (uf, np, _) = arr2(u_future, "u_future", None, Some(sys.n_inputs()))?;
-        let yhat = sys.predict(&th, &y, &u, &e, rows, &uf, np).py()?;
-        out2(py, &yhat, np, sys.n_outputs())
+        guard(|| {
+            let sys = &self.inner;
+            let th = thetas_arg(thetas, "thetas")?;
+            let (y, u, e, rows) =
+                histories(y_hist, u_hist, e_hist, sys.n_outputs(), sys.n_inputs())?;
+            let (uf, np, _) = arr2(u_future, "u_future", None, Some(sys.n_inputs()))?;
+            let work = np.saturating_mul(sys.n_params().iter().sum::<usize>());
+            let yhat = release_if(py, work > GIL_WORK, || {
+                sys.predict(&th, &y, &u, &e, rows, &uf, np)
+            })
+            .py()?;
+            finite_out("predict", &yhat)?;
+            out2(py, &yhat, np, sys.n_outputs())
+        })
     }
 
     /// Predictions (Np, n_outputs) and Jacobian (Np, n_outputs, n_inputs*Nc) for moves du
@@ -544,29 +861,38 @@ impl PySystem {
         u_hist: &Bound<'py, PyAny>,
         e_hist: &Bound<'py, PyAny>,
         du: &Bound<'py, PyAny>,
-        horizon: i64,
-        blocks: Option<Vec<i64>>,
+        horizon: &Bound<'py, PyAny>,
+        blocks: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray3<f64>>)> {
-        let sys = &self.inner;
-        let th = thetas_arg(thetas, "thetas")?;
-        let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, sys.n_outputs(), sys.n_inputs())?;
-        let (duv, _, nc) = arr2(du, "du", Some(sys.n_inputs()), None)?;
-        let blocks = blocks_arg(blocks, nc)?;
-        if blocks.len() != nc {
-            return Err(shape_err(format!(
-                "blocks has {} entries, expected {nc} (columns of du)",
-                blocks.len()
-            )));
-        }
-        let np = nonneg(horizon, "horizon")?;
-        let (yhat, jac) = sys
-            .predict_moves(&th, &y, &u, &e, rows, &duv, np, &blocks)
+        guard(|| {
+            let sys = &self.inner;
+            let th = thetas_arg(thetas, "thetas")?;
+            let (y, u, e, rows) =
+                histories(y_hist, u_hist, e_hist, sys.n_outputs(), sys.n_inputs())?;
+            let (duv, _, nc) = arr2(du, "du", Some(sys.n_inputs()), None)?;
+            let blocks = blocks_arg(blocks, nc)?;
+            if blocks.len() != nc {
+                return Err(shape_err(format!(
+                    "blocks has {} entries, expected {nc} (columns of du)",
+                    blocks.len()
+                )));
+            }
+            let np = count_arg(horizon, "horizon")?;
+            let work = np
+                .saturating_mul(sys.n_params().iter().sum::<usize>())
+                .saturating_mul(nc.max(1));
+            let (yhat, jac) = release_if(py, work > GIL_WORK, || {
+                sys.predict_moves(&th, &y, &u, &e, rows, &duv, np, &blocks)
+            })
             .py()?;
-        let no = sys.n_outputs();
-        Ok((
-            out2(py, &yhat, np, no)?,
-            out3(py, &jac, np, no, sys.n_inputs() * nc)?,
-        ))
+            finite_out("predict_moves (predictions)", &yhat)?;
+            finite_out("predict_moves (Jacobian)", &jac)?;
+            let no = sys.n_outputs();
+            Ok((
+                out2(py, &yhat, np, no)?,
+                out3(py, &jac, np, no, sys.n_inputs() * nc)?,
+            ))
+        })
     }
 
     /// Offline regression rows of every structure for t in max_lag..N: [(phi, target), ...].
@@ -579,23 +905,34 @@ impl PySystem {
         u: &Bound<'py, PyAny>,
         e: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Vec<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)>> {
-        let sys = &self.inner;
-        let (no, ni) = (sys.n_outputs(), sys.n_inputs());
-        let (yv, n, _) = arr2(y, "y", None, Some(no))?;
-        let (uv, _, _) = arr2(u, "u", Some(n), Some(ni))?;
-        let ev = match e {
-            Some(e) => arr2(e, "e", Some(n), Some(no))?.0,
-            None => vec![0.0; n * no],
-        };
-        let blocks = sys.regressor_matrices(&yv, &uv, &ev, n).py()?;
-        blocks
-            .into_iter()
-            .zip(sys.structures())
-            .map(|((phi, target), s)| {
-                let rows = target.len();
-                Ok((out2(py, &phi, rows, s.n_params())?, out1(py, &target)))
-            })
-            .collect()
+        guard(|| {
+            let sys = &self.inner;
+            let (no, ni) = (sys.n_outputs(), sys.n_inputs());
+            let (yv, n, _) = arr2(y, "y", None, Some(no))?;
+            let (uv, _, _) = arr2(u, "u", Some(n), Some(ni))?;
+            let ev = match e {
+                Some(e) if !e.is_none() => arr2(e, "e", Some(n), Some(no))?.0,
+                _ => vec![0.0; n * no],
+            };
+            // O(rows x terms): without the GIL, so other Python threads keep running
+            let blocks = py
+                .allow_threads(|| sys.regressor_matrices(&yv, &uv, &ev, n))
+                .py()?;
+            blocks
+                .into_iter()
+                .zip(sys.structures())
+                .enumerate()
+                .map(|(i, ((phi, target), s))| {
+                    finite_out(&format!("regressor_matrix of structure {i} (phi)"), &phi)?;
+                    finite_out(
+                        &format!("regressor_matrix of structure {i} (target)"),
+                        &target,
+                    )?;
+                    let rows = target.len();
+                    Ok((out2(py, &phi, rows, s.n_params())?, out1(py, &target)))
+                })
+                .collect()
+        })
     }
 
     fn __repr__(&self) -> String {
@@ -611,11 +948,17 @@ impl PySystem {
 
 // ---------------------------------------------------------------- Rls
 
-fn p0_arg(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<InitialCovariance> {
-    if let Ok(v) = obj.extract::<f64>() {
-        return Ok(InitialCovariance::Scalar(v));
+/// p0: a float (P0 = p0 I) or an (n, n) array.
+fn p0_arg(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<InitialCovariance> {
+    if is_scalar(obj)? {
+        return Ok(InitialCovariance::Scalar(float_arg(obj, name)?));
     }
-    let (m, _, _) = arr2(obj, "p0", Some(n), Some(n))?;
+    if obj.is_instance_of::<PyString>() {
+        return Err(setting_type_err(format!(
+            "{name} is a str, expected a float or an ({n}, {n}) array"
+        )));
+    }
+    let (m, _, _) = arr2(obj, name, Some(n), Some(n))?;
     Ok(InitialCovariance::Matrix(m))
 }
 
@@ -629,43 +972,60 @@ pub struct PyRls {
 #[pymethods]
 impl PyRls {
     #[new]
-    #[pyo3(signature = (n_params, *, forgetting = 0.998, p0 = None, trace_max = None, theta0 = None))]
+    #[pyo3(signature = (n_params, *, forgetting = None, p0 = None, trace_max = None, theta0 = None))]
     fn new(
-        n_params: i64,
-        forgetting: f64,
+        n_params: &Bound<'_, PyAny>,
+        forgetting: Option<&Bound<'_, PyAny>>,
         p0: Option<&Bound<'_, PyAny>>,
-        trace_max: Option<f64>,
+        trace_max: Option<&Bound<'_, PyAny>>,
         theta0: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let n = nonneg(n_params, "n_params")?;
-        let p0 = match p0 {
-            Some(p) => p0_arg(p, n)?,
-            None => InitialCovariance::Scalar(100.0),
-        };
-        let theta0 = theta0.map(|t| arr1(t, "theta0", Some(n))).transpose()?;
-        let inner = Rls::new(n, forgetting, p0, trace_max, theta0).py()?;
-        Ok(PyRls {
-            inner,
-            phi: Vec::new(),
+        guard(|| {
+            let n = count_arg(n_params, "n_params")?;
+            let forgetting = float_or(forgetting, "forgetting", 0.998)?;
+            let p0 = match p0 {
+                Some(p) if !p.is_none() => p0_arg(p, "p0", n)?,
+                _ => InitialCovariance::Scalar(100.0),
+            };
+            let trace_max = match trace_max {
+                Some(t) if !t.is_none() => Some(float_arg(t, "trace_max")?),
+                _ => None,
+            };
+            let theta0 = match theta0 {
+                Some(t) if !t.is_none() => Some(arr1(t, "theta0", Some(n))?),
+                _ => None,
+            };
+            let inner = Rls::new(n, forgetting, p0, trace_max, theta0).py()?;
+            Ok(PyRls {
+                inner,
+                phi: Vec::new(),
+            })
         })
     }
 
     /// One update; returns the a-priori error y - phi^T theta.
-    fn update(&mut self, phi: &Bound<'_, PyAny>, y: f64) -> PyResult<f64> {
-        let shape = read_array(phi, "phi", &mut self.phi)?;
-        if shape.len() != 1 {
-            return Err(shape_err(format!(
-                "phi has shape {}, expected a 1-D array",
-                fmt_shape(&shape)
-            )));
-        }
-        self.inner.update(&self.phi, y).py()
+    fn update(&mut self, phi: &Bound<'_, PyAny>, y: &Bound<'_, PyAny>) -> PyResult<f64> {
+        guard(|| {
+            let y = float_arg(y, "y")?;
+            let shape = read_array(phi, "phi", &mut self.phi)?;
+            if shape.len() != 1 {
+                return Err(shape_err(format!(
+                    "phi has shape {}, expected a 1-D array",
+                    fmt_shape(&shape)
+                )));
+            }
+            self.inner.update(&self.phi, y).py()
+        })
     }
 
     /// phi^T theta.
     fn predict(&self, phi: &Bound<'_, PyAny>) -> PyResult<f64> {
-        let phi = arr1(phi, "phi", None)?;
-        self.inner.predict(&phi).py()
+        guard(|| {
+            let phi = arr1(phi, "phi", None)?;
+            let v = self.inner.predict(&phi).py()?;
+            finite_out("predict", &[v])?;
+            Ok(v)
+        })
     }
 
     #[getter]
@@ -707,19 +1067,23 @@ impl PyRls {
 
 /// Solve (Phi^T Phi + ridge I) theta = Phi^T y (min-norm least squares by SVD when ridge == 0).
 #[pyfunction(name = "batch_least_squares")]
-#[pyo3(signature = (phi, y, *, ridge = 0.0))]
+#[pyo3(signature = (phi, y, *, ridge = None))]
 fn py_batch_least_squares<'py>(
     py: Python<'py>,
     phi: &Bound<'py, PyAny>,
     y: &Bound<'py, PyAny>,
-    ridge: f64,
+    ridge: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-    let (p, rows, n) = arr2(phi, "phi", None, None)?;
-    let yv = arr1(y, "y", Some(rows))?;
-    let th = py
-        .allow_threads(|| batch_least_squares(&p, rows, n, &yv, ridge))
-        .py()?;
-    Ok(out1(py, &th))
+    guard(|| {
+        let ridge = float_or(ridge, "ridge", 0.0)?;
+        let (p, rows, n) = arr2(phi, "phi", None, None)?;
+        let yv = arr1(y, "y", Some(rows))?;
+        let th = py
+            .allow_threads(|| batch_least_squares(&p, rows, n, &yv, ridge))
+            .py()?;
+        finite_out("batch_least_squares", &th)?;
+        Ok(out1(py, &th))
+    })
 }
 
 // ---------------------------------------------------------------- Nampc
@@ -729,20 +1093,20 @@ fn py_batch_least_squares<'py>(
 fn nampc_settings(
     no: usize,
     ni: usize,
-    horizon: i64,
-    moves: i64,
-    blocks: Option<Vec<i64>>,
+    horizon: Option<&Bound<'_, PyAny>>,
+    moves: Option<&Bound<'_, PyAny>>,
+    blocks: Option<&Bound<'_, PyAny>>,
     q: Option<&Bound<'_, PyAny>>,
     r_u: Option<&Bound<'_, PyAny>>,
     r_du: Option<&Bound<'_, PyAny>>,
     u_min: Option<&Bound<'_, PyAny>>,
     u_max: Option<&Bound<'_, PyAny>>,
     du_max: Option<&Bound<'_, PyAny>>,
-    gn_iterations: i64,
+    gn_iterations: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<NampcSettings> {
     let mut s = NampcSettings::defaults(no, ni);
-    s.horizon = nonneg(horizon, "horizon")?;
-    let moves = nonneg(moves, "moves")?;
+    s.horizon = count_or(horizon, "horizon", s.horizon)?;
+    let moves = count_or(moves, "moves", s.moves())?;
     s.blocks = blocks_arg(blocks, moves)?;
     if s.blocks.len() != moves {
         return Err(setting_err(format!(
@@ -751,8 +1115,8 @@ fn nampc_settings(
         )));
     }
     let pick = |o: Option<&Bound<'_, PyAny>>, name: &str, n: usize, dflt: &Vec<f64>| match o {
-        Some(v) => per_channel(v, name, n),
-        None => Ok(dflt.clone()),
+        Some(v) if !v.is_none() => per_channel(v, name, n),
+        _ => Ok(dflt.clone()),
     };
     s.q = pick(q, "q", no, &s.q)?;
     s.r_u = pick(r_u, "r_u", ni, &s.r_u)?;
@@ -760,7 +1124,7 @@ fn nampc_settings(
     s.u_min = pick(u_min, "u_min", ni, &s.u_min)?;
     s.u_max = pick(u_max, "u_max", ni, &s.u_max)?;
     s.du_max = pick(du_max, "du_max", ni, &s.du_max)?;
-    s.gn_iterations = nonneg(gn_iterations, "gn_iterations")?;
+    s.gn_iterations = count_or(gn_iterations, "gn_iterations", s.gn_iterations)?;
     s.validate(no, ni).py()?;
     Ok(s)
 }
@@ -837,38 +1201,46 @@ pub struct PyNampc {
 impl PyNampc {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (system, *, horizon = 30, moves = 3, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = 1))]
+    #[pyo3(signature = (system, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None))]
     fn new(
-        system: &Bound<'_, PySystem>,
-        horizon: i64,
-        moves: i64,
-        blocks: Option<Vec<i64>>,
+        system: &Bound<'_, PyAny>,
+        horizon: Option<&Bound<'_, PyAny>>,
+        moves: Option<&Bound<'_, PyAny>>,
+        blocks: Option<&Bound<'_, PyAny>>,
         q: Option<&Bound<'_, PyAny>>,
         r_u: Option<&Bound<'_, PyAny>>,
         r_du: Option<&Bound<'_, PyAny>>,
         u_min: Option<&Bound<'_, PyAny>>,
         u_max: Option<&Bound<'_, PyAny>>,
         du_max: Option<&Bound<'_, PyAny>>,
-        gn_iterations: i64,
+        gn_iterations: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let sys = system.get().inner.clone();
-        let settings = nampc_settings(
-            sys.n_outputs(),
-            sys.n_inputs(),
-            horizon,
-            moves,
-            blocks,
-            q,
-            r_u,
-            r_du,
-            u_min,
-            u_max,
-            du_max,
-            gn_iterations,
-        )?;
-        let inner = Nampc::new(sys, settings).py()?;
-        let solution = inner.new_solution();
-        Ok(PyNampc { inner, solution })
+        guard(|| {
+            let system = system.downcast::<PySystem>().map_err(|_| {
+                setting_type_err(format!(
+                    "system is of type {}, expected a NarmaxSystem",
+                    type_name(system)
+                ))
+            })?;
+            let sys = system.get().inner.clone();
+            let settings = nampc_settings(
+                sys.n_outputs(),
+                sys.n_inputs(),
+                horizon,
+                moves,
+                blocks,
+                q,
+                r_u,
+                r_du,
+                u_min,
+                u_max,
+                du_max,
+                gn_iterations,
+            )?;
+            let inner = Nampc::new(sys, settings).py()?;
+            let solution = inner.new_solution();
+            Ok(PyNampc { inner, solution })
+        })
     }
 
     /// One NAMPC step: y_hist, e_hist end at k, u_hist at k-1; reference (Np, n_outputs).
@@ -881,19 +1253,21 @@ impl PyNampc {
         e_hist: &Bound<'_, PyAny>,
         reference: &Bound<'_, PyAny>,
     ) -> PyResult<Py<PySolution>> {
-        let (no, ni) = (
-            self.inner.system().n_outputs(),
-            self.inner.system().n_inputs(),
-        );
-        let np = self.inner.settings().horizon;
-        let th = thetas_arg(thetas, "thetas")?;
-        let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, no, ni)?;
-        let (r, _, _) = arr2(reference, "reference", Some(np), Some(no))?;
-        let inner = &mut self.inner;
-        let solution = &mut self.solution;
-        py.allow_threads(|| inner.solve(&th, &y, &u, &e, rows, &r, solution))
-            .py()?;
-        solution_obj(py, &self.solution, ni, no)
+        guard(|| {
+            let (no, ni) = (
+                self.inner.system().n_outputs(),
+                self.inner.system().n_inputs(),
+            );
+            let np = self.inner.settings().horizon;
+            let th = thetas_arg(thetas, "thetas")?;
+            let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, no, ni)?;
+            let (r, _, _) = arr2(reference, "reference", Some(np), Some(no))?;
+            let inner = &mut self.inner;
+            let solution = &mut self.solution;
+            py.allow_threads(|| inner.solve(&th, &y, &u, &e, rows, &r, solution))
+                .py()?;
+            solution_obj(py, &self.solution, ni, no)
+        })
     }
 
     #[getter]
@@ -961,15 +1335,29 @@ impl PyNampc {
 
 /// p0: a float, or a list with one float or (n, n) array per model.
 fn p0_list(obj: Option<&Bound<'_, PyAny>>, sizes: &[usize]) -> PyResult<Vec<InitialCovariance>> {
-    let Some(obj) = obj else {
-        return Ok(vec![InitialCovariance::Scalar(100.0); sizes.len()]);
+    let obj = match obj {
+        Some(o) if !o.is_none() => o,
+        _ => return Ok(vec![InitialCovariance::Scalar(100.0); sizes.len()]),
     };
-    if let Ok(v) = obj.extract::<f64>() {
-        return Ok(vec![InitialCovariance::Scalar(v); sizes.len()]);
+    if is_scalar(obj)? {
+        return Ok(vec![
+            InitialCovariance::Scalar(float_arg(obj, "p0")?);
+            sizes.len()
+        ]);
+    }
+    if obj.is_instance_of::<PyString>() {
+        return Err(setting_type_err(
+            "p0 is a str, expected a float or a list (one entry per model)".into(),
+        ));
     }
     let items: Vec<Bound<'_, PyAny>> = obj
         .try_iter()
-        .map_err(|_| PyTypeError::new_err("p0 must be a float or a list (one entry per model)"))?
+        .map_err(|_| {
+            setting_type_err(format!(
+                "p0 is of type {}, expected a float or a list (one entry per model)",
+                type_name(obj)
+            ))
+        })?
         .collect::<PyResult<_>>()?;
     if items.len() != sizes.len() {
         return Err(shape_err(format!(
@@ -982,30 +1370,40 @@ fn p0_list(obj: Option<&Bound<'_, PyAny>>, sizes: &[usize]) -> PyResult<Vec<Init
         .iter()
         .zip(sizes)
         .enumerate()
-        .map(|(i, (it, &n))| {
-            if let Ok(v) = it.extract::<f64>() {
-                Ok(InitialCovariance::Scalar(v))
-            } else {
-                let (m, _, _) = arr2(it, &format!("p0[{i}]"), Some(n), Some(n))?;
-                Ok(InitialCovariance::Matrix(m))
-            }
-        })
+        .map(|(i, (it, &n))| p0_arg(it, &format!("p0[{i}]"), n))
         .collect()
 }
 
 fn trace_max_list(obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Option<f64>>> {
-    let Some(obj) = obj else {
-        return Ok(vec![None; n]);
+    let obj = match obj {
+        Some(o) if !o.is_none() => o,
+        _ => return Ok(vec![None; n]),
     };
-    if obj.is_none() {
-        return Ok(vec![None; n]);
+    if is_scalar(obj)? {
+        return Ok(vec![Some(float_arg(obj, "trace_max")?); n]);
     }
-    if let Ok(v) = obj.extract::<f64>() {
-        return Ok(vec![Some(v); n]);
+    let bad = || {
+        setting_type_err(format!(
+            "trace_max is of type {}, expected None, a float or a list of floats/None",
+            type_name(obj)
+        ))
+    };
+    if obj.is_instance_of::<PyString>() {
+        return Err(bad());
     }
-    let v: Vec<Option<f64>> = obj.extract().map_err(|_| {
-        PyTypeError::new_err("trace_max must be None, a float or a list of floats/None")
-    })?;
+    let v: Vec<Option<f64>> = obj
+        .try_iter()
+        .map_err(|_| bad())?
+        .enumerate()
+        .map(|(i, item)| {
+            let item = item?;
+            if item.is_none() {
+                Ok(None)
+            } else {
+                float_arg(&item, &format!("trace_max[{i}]")).map(Some)
+            }
+        })
+        .collect::<PyResult<_>>()?;
     if v.len() != n {
         return Err(shape_err(format!(
             "trace_max has {} entries, expected {n} (one per model)",
@@ -1034,70 +1432,77 @@ impl PyController {
 impl PyController {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (structures, thetas, *, horizon = 30, moves = 3, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = 1, decimation = 10, forgetting = 0.998, p0 = None, trace_max = None, adapt = true))]
+    #[pyo3(signature = (structures, thetas, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None, decimation = None, forgetting = None, p0 = None, trace_max = None, adapt = None))]
     fn new(
         structures: &Bound<'_, PyAny>,
         thetas: &Bound<'_, PyAny>,
-        horizon: i64,
-        moves: i64,
-        blocks: Option<Vec<i64>>,
+        horizon: Option<&Bound<'_, PyAny>>,
+        moves: Option<&Bound<'_, PyAny>>,
+        blocks: Option<&Bound<'_, PyAny>>,
         q: Option<&Bound<'_, PyAny>>,
         r_u: Option<&Bound<'_, PyAny>>,
         r_du: Option<&Bound<'_, PyAny>>,
         u_min: Option<&Bound<'_, PyAny>>,
         u_max: Option<&Bound<'_, PyAny>>,
         du_max: Option<&Bound<'_, PyAny>>,
-        gn_iterations: i64,
-        decimation: i64,
-        forgetting: f64,
+        gn_iterations: Option<&Bound<'_, PyAny>>,
+        decimation: Option<&Bound<'_, PyAny>>,
+        forgetting: Option<&Bound<'_, PyAny>>,
         p0: Option<&Bound<'_, PyAny>>,
         trace_max: Option<&Bound<'_, PyAny>>,
-        adapt: bool,
+        adapt: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let structs = structures_arg(structures)?;
-        let first = structs
-            .first()
-            .ok_or_else(|| setting_err("structures is empty".into()))?;
-        let (no, ni) = (first.n_outputs(), first.n_inputs());
-        let sizes: Vec<usize> = structs.iter().map(Structure::n_params).collect();
-        let th = thetas_arg(thetas, "thetas")?;
-        let nampc = nampc_settings(
-            no,
-            ni,
-            horizon,
-            moves,
-            blocks,
-            q,
-            r_u,
-            r_du,
-            u_min,
-            u_max,
-            du_max,
-            gn_iterations,
-        )?;
-        let settings = ControllerSettings {
-            nampc,
-            decimation: nonneg(decimation, "decimation")?,
-            forgetting,
-            p0: p0_list(p0, &sizes)?,
-            trace_max: trace_max_list(trace_max, sizes.len())?,
-            adapt,
-        };
-        let inner = Controller::new(structs, &th, settings).py()?;
-        Ok(PyController {
-            inner,
-            y: Vec::with_capacity(no),
-            reference: Vec::new(),
+        guard(|| {
+            let structs = structures_arg(structures)?;
+            let first = structs
+                .first()
+                .ok_or_else(|| setting_err("structures is empty".into()))?;
+            let (no, ni) = (first.n_outputs(), first.n_inputs());
+            let sizes: Vec<usize> = structs.iter().map(Structure::n_params).collect();
+            let th = thetas_arg(thetas, "thetas")?;
+            let nampc = nampc_settings(
+                no,
+                ni,
+                horizon,
+                moves,
+                blocks,
+                q,
+                r_u,
+                r_du,
+                u_min,
+                u_max,
+                du_max,
+                gn_iterations,
+            )?;
+            let settings = ControllerSettings {
+                nampc,
+                decimation: count_or(decimation, "decimation", 10)?,
+                forgetting: float_or(forgetting, "forgetting", 0.998)?,
+                p0: p0_list(p0, &sizes)?,
+                trace_max: trace_max_list(trace_max, sizes.len())?,
+                adapt: bool_or(adapt, "adapt", true)?,
+            };
+            let inner = Controller::new(structs, &th, settings).py()?;
+            Ok(PyController {
+                inner,
+                y: Vec::with_capacity(no),
+                reference: Vec::new(),
+            })
         })
     }
 
     /// Fill the history with y0 / u0 (default 0), zero errors; counter = 0; hold u0.
     #[pyo3(signature = (y0, u0 = None))]
     fn reset(&mut self, y0: &Bound<'_, PyAny>, u0: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
-        let (no, ni) = self.dims();
-        let y0 = arr1(y0, "y0", Some(no))?;
-        let u0 = u0.map(|u| arr1(u, "u0", Some(ni))).transpose()?;
-        self.inner.reset(&y0, u0.as_deref()).py()
+        guard(|| {
+            let (no, ni) = self.dims();
+            let y0 = arr1(y0, "y0", Some(no))?;
+            let u0 = match u0 {
+                Some(u) if !u.is_none() => Some(arr1(u, "u0", Some(ni))?),
+                _ => None,
+            };
+            self.inner.reset(&y0, u0.as_deref()).py()
+        })
     }
 
     /// One 1 ms tick: y (n_outputs,), reference (Np, n_outputs). Returns the held input.
@@ -1107,24 +1512,26 @@ impl PyController {
         y: &Bound<'py, PyAny>,
         reference: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (no, _) = self.dims();
-        let np = self.inner.settings().nampc.horizon;
-        let shape = read_array(y, "y", &mut self.y)?;
-        if shape.len() != 1 || shape[0] != no {
-            return Err(shape_err(format!(
-                "y has shape {}, expected ({no},)",
-                fmt_shape(&shape)
-            )));
-        }
-        let shape = read_array(reference, "reference", &mut self.reference)?;
-        if shape.len() != 2 || shape[0] != np || shape[1] != no {
-            return Err(shape_err(format!(
-                "reference has shape {}, expected ({np}, {no})",
-                fmt_shape(&shape)
-            )));
-        }
-        let held = self.inner.tick(&self.y, &self.reference).py()?;
-        Ok(out1(py, held))
+        guard(|| {
+            let (no, _) = self.dims();
+            let np = self.inner.settings().nampc.horizon;
+            let shape = read_array(y, "y", &mut self.y)?;
+            if shape.len() != 1 || shape[0] != no {
+                return Err(shape_err(format!(
+                    "y has shape {}, expected ({no},)",
+                    fmt_shape(&shape)
+                )));
+            }
+            let shape = read_array(reference, "reference", &mut self.reference)?;
+            if shape.len() != 2 || shape[0] != np || shape[1] != no {
+                return Err(shape_err(format!(
+                    "reference has shape {}, expected ({np}, {no})",
+                    fmt_shape(&shape)
+                )));
+            }
+            let held = self.inner.tick(&self.y, &self.reference).py()?;
+            Ok(out1(py, held))
+        })
     }
 
     /// The a-priori one-step errors (n_outputs,) the next model step would compute for the
@@ -1135,16 +1542,18 @@ impl PyController {
         py: Python<'py>,
         y: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (no, _) = self.dims();
-        let shape = read_array(y, "y", &mut self.y)?;
-        if shape.len() != 1 || shape[0] != no {
-            return Err(shape_err(format!(
-                "y has shape {}, expected ({no},)",
-                fmt_shape(&shape)
-            )));
-        }
-        let errors = self.inner.prediction_errors(&self.y).py()?;
-        Ok(out1(py, errors))
+        guard(|| {
+            let (no, _) = self.dims();
+            let shape = read_array(y, "y", &mut self.y)?;
+            if shape.len() != 1 || shape[0] != no {
+                return Err(shape_err(format!(
+                    "y has shape {}, expected ({no},)",
+                    fmt_shape(&shape)
+                )));
+            }
+            let errors = self.inner.prediction_errors(&self.y).py()?;
+            Ok(out1(py, errors))
+        })
     }
 
     /// Replace the parameter estimates; optionally also the covariances.
@@ -1154,13 +1563,15 @@ impl PyController {
         thetas: &Bound<'_, PyAny>,
         p0: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<()> {
-        let th = thetas_arg(thetas, "thetas")?;
-        let sizes = self.inner.system().n_params();
-        let p0 = match p0 {
-            Some(p) => Some(p0_list(Some(p), &sizes)?),
-            None => None,
-        };
-        self.inner.set_thetas(&th, p0).py()
+        guard(|| {
+            let th = thetas_arg(thetas, "thetas")?;
+            let sizes = self.inner.system().n_params();
+            let p0 = match p0 {
+                Some(p) if !p.is_none() => Some(p0_list(Some(p), &sizes)?),
+                _ => None,
+            };
+            self.inner.set_thetas(&th, p0).py()
+        })
     }
 
     #[getter]
@@ -1212,8 +1623,9 @@ impl PyController {
         self.inner.adapt()
     }
     #[setter]
-    fn set_adapt(&mut self, adapt: bool) {
-        self.inner.set_adapt(adapt);
+    fn set_adapt(&mut self, adapt: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.inner.set_adapt(bool_arg(adapt, "adapt")?);
+        Ok(())
     }
     #[getter]
     fn n_outputs(&self) -> usize {
@@ -1255,5 +1667,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyNampc>()?;
     m.add_class::<PySolution>()?;
     m.add_class::<PyController>()?;
+    m.add_function(wrap_pyfunction!(py_force_panic, m)?)?;
     Ok(())
 }

@@ -16,6 +16,9 @@ _ArrayLike = npt.ArrayLike
 _F64: TypeAlias = npt.NDArray[np.float64]
 _PerChannel: TypeAlias = float | Sequence[float] | _F64
 
+def _force_panic() -> None:
+    """Test hook, not part of the API: panics inside Rust; the boundary raises InternalError."""
+
 class NarmaxStructure:
     """One output's polynomial NARMAX model: a list of terms, its output and its target."""
 

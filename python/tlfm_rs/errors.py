@@ -8,8 +8,11 @@ callers who do not know this library.  The compiled core raises these same class
 from __future__ import annotations
 
 __all__ = [
+    "ArrayTypeError",
+    "InternalError",
     "NonFiniteError",
     "SettingError",
+    "SettingTypeError",
     "ShapeError",
     "SolverError",
     "TlfmError",
@@ -34,3 +37,27 @@ class SettingError(TlfmError, ValueError):
 
 class SolverError(TlfmError, RuntimeError):
     """A numerical routine could not produce a usable result."""
+
+
+class ArrayTypeError(ShapeError, TypeError):
+    """An array holds values of the wrong kind.
+
+    Complex numbers, strings, datetimes, booleans or Python objects where real numbers are
+    expected.  It is a :class:`ShapeError` and a ``TypeError``.
+    """
+
+
+class SettingTypeError(SettingError, TypeError):
+    """A setting has the wrong type.
+
+    For example a bool, float or string where an integer is expected, or a bool or complex number
+    where a real number is expected.  It is a :class:`SettingError` and a ``TypeError``.
+    """
+
+
+class InternalError(TlfmError, RuntimeError):
+    """A bug inside tlfm-rs: the compiled core caught one of its own panics.
+
+    The call that raised it did not complete; an object it was called on may hold a partial
+    update, so recreate or ``reset()`` it.  Please report the message.
+    """

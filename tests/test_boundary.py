@@ -1,0 +1,270 @@
+"""The Python boundary of the compiled core: panics, strict input types, error classes."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from tlfm_rs import _core
+from tlfm_rs.errors import (
+    ArrayTypeError,
+    InternalError,
+    NonFiniteError,
+    SettingError,
+    SettingTypeError,
+    ShapeError,
+    TlfmError,
+)
+
+S = _core.NarmaxStructure
+TH = [
+    np.array([0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0]),
+    np.array([0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1]),
+]
+REF = np.zeros((30, 2))
+
+
+def controller(**kw):
+    kw.setdefault("u_min", (-1.0, -1.0))
+    kw.setdefault("u_max", (1.0, 1.0))
+    return _core.NampcController([S.increment(0), S.increment(1)], TH, **kw)
+
+
+def nampc(**kw):
+    return _core.Nampc(_core.NarmaxSystem([S.increment(0), S.increment(1)]), **kw)
+
+
+# ---------------------------------------------------------------- panics
+
+
+def test_error_classes_derive_from_tlfm_error_and_a_builtin():
+    assert issubclass(InternalError, TlfmError) and issubclass(InternalError, RuntimeError)
+    assert issubclass(ArrayTypeError, ShapeError) and issubclass(ArrayTypeError, TypeError)
+    assert issubclass(SettingTypeError, SettingError)
+    assert issubclass(SettingTypeError, TypeError)
+
+
+def test_a_panic_becomes_internal_error():
+    # _force_panic is a private test hook: it panics inside Rust on purpose
+    try:
+        _core._force_panic()
+    except Exception as exc:  # noqa: BLE001 (a PanicException, a BaseException, would escape)
+        assert isinstance(exc, InternalError)
+        assert "forced by the test hook" in str(exc)
+    else:
+        pytest.fail("no exception")
+
+
+@pytest.mark.parametrize("n", [2**31, 2**32])
+def test_rls_sizes_that_panicked_give_a_tlfm_error(n):
+    # capacity overflow / index out of bounds inside the core reached Python as PanicException
+    with pytest.raises(TlfmError):
+        _core.Rls(n)
+
+
+def test_a_wrapping_lag_gives_a_tlfm_error():
+    h = np.zeros((2, 1))
+    with pytest.raises(TlfmError):
+        s = S(["dy1[k-18446744073709551615]"], output=0, n_outputs=1, n_inputs=1)
+        s.regressor(h, h, h)
+
+
+# ---------------------------------------------------------------- arrays of the wrong kind
+
+BAD_ARRAYS = {
+    "complex": np.array([1 + 5j, 2.0, 0.0, 0.0]),
+    "complex list": [1 + 5j, 2.0, 0.0, 0.0],
+    "numeric strings": np.array(["1", "2", "3", "4"]),
+    "string list": ["1", "2", "3", "4"],
+    "datetime64": np.array(["2020-01-01"] * 4, dtype="datetime64[D]"),
+    "timedelta64": np.array([1, 2, 3, 4], dtype="timedelta64[s]"),
+    "object": np.array([1.0, None, 2.0, 3.0], dtype=object),
+    "bool": np.array([True, False, True, True]),
+    "non-numeric": ["a", "b", "c", "d"],
+}
+
+
+@pytest.mark.parametrize("label", sorted(BAD_ARRAYS))
+def test_rls_update_rejects_arrays_of_the_wrong_kind(label):
+    r = _core.Rls(4)
+    r.update(np.arange(4.0), 1.0)
+    theta, cov = r.theta, r.covariance
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # complex used to be truncated with only a warning
+        with pytest.raises(ArrayTypeError) as info:
+            r.update(BAD_ARRAYS[label], 1.0)
+    assert isinstance(info.value, ShapeError) and "phi" in str(info.value)
+    np.testing.assert_array_equal(r.theta, theta)
+    np.testing.assert_array_equal(r.covariance, cov)
+    assert r.n_updates == 1
+
+
+def _bad_2d(label):
+    a = BAD_ARRAYS[label]
+    a = np.asarray(a)
+    return np.stack([a[:2]] * 3)
+
+
+@pytest.mark.parametrize("label", sorted(BAD_ARRAYS))
+def test_every_array_argument_rejects_the_wrong_kind(label):
+    s = S.increment(0)
+    sys = _core.NarmaxSystem([S.increment(0), S.increment(1)])
+    h = np.zeros((3, 2))
+    bad = _bad_2d(label)
+    calls = [
+        lambda: s.regressor(bad, h, h),
+        lambda: s.regressor_matrix(h, bad),
+        lambda: sys.predict(TH, h, h, bad, np.zeros((5, 2))),
+        lambda: sys.predict(TH, h, h, h, bad),
+        lambda: sys.predict_moves(TH, h, h, h, bad, horizon=5),
+        lambda: sys.regressor_matrix(bad, h),
+        lambda: _core.batch_least_squares(bad, np.zeros(3)),
+        lambda: nampc().solve(TH, h, h, h, np.resize(bad, (30, 2))),
+        lambda: controller().reset(bad[0]),
+        lambda: controller().prediction_errors(bad[0]),
+        lambda: controller().set_thetas([np.resize(BAD_ARRAYS[label], 8), TH[1]]),
+        lambda: _core.Rls(2, theta0=bad[0]),
+        lambda: _core.Rls(3, p0=bad),
+    ]
+    for i, call in enumerate(calls):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with pytest.raises(ArrayTypeError):
+                call()
+            assert i >= 0
+
+
+@pytest.mark.parametrize("label", sorted(BAD_ARRAYS))
+def test_tick_rejects_the_wrong_kind_and_changes_nothing(label):
+    c = controller()
+    for _ in range(12):
+        c.tick(np.array([0.01, -0.02]), REF + 0.1)
+    before = (c.counter, c.held_input, [t.copy() for t in c.thetas])
+    bad = np.resize(np.asarray(BAD_ARRAYS[label]), 2)
+    with pytest.raises(ArrayTypeError):
+        c.tick(bad, REF)
+    with pytest.raises(ArrayTypeError):
+        c.tick(np.zeros(2), np.resize(np.asarray(BAD_ARRAYS[label]), (30, 2)))
+    assert c.counter == before[0]
+    np.testing.assert_array_equal(c.held_input, before[1])
+    for a, b in zip(c.thetas, before[2]):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_numeric_arrays_of_other_dtypes_are_still_read():
+    s = S(["y1[k-1]", "u1[k-1]"], output=0, n_outputs=1, n_inputs=1, target="level")
+    y = np.array([[2]], dtype=np.int32)
+    u = np.array([[3]], dtype=np.uint8)
+    e = np.array([[0]], dtype=np.float32)
+    np.testing.assert_array_equal(s.regressor(y, u, e), [2.0, 3.0])
+    np.testing.assert_array_equal(s.regressor([[2]], [[3.5]], [[0]]), [2.0, 3.5])
+
+
+# ---------------------------------------------------------------- settings of the wrong type
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda v: nampc(horizon=v),
+        lambda v: nampc(moves=v),
+        lambda v: nampc(gn_iterations=v),
+        lambda v: nampc(blocks=[v, 1, 1]),
+        lambda v: controller(horizon=v),
+        lambda v: controller(decimation=v),
+        lambda v: _core.Rls(v),
+        lambda v: S.paper(0, ny=v),
+        lambda v: S.increment(v),
+        lambda v: S(["y1[k-1]"], output=v),
+        lambda v: S.increment(0).regressor_matrix(np.zeros((9, 2)), np.zeros((9, 2)), start=v),
+        lambda v: _core.NarmaxSystem([S.increment(0), S.increment(1)]).predict_moves(
+            TH, np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((2, 1)), horizon=v
+        ),
+    ],
+)
+def test_integer_settings_are_strict(make):
+    for bad in [True, False, np.True_, 3.0, "3", 3 + 0j, None if False else [3]]:
+        with pytest.raises(SettingTypeError):
+            make(bad)
+    for huge in [2**63, 2**64 + 5, -(2**63) - 1]:
+        with pytest.raises(SettingError) as info:
+            make(huge)
+        assert not isinstance(info.value, OverflowError)
+
+
+def test_numpy_integers_are_integers():
+    assert nampc(horizon=np.int64(20), moves=np.uint8(2)).horizon == 20
+    assert S.increment(np.int32(1), ny=np.int64(3)).n_params == 10
+
+
+def test_horizon_true_is_not_one():
+    with pytest.raises(SettingTypeError, match="horizon is True"):
+        controller(horizon=True)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda v: _core.Rls(3, forgetting=v),
+        lambda v: _core.Rls(3, p0=v),
+        lambda v: _core.Rls(3, trace_max=v),
+        lambda v: _core.Rls(3).update(np.ones(3), v),
+        lambda v: _core.batch_least_squares(np.eye(2), np.ones(2), ridge=v),
+        lambda v: nampc(q=v),
+        lambda v: nampc(r_du=v),
+        lambda v: nampc(u_max=v),
+        lambda v: controller(forgetting=v),
+        lambda v: controller(p0=v),
+        lambda v: controller(trace_max=v),
+    ],
+)
+def test_real_settings_are_strict(make):
+    for bad in [True, np.True_, "0.5", 0.5 + 0j, np.complex128(0.5)]:
+        with pytest.raises(SettingTypeError):
+            make(bad)
+
+
+def test_bool_settings_are_strict():
+    for bad in [1, 0, "yes", 1.0]:
+        with pytest.raises(SettingTypeError):
+            S.increment(0, nonlinear=bad)
+        with pytest.raises(SettingTypeError):
+            controller(adapt=bad)
+    c = controller()
+    with pytest.raises(SettingTypeError):
+        c.adapt = 0
+    assert c.adapt is True
+    c.adapt = np.False_
+    assert c.adapt is False
+
+
+def test_object_arguments_of_the_wrong_type():
+    with pytest.raises(SettingTypeError, match="structures\\[1\\]"):
+        _core.NarmaxSystem([S.increment(0), 1])
+    with pytest.raises(SettingTypeError, match="system"):
+        _core.Nampc("not a system")
+    with pytest.raises(SettingTypeError, match="target"):
+        S(["y1[k-1]"], output=0, target=1)
+    with pytest.raises(SettingTypeError, match="terms"):
+        S("y1[k-1]", output=0)
+    with pytest.raises(SettingTypeError, match="terms\\[1\\]"):
+        S(["y1[k-1]", 2], output=0)
+
+
+# ---------------------------------------------------------------- non-finite results
+
+
+def test_finite_inputs_with_non_finite_results_raise():
+    s = S(["y1[k-1]^2"], output=0, n_outputs=1, n_inputs=1, target="level")
+    big = np.array([[1e200]])
+    with pytest.raises(NonFiniteError, match="regressor"):
+        s.regressor(big, np.zeros((1, 1)), np.zeros((1, 1)))
+    with pytest.raises(NonFiniteError, match="regressor_matrix"):
+        s.regressor_matrix(np.full((4, 1), 1e200), np.zeros((4, 1)))
+    sys = _core.NarmaxSystem([S(["y1[k-1]"], output=0, n_outputs=1, n_inputs=1, target="level")])
+    h = np.ones((1, 1))
+    with pytest.raises(NonFiniteError, match="predict"):
+        sys.predict([np.array([1e300])], h, h, h, np.zeros((3, 1)))
+    with pytest.raises(NonFiniteError, match="predict"):
+        _core.Rls(1, theta0=[1e300]).predict([1e300])
