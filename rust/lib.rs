@@ -31,6 +31,7 @@
 
 pub mod controller;
 pub mod error;
+pub mod limits;
 pub mod nampc;
 pub mod narmax;
 pub mod qp;

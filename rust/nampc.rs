@@ -2,6 +2,7 @@
 //! once (one MIMO problem), each iteration a small box-constrained QP.
 
 use crate::error::{check_finite, check_len, CoreError, Result};
+use crate::limits::{self, MAX_CHANNELS, MAX_DECISIONS, MAX_GN_ITERATIONS, MAX_HORIZON, MAX_MOVES};
 use crate::narmax::{move_starts, Predictor, System};
 use crate::qp::{QpSolver, QpStatus};
 
@@ -47,6 +48,31 @@ impl NampcSettings {
                 "horizon (Np) is 0, expected >= 1".into(),
             ));
         }
+        limits::check("horizon (Np)", self.horizon, MAX_HORIZON, "MAX_HORIZON")?;
+        limits::check("moves (Nc)", self.blocks.len(), MAX_MOVES, "MAX_MOVES")?;
+        limits::check(
+            "gn_iterations",
+            self.gn_iterations,
+            MAX_GN_ITERATIONS,
+            "MAX_GN_ITERATIONS",
+        )?;
+        limits::check("n_outputs", n_outputs, MAX_CHANNELS, "MAX_CHANNELS")?;
+        limits::check("n_inputs", n_inputs, MAX_CHANNELS, "MAX_CHANNELS")?;
+        let nv = n_inputs.saturating_mul(self.blocks.len());
+        limits::check(
+            "the decision variables (n_inputs x moves)",
+            nv,
+            MAX_DECISIONS,
+            "MAX_DECISIONS",
+        )?;
+        limits::elements(
+            "the prediction Jacobian (Np x n_outputs x n_decisions)",
+            &[self.horizon, n_outputs, nv],
+        )?;
+        limits::elements(
+            "the input Jacobian (Np x n_inputs x n_decisions)",
+            &[self.horizon, n_inputs, nv],
+        )?;
         if self.blocks.len() > self.horizon {
             return Err(CoreError::Setting(format!(
                 "moves (Nc) is {}, expected <= horizon (Np) = {}",

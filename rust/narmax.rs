@@ -8,6 +8,10 @@
 use std::fmt;
 
 use crate::error::{check_finite, check_len, CoreError, Result};
+use crate::limits::{
+    self, MAX_CHANNELS, MAX_DECISIONS, MAX_FACTORS, MAX_HORIZON, MAX_LAG, MAX_MOVES, MAX_PARAMS,
+    MAX_POWER,
+};
 
 /// The signals a regressor may read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -65,10 +69,14 @@ impl Factor {
             return Err(bad("does not start with y, dy, u or e"));
         };
         let open = rest.find('[').ok_or_else(|| bad("has no '[k-lag]' part"))?;
-        let channel: usize =
-            parse_uint(&rest[..open]).ok_or_else(|| bad("has no channel number"))?;
+        let channel = parse_uint(&rest[..open]).ok_or_else(|| bad("has no channel number"))?;
         if channel == 0 {
             return Err(bad("has channel 0 (channels are numbered from 1)"));
+        }
+        if channel > MAX_CHANNELS as u128 {
+            return Err(bad(&format!(
+                "has channel {channel}, above the limit MAX_CHANNELS = {MAX_CHANNELS}"
+            )));
         }
         let rest = &rest[open..];
         let rest = rest
@@ -78,6 +86,11 @@ impl Factor {
         let lag = parse_uint(&rest[..close]).ok_or_else(|| bad("has no lag number"))?;
         if lag == 0 {
             return Err(bad("has lag 0 (lags start at 1)"));
+        }
+        if lag > MAX_LAG as u128 {
+            return Err(bad(&format!(
+                "has lag {lag}, above the limit MAX_LAG = {MAX_LAG}"
+            )));
         }
         let rest = &rest[close + 1..];
         let power = if rest.is_empty() {
@@ -90,11 +103,14 @@ impl Factor {
             if p == 1 {
                 return Err(bad("writes power 1 (names omit '^1')"));
             }
-            if p > u32::MAX as usize {
-                return Err(bad("has a power outside 2..2^32"));
+            if p > u128::from(MAX_POWER) {
+                return Err(bad(&format!(
+                    "has power {p}, above the limit MAX_POWER = {MAX_POWER}"
+                )));
             }
             p as u32
         };
+        let (channel, lag) = (channel as usize, lag as usize);
         Ok(Factor {
             kind,
             channel: channel - 1,
@@ -104,12 +120,13 @@ impl Factor {
     }
 }
 
-/// A decimal number as names write it: digits only, no leading zero.
-fn parse_uint(s: &str) -> Option<usize> {
+/// A decimal number as names write it: digits only, no leading zero. Numbers too long for a
+/// `u128` saturate at `u128::MAX` (every limit check then rejects them by value).
+fn parse_uint(s: &str) -> Option<u128> {
     if s.is_empty() || !s.bytes().all(|b| b.is_ascii_digit()) || s.starts_with('0') {
         return None;
     }
-    s.parse().ok()
+    Some(s.parse().unwrap_or(u128::MAX))
 }
 
 impl fmt::Display for Factor {
@@ -232,12 +249,7 @@ impl Structure {
         n_inputs: usize,
         target: Target,
     ) -> Result<Structure> {
-        if n_outputs == 0 {
-            return Err(CoreError::Setting("n_outputs is 0, expected >= 1".into()));
-        }
-        if n_inputs == 0 {
-            return Err(CoreError::Setting("n_inputs is 0, expected >= 1".into()));
-        }
+        check_channels(n_outputs, n_inputs)?;
         if output >= n_outputs {
             return Err(CoreError::Setting(format!(
                 "output is {output}, expected 0 <= output < n_outputs = {n_outputs}"
@@ -248,8 +260,22 @@ impl Structure {
                 "terms is empty, expected at least one term".into(),
             ));
         }
+        limits::check("the number of terms", terms.len(), MAX_PARAMS, "MAX_PARAMS")?;
         for term in &terms {
+            if term.factors.len() > MAX_FACTORS {
+                return Err(CoreError::Setting(format!(
+                    "term {term}: {} factors, above the limit MAX_FACTORS = {MAX_FACTORS}",
+                    term.factors.len()
+                )));
+            }
             for fac in &term.factors {
+                if fac.lag > MAX_LAG || fac.power > MAX_POWER {
+                    return Err(CoreError::Setting(format!(
+                        "term {term}: lag {} / power {} above the limit MAX_LAG = {MAX_LAG} / \
+                         MAX_POWER = {MAX_POWER}",
+                        fac.lag, fac.power
+                    )));
+                }
                 let (limit, what) = match fac.kind {
                     SignalKind::Input => (n_inputs, "n_inputs"),
                     _ => (n_outputs, "n_outputs"),
@@ -289,6 +315,7 @@ impl Structure {
         n_inputs: usize,
         target: Target,
     ) -> Result<Structure> {
+        limits::check("the number of terms", names.len(), MAX_PARAMS, "MAX_PARAMS")?;
         let terms = names
             .iter()
             .map(|n| Term::parse(n.as_ref()))
@@ -311,9 +338,20 @@ impl Structure {
             lag,
             power,
         };
+        check_preset_sizes(&[("ny", ny), ("nu", nu), ("ne", ne)], n_outputs, n_inputs)?;
+        // 2 ny + 2 nu n_inputs + 4 ny nu n_inputs + ne, checked before anything is built
+        let count = [
+            limits::elements("paper terms", &[2, ny]),
+            limits::elements("paper terms", &[2, nu, n_inputs]),
+            limits::elements("paper terms", &[4, ny, nu, n_inputs]),
+            Ok(ne),
+        ]
+        .into_iter()
+        .try_fold(0usize, |acc, v| limits::add("paper terms", acc, v?))?;
+        limits::check("the number of paper terms", count, MAX_PARAMS, "MAX_PARAMS")?;
         let y = |a, p| f(SignalKind::Output, output, a, p);
         let u = |j, b, p| f(SignalKind::Input, j, b, p);
-        let mut terms = Vec::new();
+        let mut terms = Vec::with_capacity(count);
         for a in 1..=ny {
             terms.push(Term::new(vec![y(a, 1)]));
             terms.push(Term::new(vec![y(a, 2)]));
@@ -358,7 +396,24 @@ impl Structure {
             lag,
             power,
         };
-        let mut terms = Vec::new();
+        check_preset_sizes(&[("ny", ny), ("nu", nu), ("ne", ne)], n_outputs, n_inputs)?;
+        // ny (own) + ny (n_outputs - 1) (cross) + nu n_inputs + 2 n_inputs + ne
+        let count = [
+            Ok(ny),
+            limits::elements("increment terms", &[ny, n_outputs.saturating_sub(1)]),
+            limits::elements("increment terms", &[nu, n_inputs]),
+            limits::elements("increment terms", &[2, n_inputs]),
+            Ok(ne),
+        ]
+        .into_iter()
+        .try_fold(0usize, |acc, v| limits::add("increment terms", acc, v?))?;
+        limits::check(
+            "the number of increment terms",
+            count,
+            MAX_PARAMS,
+            "MAX_PARAMS",
+        )?;
+        let mut terms = Vec::with_capacity(count);
         for a in 1..=ny {
             terms.push(Term::new(vec![f(
                 SignalKind::OutputIncrement,
@@ -483,7 +538,8 @@ impl Structure {
         }
         let rows = n.saturating_sub(start);
         let np = self.n_params();
-        let mut phi = vec![0.0; rows * np];
+        let size = limits::elements("the regressor matrix (rows x n_params)", &[rows, np])?;
+        let mut phi = vec![0.0; size];
         let mut target = vec![0.0; rows];
         for (r, t) in (start..n).enumerate() {
             for (k, term) in self.terms.iter().enumerate() {
@@ -543,6 +599,27 @@ fn check_history(
     check_finite("u_hist", u)?;
     check_finite("e_hist", e)?;
     Ok(())
+}
+
+/// `n_outputs`, `n_inputs` in `1..=MAX_CHANNELS`.
+fn check_channels(n_outputs: usize, n_inputs: usize) -> Result<()> {
+    if n_outputs == 0 {
+        return Err(CoreError::Setting("n_outputs is 0, expected >= 1".into()));
+    }
+    if n_inputs == 0 {
+        return Err(CoreError::Setting("n_inputs is 0, expected >= 1".into()));
+    }
+    limits::check("n_outputs", n_outputs, MAX_CHANNELS, "MAX_CHANNELS")?;
+    limits::check("n_inputs", n_inputs, MAX_CHANNELS, "MAX_CHANNELS")
+}
+
+/// Preset lag counts within `MAX_LAG` and channel counts within `MAX_CHANNELS`, checked
+/// before any term is built.
+fn check_preset_sizes(lags: &[(&str, usize)], n_outputs: usize, n_inputs: usize) -> Result<()> {
+    for &(name, v) in lags {
+        limits::check(name, v, MAX_LAG, "MAX_LAG")?;
+    }
+    check_channels(n_outputs, n_inputs)
 }
 
 /// Value of one factor list reading outputs/errors at row `tau_y - lag` and inputs at row
@@ -629,6 +706,12 @@ impl System {
             .first()
             .ok_or_else(|| CoreError::Setting("structures is empty".into()))?;
         let (n_outputs, n_inputs) = (first.n_outputs, first.n_inputs);
+        limits::check(
+            "the number of structures",
+            structures.len(),
+            MAX_CHANNELS,
+            "MAX_CHANNELS",
+        )?;
         if structures.len() != n_outputs {
             return Err(CoreError::Setting(format!(
                 "structures has {} entries, expected one per output (n_outputs = {n_outputs})",
@@ -810,6 +893,14 @@ impl System {
                 self.max_lag
             )));
         }
+        let rows = n - self.max_lag;
+        let total = self.structures.iter().try_fold(0usize, |acc, s| {
+            limits::add("regressor matrices", acc, s.n_params())
+        })?;
+        limits::elements(
+            "the regressor matrices (rows x total n_params)",
+            &[rows, total],
+        )?;
         self.structures
             .iter()
             .map(|s| s.regressor_matrix(y, u, e, n, self.max_lag))
@@ -822,12 +913,18 @@ pub fn move_starts(blocks: &[usize], np: usize) -> Result<Vec<usize>> {
     if blocks.is_empty() {
         return Err(CoreError::Setting("moves (Nc) is 0, expected >= 1".into()));
     }
+    limits::check("moves (Nc)", blocks.len(), MAX_MOVES, "MAX_MOVES")?;
+    limits::check("horizon (Np)", np, MAX_HORIZON, "MAX_HORIZON")?;
     if let Some(i) = blocks.iter().position(|&b| b == 0) {
         return Err(CoreError::Setting(format!(
             "blocks[{i}] is 0, expected block lengths >= 1"
         )));
     }
-    let total: usize = blocks.iter().sum();
+    // checked: huge block lengths must not wrap around to a small sum
+    let total = blocks
+        .iter()
+        .try_fold(0usize, |acc, &b| acc.checked_add(b))
+        .unwrap_or(usize::MAX);
     if total > np {
         return Err(CoreError::Setting(format!(
             "blocks sum to {total}, expected <= horizon (Np) = {np}"
@@ -889,6 +986,7 @@ impl Predictor {
                 "horizon (Np) is 0, expected >= 1".into(),
             ));
         }
+        limits::check("horizon (Np)", np, MAX_HORIZON, "MAX_HORIZON")?;
         let (no, ni) = (system.n_outputs, system.n_inputs);
         let starts = match blocks {
             Some(b) => move_starts(b, np)?,
@@ -896,6 +994,24 @@ impl Predictor {
         };
         let nc = starts.len();
         let nv = ni * nc;
+        limits::check(
+            "the decision variables (n_inputs x moves)",
+            nv,
+            MAX_DECISIONS,
+            "MAX_DECISIONS",
+        )?;
+        // every buffer size below, checked before the first allocation
+        let total_rows = limits::add("history rows + horizon", rows, np)?;
+        limits::elements("the output prediction buffer", &[total_rows, no])?;
+        limits::elements("the input prediction buffer", &[total_rows, ni])?;
+        limits::elements(
+            "the prediction Jacobian (Np x n_outputs x n_decisions)",
+            &[np, no, nv],
+        )?;
+        limits::elements(
+            "the input Jacobian (Np x n_inputs x n_decisions)",
+            &[np, ni, nv],
+        )?;
         let mut du = vec![0.0; np * ni * nv];
         for s in 0..np {
             for j in 0..ni {
@@ -917,9 +1033,9 @@ impl Predictor {
             nc,
             nv,
             starts,
-            ybuf: vec![0.0; (rows + np) * no],
-            ubuf: vec![0.0; (rows + np) * ni],
-            ebuf: vec![0.0; (rows + np) * no],
+            ybuf: vec![0.0; total_rows * no],
+            ubuf: vec![0.0; total_rows * ni],
+            ebuf: vec![0.0; total_rows * no],
             dy: vec![0.0; np * no * nv],
             du,
             vals: vec![0.0; system.max_factors.max(1)],
@@ -1347,6 +1463,51 @@ mod tests {
         ] {
             assert!(Term::parse(bad).is_err(), "{bad:?} should not parse");
         }
+    }
+
+    #[test]
+    fn sizes_above_the_limits_are_setting_errors() {
+        let setting = |r: Result<Structure>, limit: &str| match r {
+            Err(CoreError::Setting(m)) => assert!(m.contains(limit), "{m}"),
+            other => panic!("expected a SettingError naming {limit}, got {other:?}"),
+        };
+        setting(
+            Structure::from_names(&["y1[k-4294967295]"], 0, 1, 1, Target::Level),
+            "MAX_LAG",
+        );
+        setting(
+            Structure::from_names(&["dy1[k-18446744073709551615]"], 0, 1, 1, Target::Level),
+            "MAX_LAG",
+        );
+        setting(
+            Structure::from_names(&["y1[k-1]^2147483648"], 0, 1, 1, Target::Level),
+            "MAX_POWER",
+        );
+        setting(Structure::paper(0, 1_000_000_000, 2, 1, 2, 2), "MAX_LAG");
+        setting(Structure::paper(0, 60, 60, 1, 2, 2), "MAX_PARAMS");
+        setting(
+            Structure::increment(0, 2, usize::MAX, 0, true, true, 2, 2),
+            "MAX_LAG",
+        );
+        setting(Structure::paper(0, 2, 2, 1, 2, usize::MAX), "MAX_CHANNELS");
+        let f = Factor {
+            kind: SignalKind::OutputIncrement,
+            channel: 0,
+            lag: usize::MAX,
+            power: 1,
+        };
+        setting(
+            Structure::new(vec![Term::new(vec![f])], 0, 1, 1, Target::Level),
+            "MAX_LAG",
+        );
+        let s = Structure::from_names(&["y1[k-1]"], 0, 1, 1, Target::Level).unwrap();
+        let sys = System::new(vec![s]).unwrap();
+        assert!(matches!(
+            Predictor::new(&sys, 1, usize::MAX, None),
+            Err(CoreError::Setting(_))
+        ));
+        // block lengths whose sum wraps around are not a short horizon
+        assert!(move_starts(&[usize::MAX, 2], 10).is_err());
     }
 
     #[test]

@@ -481,9 +481,13 @@ fn histories(
 
 fn blocks_arg(blocks: Option<&Bound<'_, PyAny>>, moves: usize) -> PyResult<Vec<usize>> {
     let b = match blocks {
-        None => return Ok(vec![1; moves]),
-        Some(b) if b.is_none() => return Ok(vec![1; moves]),
-        Some(b) => b,
+        Some(b) if !b.is_none() => b,
+        _ => {
+            // checked before the allocation: `moves = 10**12` must not abort the interpreter
+            crate::limits::check("moves (Nc)", moves, crate::limits::MAX_MOVES, "MAX_MOVES")
+                .py()?;
+            return Ok(vec![1; moves]);
+        }
     };
     if b.is_instance_of::<PyString>() || is_scalar(b)? {
         return Err(setting_type_err(format!(
@@ -1660,6 +1664,11 @@ impl PyController {
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    let limits = PyDict::new(m.py());
+    for (name, value) in crate::limits::ALL {
+        limits.set_item(name, value)?;
+    }
+    m.add("LIMITS", limits)?;
     m.add_class::<PyStructure>()?;
     m.add_class::<PySystem>()?;
     m.add_class::<PyRls>()?;

@@ -4,6 +4,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::error::{check_finite, check_len, CoreError, Result};
+use crate::limits::{self, MAX_PARAMS};
 
 /// Initial covariance: `p0 * I` or a full SPD matrix (row-major `n x n`).
 #[derive(Clone, Debug, PartialEq)]
@@ -79,6 +80,7 @@ impl Rls {
         if n == 0 {
             return Err(CoreError::Setting("n_params is 0, expected >= 1".into()));
         }
+        limits::check("n_params", n, MAX_PARAMS, "MAX_PARAMS")?;
         check_forgetting(forgetting)?;
         let p = match p0 {
             InitialCovariance::Scalar(v) => {
@@ -334,7 +336,11 @@ pub fn batch_least_squares(
             "phi has shape ({rows}, {n}), expected at least one row and one column"
         )));
     }
-    check_len("phi", phi.len(), rows * n)?;
+    limits::check("the number of columns of phi", n, MAX_PARAMS, "MAX_PARAMS")?;
+    let size = rows.checked_mul(n).ok_or_else(|| {
+        CoreError::Shape(format!("phi shape ({rows}, {n}) overflows the size type"))
+    })?;
+    check_len("phi", phi.len(), size)?;
     check_len("y", y.len(), rows)?;
     check_finite("phi", phi)?;
     check_finite("y", y)?;
@@ -410,6 +416,12 @@ mod tests {
     fn settings_are_validated() {
         use InitialCovariance::*;
         assert!(Rls::new(0, 0.99, Scalar(1.0), None, None).is_err());
+        for n in [100_000, 1 << 31, 1 << 32, usize::MAX] {
+            match Rls::new(n, 0.99, Scalar(1.0), None, None) {
+                Err(CoreError::Setting(m)) => assert!(m.contains("MAX_PARAMS"), "{m}"),
+                other => panic!("{other:?}"),
+            }
+        }
         assert!(Rls::new(3, 0.0, Scalar(1.0), None, None).is_err());
         assert!(Rls::new(3, 1.01, Scalar(1.0), None, None).is_err());
         assert!(Rls::new(3, f64::NAN, Scalar(1.0), None, None).is_err());

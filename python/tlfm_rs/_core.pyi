@@ -11,6 +11,8 @@ import numpy.typing as npt
 from typing_extensions import TypeAlias
 
 __version__: str
+LIMITS: dict[str, int]
+"""Upper limits on sizes, lags, powers, horizons and moves (docs/core-spec.md, "Limits")."""
 
 _ArrayLike = npt.ArrayLike
 _F64: TypeAlias = npt.NDArray[np.float64]
