@@ -1,121 +1,104 @@
-//! Criterion benches of the per-tick kernels (`cargo bench`). Targets (2-core machine):
-//! RLS update n = 28 <= 0.5 us; controller tick at defaults <= 10 us; decimation 1 with
-//! Np = 300, Nc = 3 blocked moves <= 100 us.
+//! Criterion benches of the per-tick kernels on the study's models (`cargo bench --bench core`),
+//! from the fixture `benches/study_models.json` (`benches/make_fixture.py`): the RLS update
+//! (n = 28), the prediction + Jacobian (horizon 30, 3 moves), the control tick at horizon 30
+//! with 3 and 5 moves, the same with the input-nonlinear models, the decimation-1 tick at
+//! horizon 300 with 3 blocked moves, and the plain-Rust floor (`benches/common/floor.rs`) in
+//! the same group as the ticks. `cargo bench --bench floor` prints the tick and floor medians
+//! of one interleaved run.
+
+mod common;
 
 use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 
-use _core::{
-    Controller, ControllerSettings, InitialCovariance, NampcSettings, Rls, Structure, System,
-};
+use _core::{InitialCovariance, Predictor, Rls};
+use common::{Fixture, FloorReplay, Replay};
+
+/// Regression rows of the study's models along the recorded closed loop of `case`.
+fn study_regressors(fx: &Fixture, case: &str) -> Vec<(Vec<f64>, Vec<f64>, usize)> {
+    let replay = Replay::new(fx.case(case));
+    let u: Vec<f64> = replay.inputs().into_iter().flatten().collect();
+    let y: Vec<f64> = replay.case.y.iter().flatten().copied().collect();
+    let n = replay.case.y.len();
+    let e = vec![0.0; y.len()];
+    let sys = replay.case.model.system();
+    sys.regressor_matrices(&y, &u, &e, n)
+        .unwrap()
+        .into_iter()
+        .map(|(phi, t)| (phi, t, sys.structures()[0].n_params()))
+        .collect()
+}
 
 fn rls_update(c: &mut Criterion) {
-    let n = 28;
-    let mut rls = Rls::new(n, 0.998, InitialCovariance::Scalar(100.0), None, None).unwrap();
-    let phis: Vec<Vec<f64>> = (0..64)
-        .map(|k| {
-            (0..n)
-                .map(|i| ((k * 31 + i * 17) % 23) as f64 / 23.0 - 0.5)
-                .collect()
-        })
-        .collect();
+    let fx = Fixture::load();
+    let (p0, lam, _) = fx.floor_params();
+    let rows = study_regressors(&fx, "np30_nc3");
+    let (phi, target, n) = &rows[0];
+    let theta = fx.model("study").thetas[0].clone();
+    let mut rls = Rls::new(*n, lam, InitialCovariance::Scalar(p0), None, Some(theta)).unwrap();
+    let m = target.len();
     let mut k = 0;
-    c.bench_function("rls_update_n28", |b| {
+    c.bench_function("study_rls_update_n28", |b| {
         b.iter(|| {
-            k = (k + 1) % phis.len();
-            black_box(rls.update(black_box(&phis[k]), 0.1).unwrap())
+            k = (k + 1) % m;
+            black_box(
+                rls.update(black_box(&phi[k * n..(k + 1) * n]), target[k])
+                    .unwrap(),
+            )
         })
     });
 }
 
-fn structures() -> Vec<Structure> {
-    (0..2)
-        .map(|o| Structure::increment(o, 2, 2, 0, false, true, 2, 2).unwrap())
-        .collect()
-}
-
-fn thetas() -> Vec<Vec<f64>> {
-    vec![
-        vec![0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0],
-        vec![0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1],
-    ]
-}
-
 fn predict_jacobian(c: &mut Criterion) {
-    let sys = System::new(structures()).unwrap();
-    let th = thetas();
-    let y = [0.0, 0.0, 0.01, 0.0, 0.02, 0.01];
-    let u = [0.0, 0.0, 0.1, 0.05, 0.1, 0.05];
-    let e = [0.0; 6];
-    let mut p = _core::Predictor::new(&sys, 3, 30, Some(&[1, 1, 1])).unwrap();
-    p.load_history(&y, &u, &e);
+    let fx = Fixture::load();
+    let replay = Replay::new(fx.case("np30_nc3"));
+    let u = replay.inputs();
+    let sys = replay.case.model.system();
+    let th = &replay.case.model.thetas;
+    let rows = sys.max_lag();
+    // the history at control tick k (mid-move): y, e end at k, u at k-1
+    let k = 200;
+    let y: Vec<f64> = replay.case.y[k + 1 - rows..=k]
+        .iter()
+        .flatten()
+        .copied()
+        .collect();
+    let uh: Vec<f64> = u[k - rows..k].iter().flatten().copied().collect();
+    let e = vec![0.0; y.len()];
+    let mut p = Predictor::new(&sys, rows, 30, Some(&[1, 1, 1])).unwrap();
+    p.load_history(&y, &uh, &e);
     let du = [0.01, 0.0, -0.01, 0.02, 0.0, 0.0];
-    c.bench_function("narmax_predict_jacobian_np30_nc3", |b| {
+    c.bench_function("study_predict_jacobian_np30_nc3", |b| {
         b.iter(|| {
             p.set_moves(black_box(&du));
-            p.run(&sys, &th, true);
+            p.run(&sys, th, true);
             black_box(p.jacobian()[7])
         })
     });
 }
 
-fn controller(decimation: usize, horizon: usize, blocks: Vec<usize>) -> Controller {
-    let mut nampc = NampcSettings::defaults(2, 2);
-    nampc.horizon = horizon;
-    nampc.blocks = blocks;
-    nampc.u_min = vec![-1.0, -1.0];
-    nampc.u_max = vec![1.0, 1.0];
-    let settings = ControllerSettings {
-        nampc,
-        decimation,
-        forgetting: 0.998,
-        p0: vec![InitialCovariance::Scalar(1.0); 2],
-        trace_max: vec![None; 2],
-        adapt: true,
-    };
-    Controller::new(structures(), &thetas(), settings).unwrap()
-}
-
-/// A slowly varying measurement so the RLS keeps working.
-fn measurement(k: usize) -> [f64; 2] {
-    let t = k as f64 * 1e-3;
-    [0.1 * (3.0 * t).sin(), 0.05 * (2.0 * t).cos()]
-}
-
-fn controller_ticks(c: &mut Criterion) {
-    let reference: Vec<f64> = (0..30).flat_map(|_| [0.2, -0.1]).collect();
-    // decimation 10: a control tick (RLS + NAMPC solve) ...
-    let mut ctl = controller(1, 30, vec![1, 1, 1]);
-    let mut k = 0;
-    c.bench_function("controller_control_tick_np30_nc3", |b| {
-        b.iter(|| {
-            k += 1;
-            black_box(ctl.tick(&measurement(k), &reference).unwrap()[0])
-        })
+fn ticks(c: &mut Criterion) {
+    let fx = Fixture::load();
+    let (p0, lam, r_u) = fx.floor_params();
+    let mut g = c.benchmark_group("study_tick");
+    let mut floor = FloorReplay::new(&fx.case("np30_nc3"), p0, lam, r_u);
+    g.bench_function("floor_np30_nc3", |b| {
+        b.iter_custom(|iters| (0..iters).map(|_| floor.tick_timed()).sum())
     });
-    // ... and the amortised 1 ms tick (one control tick in ten)
-    let mut ctl = controller(10, 30, vec![1, 1, 1]);
-    let mut k = 0;
-    c.bench_function("controller_tick_amortised_dec10_np30_nc3", |b| {
-        b.iter(|| {
-            for _ in 0..10 {
-                k += 1;
-                black_box(ctl.tick(&measurement(k), &reference).unwrap()[0]);
-            }
-        })
-    });
-    // a 1 ms model period: Np = 300, Nc = 3 blocked moves
-    let reference: Vec<f64> = (0..300).flat_map(|_| [0.2, -0.1]).collect();
-    let mut ctl = controller(1, 300, vec![10, 40, 100]);
-    let mut k = 0;
-    c.bench_function("controller_tick_dec1_np300_nc3_blocked", |b| {
-        b.iter(|| {
-            k += 1;
-            black_box(ctl.tick(&measurement(k), &reference).unwrap()[0])
-        })
-    });
+    for name in [
+        "np30_nc3",
+        "np30_nc5",
+        "nonlinear_np30_nc3",
+        "dec1_np300_nc3_blocked",
+    ] {
+        let mut r = Replay::new(fx.case(name));
+        g.bench_function(format!("control_tick_{name}"), |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| r.tick_timed()).sum())
+        });
+    }
+    g.finish();
 }
 
 fn config() -> Criterion {
@@ -128,6 +111,6 @@ fn config() -> Criterion {
 criterion_group! {
     name = benches;
     config = config();
-    targets = rls_update, predict_jacobian, controller_ticks
+    targets = rls_update, predict_jacobian, ticks
 }
 criterion_main!(benches);

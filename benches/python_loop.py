@@ -1,15 +1,19 @@
-"""Time the NAMPC controller tick called from Python: compiled core against the numpy reference.
+"""The study's 1 ms NAMPC loop called from Python: tick statistics and tails (not a test).
 
-Both controllers get the default two-joint setup (increment structures with cross terms,
-decimation 10, Np = 30, Nc = 3, Q = 1, R_u = 0.3, torque limits +-1 N m), initial parameters from
-a short least-squares identification on a simulated linear 2x2 plant, and run the same closed
-loop on that plant tracking the paper's quintic reference.  Every ``tick`` call is timed with
-``time.perf_counter_ns``.  Nine of ten ticks only return the held torque, so the statistics of
-the ticks that update the models and solve the NAMPC step are reported separately.
+The compiled ``NampcController`` with the study's models and NAMPC settings (fixture
+``benches/study_models.json``, ``benches/make_fixture.py``) runs the study's 1 ms loop at the
+model's decimation (10: one control tick, RLS + NAMPC solve, in ten; the others return the held
+torque) in closed loop on :class:`tlfm_rs.FlexibleArm` tracking the paper's quintic reference,
+in 8 s episodes (arm and controller reset between episodes, not timed).  Every ``tick`` call
+is timed with ``time.perf_counter_ns``; the median, p99, p99.9 and max are reported for all
+ticks, the control ticks and the hold ticks.  A case whose record comes from another loop
+(``measured_in``, the 1 ms model at horizon 300) is replayed instead: every call solves, fed the
+recorded 1 ms tip angles.  With ``--reference-ticks N`` the numpy twin
+(:mod:`tlfm_rs.reference`) runs the first N ticks of the same closed loop for the speedup.
 
 Usage::
 
-    python benches/python_loop.py --json out/python_loop.json --ticks 3000
+    python benches/python_loop.py [--case np30_nc3] [--ticks 100000] [--json out.json]
 """
 
 from __future__ import annotations
@@ -22,110 +26,79 @@ import time
 from pathlib import Path
 from typing import Any
 
+import fixture as fx
 import numpy as np
-from tlfm_rs import reference
+from tlfm_rs import FlexibleArm, PlantParams, _core, reference
+from tlfm_rs.scenario import paper_reference
 
-try:
-    from tlfm_rs import _core
-except ImportError:  # pragma: no cover
-    _core = None
-
-DECIMATION = 10
-MODEL_PERIOD = 0.001 * DECIMATION  # s
-HORIZON = 30
-MOVES = 3
-SETTINGS: dict[str, Any] = {
-    "horizon": HORIZON,
-    "moves": MOVES,
-    "q": (1.0, 1.0),
-    "r_u": (0.3, 0.3),
-    "r_du": (0.0, 0.0),
-    "u_min": (-1.0, -1.0),
-    "u_max": (1.0, 1.0),
-    "decimation": DECIMATION,
-    "forgetting": 0.998,
-    "p0": 1.0,
-}
+TICK = 1e-3  # s, the loop and plant tick
+EPISODE = 8.0  # s
 
 
-class LinearPlant:
-    """Coupled 2x2 plant at the model period: ``v(t) = A v(t-1) + B u(t-1)``, ``y(t) = y(t-1) + v(t)``."""
-
-    A = np.array([[0.85, 0.05], [0.08, 0.80]])
-    B = np.array([[0.020, -0.004], [0.006, 0.050]])  # rad per (N m) per sample
-
-    def __init__(self) -> None:
-        self.y = np.zeros(2)
-        self.v = np.zeros(2)
-
-    def step(self, u: np.ndarray) -> np.ndarray:
-        self.v = self.A @ self.v + self.B @ u
-        self.y = self.y + self.v
-        return self.y.copy()
-
-
-def identify(n_samples: int = 400, seed: int = 0) -> tuple[list[Any], list[np.ndarray]]:
-    """Fit the increment structures by batch least squares on bang-bang data with a PD centring loop."""
-    structures = [reference.NarmaxStructure.increment(i) for i in range(2)]
-    system = reference.NarmaxSystem(structures)
-    rng = np.random.default_rng(seed)
-    plant = LinearPlant()
-    y = np.zeros((n_samples, 2))
-    u = np.zeros((n_samples, 2))
-    for t in range(1, n_samples):
-        bang = np.where(rng.random(2) < 0.5, -0.5, 0.5)
-        u[t - 1] = np.clip(bang - 2.0 * plant.y - 5.0 * plant.v, -1.0, 1.0)
-        y[t] = plant.step(u[t - 1]) + rng.normal(scale=1e-5, size=2)
-    thetas = [
-        reference.batch_least_squares(phi, target, ridge=1e-9)
-        for phi, target in system.regressor_matrix(y, u)
-    ]
-    return structures, thetas
-
-
-def quintic_reference(t: float) -> np.ndarray:
-    """The paper's reference (eq. 62): theta_f = (pi/4, pi/6) reached at td = 4 s."""
-    s = min(max(t / 4.0, 0.0), 1.0)
-    return (6 * s**5 - 15 * s**4 + 10 * s**3) * np.array([np.pi / 4, np.pi / 6])
-
-
-def run(module: Any, structures_names: list[dict], thetas: list[np.ndarray], ticks: int) -> dict:
-    """Closed loop with ``module.NampcController``; returns per-tick times (ns) and the outputs."""
-    structures = [
-        module.NarmaxStructure(
-            s["terms"], output=s["output"], n_outputs=2, n_inputs=2, target="increment"
-        )
-        for s in structures_names
-    ]
-    controller = module.NampcController(structures, thetas, **SETTINGS)
-    plant = LinearPlant()
-    y = plant.y.copy()
-    u = np.zeros(2)
+def closed_loop(module: Any, fixture: dict, case: str, ticks: int) -> dict[str, Any]:
+    """The 1 ms loop on the arm; per-tick times (ns), control-tick mask, final input."""
+    c = fixture["cases"][case]
+    model = fixture["models"][c["model"]]
+    decimation = int(model["decimation"])
+    horizon = int(c["horizon"])
+    arm = FlexibleArm(PlantParams.quanser_2dsfl(payload=model["payload"]))
+    ctrl = fx.controller(module, fixture, case, decimation=decimation)
+    per_episode = round(EPISODE / TICK)
+    t_ref = np.arange(per_episode + (horizon + 1) * decimation + 1) * TICK
+    ref = paper_reference(t_ref)
     times = np.empty(ticks, dtype=np.int64)
     solve = np.zeros(ticks, dtype=bool)
-    preview = np.empty((HORIZON, 2))
     clock = time.perf_counter_ns
+    u = np.zeros(2)
+    preview = ref[: horizon * decimation : decimation]
     for k in range(ticks):
-        if k % DECIMATION == 0:
-            if k > 0:
-                y = plant.step(u)
-            t_model = k * 0.001
-            for j in range(HORIZON):
-                preview[j] = quintic_reference(t_model + (j + 1) * MODEL_PERIOD)
+        i = k % per_episode
+        if i == 0:
+            arm.reset()
+            ctrl.reset(arm.tip_angles())
+        y = arm.tip_angles()
+        if i % decimation == 0:
+            # r(t_i + (j + 1) * model period), j = 0 .. horizon - 1
+            preview = np.ascontiguousarray(
+                ref[i + decimation : i + (horizon + 1) * decimation : decimation]
+            )
             solve[k] = True
-        start = clock()
-        u = controller.tick(y, preview)
-        times[k] = clock() - start
-    return {"times_ns": times, "solve": solve, "final_y": y, "final_u": u}
+        t0 = clock()
+        u = ctrl.tick(y, preview)
+        times[k] = clock() - t0
+        arm.step(u, TICK)
+    return {"times_ns": times, "solve": solve, "final_u": np.asarray(u)}
 
 
-def stats(times_ns: np.ndarray) -> dict[str, float]:
+def replayed(module: Any, fixture: dict, case: str, ticks: int) -> dict[str, Any]:
+    """Every call solves, fed the case's recorded measurements (restart at the record's end)."""
+    ys = np.asarray(fixture["cases"][case]["y"], dtype=float)
+    refs = fx.previews(fixture, case)
+    times = np.empty(ticks, dtype=np.int64)
+    clock = time.perf_counter_ns
+    ctrl = None
+    u = np.zeros(2)
+    for k in range(ticks):
+        i = k % len(ys)
+        if i == 0:
+            ctrl = fx.controller(module, fixture, case)
+        y, r = ys[i], refs[i]
+        t0 = clock()
+        u = ctrl.tick(y, r)
+        times[k] = clock() - t0
+    return {"times_ns": times, "solve": np.ones(ticks, dtype=bool), "final_u": np.asarray(u)}
+
+
+def stats(times_ns: np.ndarray) -> dict[str, float] | None:
+    if times_ns.size == 0:
+        return None
     us = times_ns / 1000.0
     return {
         "median": float(np.median(us)),
         "p99": float(np.percentile(us, 99)),
+        "p99.9": float(np.percentile(us, 99.9)),
+        "max": float(np.max(us)),
         "mean": float(np.mean(us)),
-        "min": float(np.min(us)),
         "n": int(us.size),
     }
 
@@ -134,7 +107,6 @@ def machine() -> dict[str, Any]:
     return {
         "platform": platform.platform(),
         "machine": platform.machine(),
-        "processor": platform.processor() or "unknown",
         "python": platform.python_version(),
         "numpy": np.__version__,
         "cpu_count": os.cpu_count(),
@@ -143,61 +115,39 @@ def machine() -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", default="np30_nc3", help="fixture case (default np30_nc3)")
+    parser.add_argument("--ticks", type=int, default=100_000, help="1 ms ticks timed")
+    parser.add_argument("--reference-ticks", type=int, default=0,
+                        help="also run the numpy twin for this many ticks (speedup)")
     parser.add_argument("--json", type=Path, help="write the results to this JSON file")
-    parser.add_argument("--ticks", type=int, default=3000, help="1 ms ticks per controller")
     args = parser.parse_args(argv)
-    if args.ticks < DECIMATION:
-        parser.error(f"--ticks must be >= {DECIMATION}")
-
-    structures, thetas = identify()
-    names = [{"terms": s.term_names, "output": s.output} for s in structures]
-    results: dict[str, Any] = {}
-    runs = {}
-    runs["reference"] = run(reference, names, thetas, args.ticks)
-    if _core is not None and hasattr(_core, "NampcController"):
-        runs["rust"] = run(_core, names, thetas, args.ticks)
-
-    control: dict[str, Any] = {}
-    hold: dict[str, Any] = {}
+    fixture = fx.load()
+    if args.case not in fixture["cases"]:
+        parser.error(f"--case must be one of {sorted(fixture['cases'])}")
+    run = replayed if "measured_in" in fixture["cases"][args.case] else closed_loop
+    runs = {"rust": run(_core, fixture, args.case, args.ticks)}
+    if args.reference_ticks > 0:
+        runs["reference"] = run(reference, fixture, args.case, args.reference_ticks)
+        runs["rust_short"] = run(_core, fixture, args.case, args.reference_ticks)
+    results: dict[str, Any] = {"case": args.case, "mode": run.__name__, "ticks": args.ticks}
+    print(f"case {args.case} ({run.__name__.replace('_', ' ')}), python "
+          f"{platform.python_version()}, {platform.machine()}")
+    print(f"{'per tick (us)':<24}{'n':>8}{'median':>9}{'p99':>9}{'p99.9':>9}{'max':>10}")
     for name, r in runs.items():
-        results[f"{name}_tick_us"] = stats(r["times_ns"])
-        control[name] = stats(r["times_ns"][r["solve"]])
-        hold[name] = stats(r["times_ns"][~r["solve"]])
-    if "rust" in runs:
-        results["speedup"] = results["reference_tick_us"]["median"] / results["rust_tick_us"]["median"]
-        control["speedup"] = control["reference"]["median"] / control["rust"]["median"]
-        # the median tick is a hold tick; the mean is what a 1 ms loop really pays per tick
-        results["speedup_mean"] = results["reference_tick_us"]["mean"] / results["rust_tick_us"]["mean"]
-        # same loop, same plant: the two controllers should have driven it alike
-        results["max_input_difference"] = float(
-            np.max(np.abs(runs["rust"]["final_u"] - runs["reference"]["final_u"]))
-        )
-    else:
-        results["rust_tick_us"] = None
-        results["speedup"] = None
-        results["speedup_mean"] = None
-    results["control_tick_us"] = control
-    results["hold_tick_us"] = hold
-    results["settings"] = {
-        "ticks": args.ticks,
-        "decimation": DECIMATION,
-        "horizon": HORIZON,
-        "moves": MOVES,
-        "n_params": [len(t) for t in thetas],
-    }
+        for label, mask in (("all", None), ("control", r["solve"]), ("hold", ~r["solve"])):
+            s = stats(r["times_ns"] if mask is None else r["times_ns"][mask])
+            results[f"{name}_{label}_us"] = s
+            if s is not None:
+                print(f"{name + ' ' + label:<24}{s['n']:>8}{s['median']:>9.2f}{s['p99']:>9.2f}"
+                      f"{s['p99.9']:>9.2f}{s['max']:>10.1f}")
+    if "reference" in runs:
+        sp = results["reference_control_us"]["median"] / results["rust_short_control_us"]["median"]
+        results["control_speedup"] = sp
+        diff = float(np.max(np.abs(runs["reference"]["final_u"] - runs["rust_short"]["final_u"])))
+        results["max_input_difference"] = diff
+        print(f"control-tick speedup over the numpy twin: {sp:.1f}x "
+              f"(final torque difference {diff:.1e} N m)")
     results["machine"] = machine()
-
-    print(f"{'per tick (us)':<26}{'median':>10}{'p99':>10}{'mean':>10}")
-    for name in runs:
-        for label, table in (("all", results[f"{name}_tick_us"]), ("solve", control[name]),
-                             ("hold", hold[name])):  # fmt: skip
-            print(f"{name + ' ' + label:<26}{table['median']:>10.2f}{table['p99']:>10.2f}"
-                  f"{table['mean']:>10.2f}")  # fmt: skip
-    if results["speedup"] is not None:
-        print(f"speedup: median tick {results['speedup']:.1f}x, mean tick "
-              f"{results['speedup_mean']:.1f}x, solve ticks {control['speedup']:.1f}x")  # fmt: skip
-    else:
-        print("tlfm_rs._core.NampcController is not built yet: reference only")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")
