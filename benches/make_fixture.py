@@ -9,8 +9,8 @@ really uses, without identifying them again:
   model of the study's NAMPC), ``"study-nonlinear"`` (the same with the input-nonlinear terms,
   32 parameters) and ``"study-1ms"`` (the increment form identified at the 1 ms tick, for the
   1 ms-rate NAMPC with a 300-step horizon);
-- ``controller``: the kernel settings of the study's NAMPC (``tlfm_rs.controllers.nampc``,
-  default profile) and the benchmark cases built on them;
+- ``controller``: the kernel settings of the study's NAMPC (the defaults of
+  :class:`tlfm_rs.controllers.nampc.NampcLoop`), on which the benchmark cases are built;
 - ``cases``: per case, the tip angles measured in a closed loop of the compiled kernel (one
   solve per call) on :class:`tlfm_rs.FlexibleArm` tracking the paper's quintic reference, one
   row per control tick (rad, rounded to 1e-10 rad), so a benchmark can replay the study's
@@ -38,15 +38,14 @@ from typing import Any
 
 import numpy as np
 from tlfm_rs import FlexibleArm, NarmaxStructure, PlantParams, _core
-from tlfm_rs.controllers.nampc import DEFAULT_SETTINGS, PROFILES
+from tlfm_rs.controllers.nampc import DEFAULT_SETTINGS
 from tlfm_rs.identification import DEFAULT_PAYLOAD, identify_model
 from tlfm_rs.scenario import paper_reference
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "study_models.json"
 
-#: kernel settings of the study's NAMPC: the loop defaults with the default profile on top
-PROFILE = "sharp"
+#: the kernel settings of the study's NAMPC (the loop defaults) stored in the fixture
 KERNEL_KEYS = ("q", "r_u", "r_du", "u_min", "u_max", "gn_iterations", "forgetting", "p0")
 
 #: the benchmark cases: model, horizon, moves / blocks, recorded control ticks
@@ -116,14 +115,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=OUT, help="fixture file to write")
     args = parser.parse_args()
-    loop = {**DEFAULT_SETTINGS, **PROFILES[PROFILE]}
-    settings = {k: loop[k] for k in KERNEL_KEYS}
+    settings = {k: DEFAULT_SETTINGS[k] for k in KERNEL_KEYS}
     settings = {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}
     models = {
-        "study": identify_model(payload_hint=DEFAULT_PAYLOAD, decimation=loop["decimation"]),
+        "study": identify_model(payload_hint=DEFAULT_PAYLOAD),
         "study-nonlinear": identify_model(
-            payload_hint=DEFAULT_PAYLOAD, decimation=loop["decimation"],
-            structure="increment-nonlinear",
+            payload_hint=DEFAULT_PAYLOAD, structure="increment-nonlinear"
         ),
         "study-1ms": identify_model(payload_hint=DEFAULT_PAYLOAD, decimation=1),
     }
@@ -146,8 +143,7 @@ def main() -> None:
         "generated_with": {
             "python": platform.python_version(),
             "numpy": np.__version__,
-            "profile": PROFILE,
-            "study_decimation": int(loop["decimation"]),
+            "study_model": "identify_model(payload_hint=DEFAULT_PAYLOAD), other arguments default",
             "reference": "paper quintic, target (pi/4, pi/6), td = 4 s",
         },
         "controller": settings,

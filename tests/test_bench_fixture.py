@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from tlfm_rs import NarmaxStructure
-from tlfm_rs.controllers.nampc import DEFAULT_SETTINGS, PROFILES
+from tlfm_rs.controllers.nampc import DEFAULT_SETTINGS
 from tlfm_rs.identification import DEFAULT_PAYLOAD, identify_model
 
 FIXTURE = Path(__file__).resolve().parent.parent / "benches" / "study_models.json"
@@ -20,11 +20,11 @@ def fixture() -> dict:
 
 
 def test_study_model_is_the_identified_one(fixture: dict) -> None:
-    """Regenerate with benches/make_fixture.py when the identification changes."""
+    """When the identification changes, regenerate the fixture:
+    ``PYTHONPATH=$PWD/python python benches/make_fixture.py``."""
     entry = fixture["models"]["study"]
-    decimation = PROFILES[fixture["generated_with"]["profile"]]["decimation"]
-    model = identify_model(payload_hint=DEFAULT_PAYLOAD, decimation=decimation)
-    assert entry["structures"] == [list(s) for s in model.structures]
+    model = identify_model(payload_hint=DEFAULT_PAYLOAD)
+    assert entry["structures"] == [list(s) for s in model.structures], "regenerate the fixture"
     assert entry["targets"] == list(model.targets)
     for got, want in zip(entry["thetas"], model.thetas):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
@@ -32,9 +32,9 @@ def test_study_model_is_the_identified_one(fixture: dict) -> None:
 
 
 def test_controller_settings_are_the_studys(fixture: dict) -> None:
-    loop = {**DEFAULT_SETTINGS, **PROFILES[fixture["generated_with"]["profile"]]}
     for key, value in fixture["controller"].items():
-        want = list(loop[key]) if isinstance(loop[key], tuple) else loop[key]
+        want = DEFAULT_SETTINGS[key]
+        want = list(want) if isinstance(want, tuple) else want
         assert value == want, key
 
 

@@ -8,6 +8,9 @@
 //! the study's increment form: `y_i(t) = y_i(t-1) + sum_l a_il dy_1(t-l) + sum_l b_il dy_2(t-l)
 //! + sum_l c_il u_1(t-l) + sum_l d_il u_2(t-l)` with 8 output and 6 input lags per channel.
 
+// plain indexed loops on fixed-size arrays, on purpose: this is the baseline
+#![allow(clippy::needless_range_loop)]
+
 pub const N: usize = 28;
 pub const NY: usize = 8;
 pub const NU: usize = 6;
