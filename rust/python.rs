@@ -9,6 +9,7 @@ use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::GILOnceCell;
 use pyo3::types::{PyBool, PyComplex, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
+use std::sync::{Mutex, MutexGuard, TryLockError};
 
 use crate::controller::{Controller, ControllerSettings};
 use crate::error::CoreError;
@@ -119,6 +120,32 @@ fn guard<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
                 Kind::Internal,
                 format!("internal error in the compiled core ({what}); please report it"),
             ))
+        }
+    }
+}
+
+/// Lock the state of a shared object. Uncontended (the usual case): at once, with the GIL held.
+/// Held by another thread (which runs without the GIL, inside a long computation): wait for it
+/// with the GIL released, so the holder can finish. A lock poisoned by a panic (see [`guard`])
+/// stays unusable: the state may be half-updated.
+fn lock<'a, T: Send>(py: Python<'_>, m: &'a Mutex<T>, what: &str) -> PyResult<MutexGuard<'a, T>> {
+    loop {
+        match m.try_lock() {
+            Ok(g) => return Ok(g),
+            Err(TryLockError::Poisoned(_)) => {
+                return Err(err(
+                    Kind::Internal,
+                    format!(
+                        "this {what} is unusable: an earlier call on it failed with an internal \
+                         error and may have left it half-updated; create a new one"
+                    ),
+                ))
+            }
+            Err(TryLockError::WouldBlock) => {
+                // wait without the GIL until the holder is done, then try again (another
+                // thread may take it first: loop)
+                py.allow_threads(|| drop(m.lock()));
+            }
         }
     }
 }
@@ -966,11 +993,23 @@ fn p0_arg(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<InitialCovar
     Ok(InitialCovariance::Matrix(m))
 }
 
-/// Recursive least squares with forgetting and a trace bound.
-#[pyclass(name = "Rls", module = "tlfm_rs._core")]
-pub struct PyRls {
-    inner: Rls,
+/// The mutable part of an `Rls` object.
+struct RlsCell {
+    rls: Rls,
+    /// Reused buffer for `phi`.
     phi: Vec<f64>,
+}
+
+/// Recursive least squares with forgetting and a trace bound.
+#[pyclass(name = "Rls", module = "tlfm_rs._core", frozen)]
+pub struct PyRls {
+    cell: Mutex<RlsCell>,
+}
+
+impl PyRls {
+    fn lock(&self, py: Python<'_>) -> PyResult<MutexGuard<'_, RlsCell>> {
+        lock(py, &self.cell, "Rls")
+    }
 }
 
 #[pymethods]
@@ -978,6 +1017,7 @@ impl PyRls {
     #[new]
     #[pyo3(signature = (n_params, *, forgetting = None, p0 = None, trace_max = None, theta0 = None))]
     fn new(
+        py: Python<'_>,
         n_params: &Bound<'_, PyAny>,
         forgetting: Option<&Bound<'_, PyAny>>,
         p0: Option<&Bound<'_, PyAny>>,
@@ -999,73 +1039,92 @@ impl PyRls {
                 Some(t) if !t.is_none() => Some(arr1(t, "theta0", Some(n))?),
                 _ => None,
             };
-            let inner = Rls::new(n, forgetting, p0, trace_max, theta0).py()?;
+            // a full p0 is checked by a Cholesky factorisation: O(n^3)
+            let work = n.saturating_mul(n).saturating_mul(n);
+            let rls = release_if(py, work > GIL_WORK, || {
+                Rls::new(n, forgetting, p0, trace_max, theta0)
+            })
+            .py()?;
             Ok(PyRls {
-                inner,
-                phi: Vec::new(),
+                cell: Mutex::new(RlsCell {
+                    rls,
+                    phi: Vec::new(),
+                }),
             })
         })
     }
 
     /// One update; returns the a-priori error y - phi^T theta.
-    fn update(&mut self, phi: &Bound<'_, PyAny>, y: &Bound<'_, PyAny>) -> PyResult<f64> {
+    fn update(
+        &self,
+        py: Python<'_>,
+        phi: &Bound<'_, PyAny>,
+        y: &Bound<'_, PyAny>,
+    ) -> PyResult<f64> {
         guard(|| {
             let y = float_arg(y, "y")?;
-            let shape = read_array(phi, "phi", &mut self.phi)?;
+            let mut guard = self.lock(py)?;
+            let cell = &mut *guard;
+            let shape = read_array(phi, "phi", &mut cell.phi)?;
             if shape.len() != 1 {
                 return Err(shape_err(format!(
                     "phi has shape {}, expected a 1-D array",
                     fmt_shape(&shape)
                 )));
             }
-            self.inner.update(&self.phi, y).py()
+            let n = cell.rls.n_params();
+            let (rls, phi) = (&mut cell.rls, &cell.phi);
+            release_if(py, n.saturating_mul(n) > GIL_WORK, || rls.update(phi, y)).py()
         })
     }
 
     /// phi^T theta.
-    fn predict(&self, phi: &Bound<'_, PyAny>) -> PyResult<f64> {
+    fn predict(&self, py: Python<'_>, phi: &Bound<'_, PyAny>) -> PyResult<f64> {
         guard(|| {
             let phi = arr1(phi, "phi", None)?;
-            let v = self.inner.predict(&phi).py()?;
+            let v = self.lock(py)?.rls.predict(&phi).py()?;
             finite_out("predict", &[v])?;
             Ok(v)
         })
     }
 
     #[getter]
-    fn theta<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        out1(py, self.inner.theta())
+    fn theta<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        Ok(out1(py, self.lock(py)?.rls.theta()))
     }
     #[getter]
     fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let n = self.inner.n_params();
-        out2(py, self.inner.covariance(), n, n)
+        let cell = self.lock(py)?;
+        let n = cell.rls.n_params();
+        out2(py, cell.rls.covariance(), n, n)
     }
     #[getter]
-    fn forgetting(&self) -> f64 {
-        self.inner.forgetting()
+    fn forgetting(&self, py: Python<'_>) -> PyResult<f64> {
+        Ok(self.lock(py)?.rls.forgetting())
     }
     #[getter]
-    fn trace_max(&self) -> f64 {
-        self.inner.trace_max()
+    fn trace_max(&self, py: Python<'_>) -> PyResult<f64> {
+        Ok(self.lock(py)?.rls.trace_max())
     }
     #[getter]
-    fn n_params(&self) -> usize {
-        self.inner.n_params()
+    fn n_params(&self, py: Python<'_>) -> PyResult<usize> {
+        Ok(self.lock(py)?.rls.n_params())
     }
     #[getter]
-    fn n_updates(&self) -> u64 {
-        self.inner.n_updates()
+    fn n_updates(&self, py: Python<'_>) -> PyResult<u64> {
+        Ok(self.lock(py)?.rls.n_updates())
     }
 
-    fn __repr__(&self) -> String {
-        format!(
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let cell = self.lock(py)?;
+        let r = &cell.rls;
+        Ok(format!(
             "Rls(n_params={}, forgetting={}, trace_max={}, n_updates={})",
-            self.inner.n_params(),
-            self.inner.forgetting(),
-            self.inner.trace_max(),
-            self.inner.n_updates()
-        )
+            r.n_params(),
+            r.forgetting(),
+            r.trace_max(),
+            r.n_updates()
+        ))
     }
 }
 
@@ -1194,11 +1253,19 @@ fn solution_obj(py: Python<'_>, sol: &Solution, ni: usize, no: usize) -> PyResul
     )
 }
 
-/// The NAMPC step on a NarmaxSystem.
-#[pyclass(name = "Nampc", module = "tlfm_rs._core")]
-pub struct PyNampc {
-    inner: Nampc,
+/// The mutable part of a `Nampc` object: its workspace and the last solution.
+struct NampcCell {
+    nampc: Nampc,
     solution: Solution,
+}
+
+/// The NAMPC step on a NarmaxSystem.
+#[pyclass(name = "Nampc", module = "tlfm_rs._core", frozen)]
+pub struct PyNampc {
+    /// Copies of the (immutable) system and settings: read without the lock.
+    system: System,
+    settings: NampcSettings,
+    cell: Mutex<NampcCell>,
 }
 
 #[pymethods]
@@ -1241,15 +1308,19 @@ impl PyNampc {
                 du_max,
                 gn_iterations,
             )?;
-            let inner = Nampc::new(sys, settings).py()?;
-            let solution = inner.new_solution();
-            Ok(PyNampc { inner, solution })
+            let nampc = Nampc::new(sys.clone(), settings.clone()).py()?;
+            let solution = nampc.new_solution();
+            Ok(PyNampc {
+                system: sys,
+                settings,
+                cell: Mutex::new(NampcCell { nampc, solution }),
+            })
         })
     }
 
     /// One NAMPC step: y_hist, e_hist end at k, u_hist at k-1; reference (Np, n_outputs).
     fn solve(
-        &mut self,
+        &self,
         py: Python<'_>,
         thetas: &Bound<'_, PyAny>,
         y_hist: &Bound<'_, PyAny>,
@@ -1258,70 +1329,68 @@ impl PyNampc {
         reference: &Bound<'_, PyAny>,
     ) -> PyResult<Py<PySolution>> {
         guard(|| {
-            let (no, ni) = (
-                self.inner.system().n_outputs(),
-                self.inner.system().n_inputs(),
-            );
-            let np = self.inner.settings().horizon;
+            let (no, ni) = (self.system.n_outputs(), self.system.n_inputs());
+            let np = self.settings.horizon;
             let th = thetas_arg(thetas, "thetas")?;
             let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, no, ni)?;
             let (r, _, _) = arr2(reference, "reference", Some(np), Some(no))?;
-            let inner = &mut self.inner;
-            let solution = &mut self.solution;
-            py.allow_threads(|| inner.solve(&th, &y, &u, &e, rows, &r, solution))
+            let mut guard = lock(py, &self.cell, "Nampc")?;
+            let cell = &mut *guard;
+            let (nampc, solution) = (&mut cell.nampc, &mut cell.solution);
+            py.allow_threads(|| nampc.solve(&th, &y, &u, &e, rows, &r, solution))
                 .py()?;
-            solution_obj(py, &self.solution, ni, no)
+            solution_obj(py, &cell.solution, ni, no)
         })
     }
 
     #[getter]
     fn system(&self) -> PySystem {
         PySystem {
-            inner: self.inner.system().clone(),
+            inner: self.system.clone(),
         }
     }
     #[getter]
     fn horizon(&self) -> usize {
-        self.inner.settings().horizon
+        self.settings.horizon
     }
     #[getter]
     fn moves(&self) -> usize {
-        self.inner.settings().moves()
+        self.settings.moves()
     }
     #[getter]
     fn blocks(&self) -> Vec<usize> {
-        self.inner.settings().blocks.clone()
+        self.settings.blocks.clone()
     }
     #[getter]
     fn q(&self) -> Vec<f64> {
-        self.inner.settings().q.clone()
+        self.settings.q.clone()
     }
     #[getter]
     fn r_u(&self) -> Vec<f64> {
-        self.inner.settings().r_u.clone()
+        self.settings.r_u.clone()
     }
     #[getter]
     fn r_du(&self) -> Vec<f64> {
-        self.inner.settings().r_du.clone()
+        self.settings.r_du.clone()
     }
     #[getter]
     fn u_min(&self) -> Vec<f64> {
-        self.inner.settings().u_min.clone()
+        self.settings.u_min.clone()
     }
     #[getter]
     fn u_max(&self) -> Vec<f64> {
-        self.inner.settings().u_max.clone()
+        self.settings.u_max.clone()
     }
     #[getter]
     fn du_max(&self) -> Vec<f64> {
-        self.inner.settings().du_max.clone()
+        self.settings.du_max.clone()
     }
     #[getter]
     fn gn_iterations(&self) -> usize {
-        self.inner.settings().gn_iterations
+        self.settings.gn_iterations
     }
     fn __repr__(&self) -> String {
-        let s = self.inner.settings();
+        let s = &self.settings;
         format!(
             "Nampc(horizon={}, moves={}, blocks={:?}, q={:?}, r_u={:?}, r_du={:?}, gn_iterations={})",
             s.horizon,
@@ -1417,18 +1486,50 @@ fn trace_max_list(obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Opti
     Ok(v)
 }
 
-/// The streaming NAMPC controller (RLS + NAMPC, decimated, input held in between).
-#[pyclass(name = "NampcController", module = "tlfm_rs._core")]
-pub struct PyController {
-    inner: Controller,
+/// The mutable part of a `NampcController` object.
+struct ControllerCell {
+    ctrl: Controller,
+    /// Reused buffers for the measurement and the reference of a tick.
     y: Vec<f64>,
     reference: Vec<f64>,
 }
 
+/// The streaming NAMPC controller (RLS + NAMPC, decimated, input held in between).
+#[pyclass(name = "NampcController", module = "tlfm_rs._core", frozen)]
+pub struct PyController {
+    /// (n_outputs, n_inputs, horizon, moves, decimation): fixed at construction.
+    dims: (usize, usize, usize, usize, usize),
+    /// Work units of one control step (see [`GIL_WORK`]).
+    step_work: usize,
+    cell: Mutex<ControllerCell>,
+}
+
 impl PyController {
-    fn dims(&self) -> (usize, usize) {
-        let s = self.inner.system();
-        (s.n_outputs(), s.n_inputs())
+    fn lock(&self, py: Python<'_>) -> PyResult<MutexGuard<'_, ControllerCell>> {
+        lock(py, &self.cell, "NampcController")
+    }
+
+    fn wrap(ctrl: Controller) -> Self {
+        let s = ctrl.settings();
+        let sys = ctrl.system();
+        let (no, ni) = (sys.n_outputs(), sys.n_inputs());
+        let nc = s.nampc.moves();
+        let params: usize = sys.n_params().iter().sum();
+        let step_work = s
+            .nampc
+            .horizon
+            .saturating_mul(no)
+            .saturating_mul(params.saturating_add(ni.saturating_mul(nc)))
+            .saturating_mul(s.nampc.gn_iterations);
+        PyController {
+            dims: (no, ni, s.nampc.horizon, nc, s.decimation),
+            step_work,
+            cell: Mutex::new(ControllerCell {
+                y: Vec::with_capacity(no),
+                reference: Vec::new(),
+                ctrl,
+            }),
+        }
     }
 }
 
@@ -1486,55 +1587,65 @@ impl PyController {
                 trace_max: trace_max_list(trace_max, sizes.len())?,
                 adapt: bool_or(adapt, "adapt", true)?,
             };
-            let inner = Controller::new(structs, &th, settings).py()?;
-            Ok(PyController {
-                inner,
-                y: Vec::with_capacity(no),
-                reference: Vec::new(),
-            })
+            let ctrl = Controller::new(structs, &th, settings).py()?;
+            Ok(PyController::wrap(ctrl))
         })
     }
 
     /// Fill the history with y0 / u0 (default 0), zero errors; counter = 0; hold u0.
     #[pyo3(signature = (y0, u0 = None))]
-    fn reset(&mut self, y0: &Bound<'_, PyAny>, u0: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+    fn reset(
+        &self,
+        py: Python<'_>,
+        y0: &Bound<'_, PyAny>,
+        u0: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<()> {
         guard(|| {
-            let (no, ni) = self.dims();
+            let (no, ni, ..) = self.dims;
             let y0 = arr1(y0, "y0", Some(no))?;
             let u0 = match u0 {
                 Some(u) if !u.is_none() => Some(arr1(u, "u0", Some(ni))?),
                 _ => None,
             };
-            self.inner.reset(&y0, u0.as_deref()).py()
+            self.lock(py)?.ctrl.reset(&y0, u0.as_deref()).py()
         })
     }
 
     /// One 1 ms tick: y (n_outputs,), reference (Np, n_outputs). Returns the held input.
     fn tick<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         y: &Bound<'py, PyAny>,
         reference: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         guard(|| {
-            let (no, _) = self.dims();
-            let np = self.inner.settings().nampc.horizon;
-            let shape = read_array(y, "y", &mut self.y)?;
+            let (no, _, np, _, decimation) = self.dims;
+            let mut guard = self.lock(py)?;
+            let cell = &mut *guard;
+            let shape = read_array(y, "y", &mut cell.y)?;
             if shape.len() != 1 || shape[0] != no {
                 return Err(shape_err(format!(
                     "y has shape {}, expected ({no},)",
                     fmt_shape(&shape)
                 )));
             }
-            let shape = read_array(reference, "reference", &mut self.reference)?;
+            let shape = read_array(reference, "reference", &mut cell.reference)?;
             if shape.len() != 2 || shape[0] != np || shape[1] != no {
                 return Err(shape_err(format!(
                     "reference has shape {}, expected ({np}, {no})",
                     fmt_shape(&shape)
                 )));
             }
-            let held = self.inner.tick(&self.y, &self.reference).py()?;
-            Ok(out1(py, held))
+            // a control step with a long horizon runs without the GIL; hold ticks and short
+            // steps keep it (releasing it would cost more than the step)
+            let control = cell.ctrl.counter() % decimation as u64 == 0;
+            let (ctrl, yv, rv) = (&mut cell.ctrl, &cell.y, &cell.reference);
+            if control && self.step_work > GIL_WORK {
+                py.allow_threads(|| ctrl.tick(yv, rv).map(|_| ())).py()?;
+                Ok(out1(py, ctrl.held_input()))
+            } else {
+                Ok(out1(py, ctrl.tick(yv, rv).py()?))
+            }
         })
     }
 
@@ -1542,20 +1653,22 @@ impl PyController {
     /// measurement y (history ending at the previous model step, current estimates). Changes
     /// no state.
     fn prediction_errors<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         y: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         guard(|| {
-            let (no, _) = self.dims();
-            let shape = read_array(y, "y", &mut self.y)?;
+            let no = self.dims.0;
+            let mut guard = self.lock(py)?;
+            let cell = &mut *guard;
+            let shape = read_array(y, "y", &mut cell.y)?;
             if shape.len() != 1 || shape[0] != no {
                 return Err(shape_err(format!(
                     "y has shape {}, expected ({no},)",
                     fmt_shape(&shape)
                 )));
             }
-            let errors = self.inner.prediction_errors(&self.y).py()?;
+            let errors = cell.ctrl.prediction_errors(&cell.y).py()?;
             Ok(out1(py, errors))
         })
     }
@@ -1563,32 +1676,37 @@ impl PyController {
     /// Replace the parameter estimates; optionally also the covariances.
     #[pyo3(signature = (thetas, *, p0 = None))]
     fn set_thetas(
-        &mut self,
+        &self,
+        py: Python<'_>,
         thetas: &Bound<'_, PyAny>,
         p0: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<()> {
         guard(|| {
             let th = thetas_arg(thetas, "thetas")?;
-            let sizes = self.inner.system().n_params();
+            let mut cell = self.lock(py)?;
+            let sizes = cell.ctrl.system().n_params();
             let p0 = match p0 {
                 Some(p) if !p.is_none() => Some(p0_list(Some(p), &sizes)?),
                 _ => None,
             };
-            self.inner.set_thetas(&th, p0).py()
+            cell.ctrl.set_thetas(&th, p0).py()
         })
     }
 
     #[getter]
-    fn thetas<'py>(&self, py: Python<'py>) -> Vec<Bound<'py, PyArray1<f64>>> {
-        self.inner
+    fn thetas<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
+        let cell = self.lock(py)?;
+        Ok(cell
+            .ctrl
             .rls()
             .iter()
             .map(|r| out1(py, r.theta()))
-            .collect()
+            .collect())
     }
     #[getter]
     fn covariances<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
-        self.inner
+        let cell = self.lock(py)?;
+        cell.ctrl
             .rls()
             .iter()
             .map(|r| out2(py, r.covariance(), r.n_params(), r.n_params()))
@@ -1596,66 +1714,69 @@ impl PyController {
     }
     #[getter]
     fn last_solution(&self, py: Python<'_>) -> PyResult<Option<Py<PySolution>>> {
-        let (no, ni) = self.dims();
-        self.inner
+        let (no, ni, ..) = self.dims;
+        let cell = self.lock(py)?;
+        cell.ctrl
             .last_solution()
             .map(|s| solution_obj(py, s, ni, no))
             .transpose()
     }
     #[getter]
-    fn counter(&self) -> u64 {
-        self.inner.counter()
+    fn counter(&self, py: Python<'_>) -> PyResult<u64> {
+        Ok(self.lock(py)?.ctrl.counter())
     }
     #[getter]
     fn decimation(&self) -> usize {
-        self.inner.settings().decimation
+        self.dims.4
     }
     #[getter]
     fn horizon(&self) -> usize {
-        self.inner.settings().nampc.horizon
+        self.dims.2
     }
     #[getter]
     fn moves(&self) -> usize {
-        self.inner.settings().nampc.moves()
+        self.dims.3
     }
     #[getter]
-    fn held_input<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        out1(py, self.inner.held_input())
+    fn held_input<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        Ok(out1(py, self.lock(py)?.ctrl.held_input()))
     }
     #[getter]
-    fn adapt(&self) -> bool {
-        self.inner.adapt()
+    fn adapt(&self, py: Python<'_>) -> PyResult<bool> {
+        Ok(self.lock(py)?.ctrl.adapt())
     }
     #[setter]
-    fn set_adapt(&mut self, adapt: &Bound<'_, PyAny>) -> PyResult<()> {
-        self.inner.set_adapt(bool_arg(adapt, "adapt")?);
+    fn set_adapt(&self, py: Python<'_>, adapt: &Bound<'_, PyAny>) -> PyResult<()> {
+        let adapt = bool_arg(adapt, "adapt")?;
+        self.lock(py)?.ctrl.set_adapt(adapt);
         Ok(())
     }
     #[getter]
     fn n_outputs(&self) -> usize {
-        self.dims().0
+        self.dims.0
     }
     #[getter]
     fn n_inputs(&self) -> usize {
-        self.dims().1
+        self.dims.1
     }
     #[getter]
-    fn system(&self) -> PySystem {
-        PySystem {
-            inner: self.inner.system().clone(),
-        }
+    fn system(&self, py: Python<'_>) -> PyResult<PySystem> {
+        Ok(PySystem {
+            inner: self.lock(py)?.ctrl.system().clone(),
+        })
     }
-    fn __repr__(&self) -> String {
-        let s = self.inner.settings();
-        format!(
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let cell = self.lock(py)?;
+        let s = cell.ctrl.settings();
+        Ok(format!(
             "NampcController(horizon={}, moves={}, decimation={}, forgetting={}, adapt={}, counter={})",
             s.nampc.horizon,
             s.nampc.moves(),
             s.decimation,
             s.forgetting,
             s.adapt,
-            self.inner.counter()
-        )
+            cell.ctrl.counter()
+        ))
     }
 }
 
