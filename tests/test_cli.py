@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -64,11 +65,32 @@ needs_plant = pytest.mark.skipif(not _plant_available(), reason="tlfm_rs.plant n
         ["compare", "--controllers", ","],
         ["compare", "--bogus"],
         ["paper", "--controllers", "nosuch"],
+        ["compare", "--controllers", "nampc,,stc"],
+        ["compare", "--controllers", "pd,"],
+        ["compare", "--jobs", "0"],
+        ["paper", "--jobs", "0"],
+        ["compare", "--payload-switch=-1:0.457"],
+        ["compare", "--payload-switch", "-1:0.457"],
+        ["compare", "--payload", "1e300"],
+        ["compare", "--payload", "10.5"],
+        ["compare", "--payload-switch", "0.01:1e30"],
+        ["compare", "--model-payload", "1e30"],
+        ["compare", "--duration", "1e9"],
+        ["paper", "--duration", "1e9"],
+        ["compare", "--json", ""],
+        ["compare", "--json", "/proc/nosuch/y.json"],
+        ["paper", "--out", ""],
         ["nosuch"],
         [],
     ],
 )
-def test_bad_arguments_exit_2_with_one_line(argv, capsys):
+def test_bad_arguments_exit_2_with_one_line(argv, capsys, monkeypatch):
+    from tlfm_rs import report
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("a simulation started before the arguments were checked")
+
+    monkeypatch.setattr(report, "run_jobs", no_simulation)
     assert main(argv) == 2
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
@@ -272,7 +294,7 @@ def test_paper_command_with_pd_short(tmp_path, capsys):
     assert "Shortened study: the switch happens at 0.075 s of 0.3 s." in text
     n = 3 + len(EXTRA_SCENARIOS)
     assert len(list((tmp_path / "figures").glob("*.png"))) == 4 * n
-    assert len(list((tmp_path / "runs").glob("*.npz"))) == n
+    assert not (tmp_path / "runs").exists()  # raw runs only with --save-runs
     mm = json.loads((tmp_path / "results.json").read_text())["scenarios"][
         "mismatch_model_0.157_arm_0.457"]
     assert mm["payload"] == 0.457 and mm["model_payload"] == 0.157
@@ -281,9 +303,118 @@ def test_paper_command_with_pd_short(tmp_path, capsys):
 @needs_plant
 def test_paper_command_no_extra(tmp_path, capsys):
     rc = main(["paper", "--controllers", "pd", "--duration", "0.2", "--out", str(tmp_path),
-               "--jobs", "1", "--no-extra", "--no-progress"])
+               "--jobs", "1", "--no-extra", "--no-progress", "--save-runs"])
     assert rc == 0
     text = (tmp_path / "report.md").read_text()
     assert "Beyond the paper" not in text
     assert len(list((tmp_path / "figures").glob("*.png"))) == 12
     assert len(list((tmp_path / "runs").glob("*.npz"))) == 3
+
+
+def _no_simulation(monkeypatch):
+    from tlfm_rs import report
+
+    def fail(*args, **kwargs):
+        raise AssertionError("a simulation started before the output paths were checked")
+
+    monkeypatch.setattr(report, "run_jobs", fail)
+
+
+@pytest.mark.parametrize("kind", ["json-dir", "plot-file", "out-file", "json-under-file"])
+def test_bad_output_paths_fail_before_any_simulation(kind, tmp_path, capsys, monkeypatch):
+    _no_simulation(monkeypatch)
+    a_file = tmp_path / "a_file.txt"
+    a_file.write_text("x")
+    argv = {
+        "json-dir": ["compare", "--controllers", "pd", "--json", str(tmp_path)],
+        "plot-file": ["compare", "--controllers", "pd", "--plot", str(a_file)],
+        "out-file": ["paper", "--controllers", "pd", "--out", str(a_file)],
+        "json-under-file": ["compare", "--controllers", "pd", "--json", str(a_file / "r.json")],
+    }[kind]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0] and str(tmp_path) in err[0], err
+    assert a_file.read_text() == "x"  # nothing overwritten
+
+
+def test_out_of_range_values_are_named_in_user_terms(capsys, monkeypatch):
+    _no_simulation(monkeypatch)
+    assert main(["compare", "--payload-switch", "0.01:1e30"]) == 2
+    err = capsys.readouterr().err
+    assert "payload 1e+30 kg is outside the supported range 0-10 kg" in err
+    assert main(["compare", "--payload-switch=-1:0.457"]) == 2
+    assert "switch time must be >= 0 s" in capsys.readouterr().err
+    assert main(["compare", "--payload-switch", "-1:0.457"]) == 2
+    assert "--payload-switch=VALUE" in capsys.readouterr().err
+    assert main(["compare", "--duration", "1e9"]) == 2
+    assert "outside the supported range 0.001-600 s" in capsys.readouterr().err
+
+
+def test_library_bounds_the_run_length():
+    from tlfm_rs.scenario import MAX_DURATION_S, run_scenario
+
+    with pytest.raises(SettingError, match="duration"):
+        run_scenario(controllers.PdController(), duration=MAX_DURATION_S * 10)
+
+
+def test_help_texts_say_the_real_defaults(capsys, monkeypatch):
+    import inspect
+
+    from tlfm_rs.report import run_paper, study_jobs
+
+    monkeypatch.setitem(controllers.CONTROLLERS, "dummy_preset", controllers.make_pd)
+    for cmd in ("compare", "paper"):
+        assert main([cmd, "--help"]) == 0
+        text = " ".join(capsys.readouterr().out.split())
+        for name in controllers.available():
+            assert name in text
+        # the default list is the one run_paper runs (and the study's jobs use)
+        defaults = list(inspect.signature(run_paper).parameters["controllers"].default)
+        assert f"(default: {','.join(defaults)})" in text
+        assert {job.controller for job in study_jobs()} == set(defaults)
+    # a registered name is selectable without touching the CLI
+    from tlfm_rs.cli import _check_controllers
+
+    _check_controllers(["dummy_preset"])
+
+
+def test_only_the_librarys_errors_become_usage_errors(monkeypatch, capsys):
+    """A plain ValueError from inside a run is a bug: it is not hidden as 'bad input'."""
+    from tlfm_rs import report
+    from tlfm_rs.errors import SolverError
+
+    def boom(*args, **kwargs):
+        raise ValueError("Singular matrix")
+
+    monkeypatch.setattr(report, "run_jobs", boom)
+    with pytest.raises(ValueError, match="Singular matrix"):
+        main(["compare", "--controllers", "pd", "--duration", "0.01", "--jobs", "1"])
+
+    def setting(*args, **kwargs):
+        raise SettingError("bad setting from the library")
+
+    monkeypatch.setattr(report, "run_jobs", setting)
+    assert main(["compare", "--controllers", "pd", "--duration", "0.01", "--jobs", "1"]) == 2
+
+    def solver(*args, **kwargs):
+        raise SolverError("no solution")
+
+    monkeypatch.setattr(report, "run_jobs", solver)
+    assert main(["compare", "--controllers", "pd", "--duration", "0.01", "--jobs", "1"]) == 1
+
+
+@needs_plant
+def test_compare_prints_header_and_written_paths(tmp_path, capsys):
+    out = tmp_path / "cmp.json"
+    rc = main(["compare", "--controllers", "pd", "--duration", "0.2", "--td", "1",
+               "--json", str(out), "--plot", str(tmp_path / "p"), "--jobs", "1"])
+    assert rc == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("scenario: payload 0.157 kg")
+    assert "0.2 s run (shorter than the 1 s move" in lines[0]
+    assert "controllers: pd" in lines[0]
+    wrote = [ln[len("wrote "):] for ln in lines if ln.startswith("wrote ")]
+    assert str(out) in wrote
+    assert str(tmp_path / "p" / "compare_pd.png") in wrote
+    for path in wrote:
+        assert Path(path).exists()

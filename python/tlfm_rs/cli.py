@@ -8,15 +8,22 @@
     scenarios beyond the paper unless ``--no-extra``): Markdown report, figures, per-run data;
     see :func:`tlfm_rs.report.run_paper`.
 
-Bad arguments print one line to stderr and exit with status 2 (no traceback); a library error
-raised while running (e.g. a solver failure) prints one line and exits with status 1.
+Bad arguments print one line to stderr and exit with status 2 (no traceback), before any
+simulation starts: every output path is checked first (a creatable directory, a writable file,
+never an existing file where a directory is needed), and run lengths and payloads are bounded
+to the range the plant supports (:data:`MAX_DURATION_S`, :data:`tlfm_rs.plant.MAX_PAYLOAD_KG`).
+A deliberate library error (a :class:`~tlfm_rs.errors.TlfmError`) raised while running prints
+one line and exits with status 2 when it is a bad setting (a ``ValueError``) and 1 otherwise
+(e.g. a solver failure); any other exception is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -24,8 +31,9 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from tlfm_rs.errors import TlfmError
+from tlfm_rs.scenario import MAX_DURATION_S
 
-__all__ = ["build_parser", "main"]
+__all__ = ["MAX_DURATION_S", "build_parser", "main"]
 
 
 class UsageError(Exception):
@@ -36,6 +44,9 @@ class _Parser(argparse.ArgumentParser):
     """ArgumentParser whose errors are one line, raised instead of printed with the usage."""
 
     def error(self, message: str) -> NoReturn:  # type: ignore[override]
+        if message.startswith("argument ") and message.endswith("expected one argument"):
+            flag = message[len("argument "):].split(":")[0].split("/")[-1]
+            message += f" (for a value starting with '-' write {flag}=VALUE)"
         raise UsageError(f"{self.prog}: error: {message}")
 
 
@@ -73,18 +84,70 @@ def _count(text: str) -> int:
     return value
 
 
+def _jobs(text: str) -> int:
+    value = _count(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 (1 runs in this process), got {text!r}")
+    return value
+
+
+def _max_payload() -> float:
+    from tlfm_rs.plant import MAX_PAYLOAD_KG
+
+    return float(MAX_PAYLOAD_KG)
+
+
+def _payload(text: str) -> float:
+    value = _float(text)
+    top = _max_payload()
+    if not 0.0 <= value <= top:
+        raise argparse.ArgumentTypeError(
+            f"payload {value:g} kg is outside the supported range 0-{top:g} kg")
+    return value
+
+
+def _duration(text: str) -> float:
+    value = _float(text)
+    if not 1e-3 <= value <= MAX_DURATION_S:
+        raise argparse.ArgumentTypeError(
+            f"run length {value:g} s is outside the supported range 0.001-{MAX_DURATION_S:g} s")
+    return value
+
+
 def _switch(text: str) -> tuple[float, float]:
     t_text, sep, kg_text = text.partition(":")
     if not sep:
         raise argparse.ArgumentTypeError(f"expected T:KG (e.g. 4:0.457), got {text!r}")
-    return _non_negative(t_text), _non_negative(kg_text)
+    try:
+        t_s = _float(t_text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"switch time: {exc}") from None
+    if t_s < 0:
+        raise argparse.ArgumentTypeError(f"switch time must be >= 0 s, got {t_text!r}")
+    return t_s, _payload(kg_text)
 
 
 def _names(text: str) -> list[str]:
-    names = [n.strip().lower() for n in text.split(",") if n.strip()]
-    if not names:
+    names = [n.strip().lower() for n in text.split(",")]
+    if not any(names):
         raise argparse.ArgumentTypeError("expected a comma-separated list of controller names")
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"empty name in the list {text!r}")
     return list(dict.fromkeys(names))
+
+
+def _default_controllers() -> list[str]:
+    """The controllers :func:`tlfm_rs.report.run_paper` runs by default (its signature)."""
+    from tlfm_rs.report import run_paper
+
+    return list(inspect.signature(run_paper).parameters["controllers"].default)
+
+
+def _controllers_help(defaults: Sequence[str]) -> str:
+    from tlfm_rs.controllers import available
+
+    return (f"comma-separated names from {', '.join(available())} "
+            f"(default: {','.join(defaults)})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,47 +161,55 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     cmp_ = sub.add_parser("compare", help="run controllers on one scenario and compare them")
-    cmp_.add_argument("--controllers", type=_names, default=["nampc", "stc", "nac"],
-                      help="comma-separated names (default: nampc,stc,nac)")
-    cmp_.add_argument("--payload", type=_non_negative, default=0.157, metavar="KG",
-                      help="payload at the start, kg (default 0.157)")
+    defaults = _default_controllers()
+    top = _max_payload()
+    cmp_.add_argument("--controllers", type=_names, default=list(defaults),
+                      help=_controllers_help(defaults))
+    cmp_.add_argument("--payload", type=_payload, default=0.157, metavar="KG",
+                      help=f"payload at the start, kg, 0-{top:g} (default 0.157)")
     cmp_.add_argument("--target", type=_float, nargs=2, default=[math.pi / 4, math.pi / 6],
                       metavar="RAD", help="final tip angles, rad (default pi/4 pi/6)")
     cmp_.add_argument("--td", type=_positive, default=4.0, metavar="S",
                       help="duration of the reference move, s (default 4)")
-    cmp_.add_argument("--duration", type=_positive, default=8.0, metavar="S",
-                      help="length of the run, s (default 8)")
+    cmp_.add_argument("--duration", type=_duration, default=8.0, metavar="S",
+                      help=f"length of the run, s, 0.001-{MAX_DURATION_S:g}; may be shorter "
+                      "than --td (default 8)")
     cmp_.add_argument("--payload-switch", type=_switch, default=None, metavar="T:KG",
-                      help="change the payload to KG at time T s, unannounced")
-    cmp_.add_argument("--model-payload", type=_non_negative, default=None, metavar="KG",
+                      help=f"change the payload to KG (0-{top:g}) at time T s, unannounced")
+    cmp_.add_argument("--model-payload", type=_payload, default=None, metavar="KG",
                       help="identify the shared model at KG (and tell the controllers KG) "
                       "while the arm carries --payload: a model mismatch (default: --payload)")
     cmp_.add_argument("--noise", type=_non_negative, default=0.0, metavar="RAD",
-                      help="std of Gaussian noise on the measured tip angles, rad")
+                      help="std of Gaussian noise on the measured tip angles, rad (default 0)")
     cmp_.add_argument("--quantization", type=_non_negative, default=0.0, metavar="RAD",
                       help="quantisation step of the measured tip angles, rad (0 = none)")
     cmp_.add_argument("--bias", type=_float, nargs=2, default=[0.0, 0.0], metavar="RAD",
-                      help="constant bias of the measured tip angles, rad, link 1 and link 2")
+                      help="constant bias of the measured tip angles, rad, link 1 and link 2 "
+                      "(default 0 0)")
     cmp_.add_argument("--sensors", choices=["ideal", "realistic"], default=None,
                       help="a sensor preset (tlfm_rs.Sensors.ideal / .realistic) instead of "
                       "--noise/--quantization/--bias")
-    cmp_.add_argument("--seed", type=_count, default=0, metavar="N", help="noise seed")
-    cmp_.add_argument("--json", type=Path, default=None, metavar="PATH",
+    cmp_.add_argument("--seed", type=_count, default=0, metavar="N", help="noise seed (default 0)")
+    cmp_.add_argument("--json", type=str, default=None, metavar="PATH",
                       help="write scenario and metrics as JSON")
-    cmp_.add_argument("--plot", type=Path, default=None, metavar="DIR",
+    cmp_.add_argument("--plot", type=str, default=None, metavar="DIR",
                       help="write comparison figures (PNG) to DIR")
-    cmp_.add_argument("--jobs", type=_count, default=2, metavar="N",
-                      help="worker processes (default 2; 1 runs in this process)")
+    cmp_.add_argument("--jobs", type=_jobs, default=2, metavar="N",
+                      help="worker processes, >= 1 (default 2; 1 runs in this process)")
 
     pap = sub.add_parser("paper", help="the paper study: report, figures and data")
-    pap.add_argument("--out", type=Path, default=Path("out/paper"), metavar="DIR",
+    pap.add_argument("--out", type=str, default="out/paper", metavar="DIR",
                      help="output directory (default out/paper)")
-    pap.add_argument("--controllers", type=_names, default=["nampc", "stc", "nac"],
-                     help="comma-separated names (default: nampc,stc,nac)")
-    pap.add_argument("--duration", type=_positive, default=8.0, metavar="S",
-                     help="run length, s (default 8, as in the paper)")
-    pap.add_argument("--jobs", type=_count, default=2, metavar="N",
-                     help="worker processes (default 2)")
+    pap.add_argument("--controllers", type=_names, default=list(defaults),
+                     help=_controllers_help(defaults) + "; each scenario adds the report's "
+                     "variant rows of the chosen controllers")
+    pap.add_argument("--duration", type=_duration, default=8.0, metavar="S",
+                     help=f"run length, s, 0.001-{MAX_DURATION_S:g} (default 8, as in the paper)")
+    pap.add_argument("--jobs", type=_jobs, default=2, metavar="N",
+                     help="worker processes, >= 1 (default 2)")
+    pap.add_argument("--save-runs", action="store_true",
+                     help="also write every run as runs/<scenario>_<row>.npz and .csv "
+                     "(default: report, figures and results.json only)")
     pap.add_argument("--no-progress", action="store_true", help="no progress bar")
     pap.add_argument("--no-extra", action="store_true",
                      help="only the paper's three scenarios (no extra scenarios beyond it)")
@@ -185,11 +256,74 @@ def _table(results: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _fail(message: str) -> NoReturn:
+    raise UsageError(f"tlfm-rs: error: {message}")
+
+
+def _output_dir(text: str, flag: str) -> Path:
+    """Create (or accept) the output directory ``text`` now, before any simulation."""
+    if not text.strip():
+        _fail(f"{flag}: empty path")
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        _fail(f"{flag} {text}: exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _fail(f"{flag} {text}: cannot create the directory ({exc.strerror or exc})")
+    if not os.access(path, os.W_OK | os.X_OK):
+        _fail(f"{flag} {text}: directory is not writable")
+    return path
+
+
+def _output_file(text: str, flag: str) -> Path:
+    """Check now that ``text`` can be written (its directory is created, the file is not)."""
+    if not text.strip():
+        _fail(f"{flag}: empty path")
+    path = Path(text)
+    if text.endswith(("/", os.sep)) or path.is_dir():
+        _fail(f"{flag} {text}: is a directory, expected a file")
+    _output_dir(str(path.parent), f"{flag} directory")
+    existed = path.exists()
+    try:
+        with open(path, "a", encoding="utf-8"):
+            pass
+    except OSError as exc:
+        _fail(f"{flag} {text}: cannot write the file ({exc.strerror or exc})")
+    if not existed:
+        path.unlink()
+    return path
+
+
+def _header(kwargs: dict[str, Any], names: Sequence[str], model_payload: float | None) -> str:
+    """One line naming the scenario of a comparison (printed before it runs)."""
+    target = ", ".join(f"{v:.4g}" for v in kwargs["target"])
+    parts = [f"payload {kwargs['payload']:g} kg"]
+    if kwargs.get("payload_switch"):
+        t_s, kg = kwargs["payload_switch"]
+        parts.append(f"switch to {kg:g} kg at {t_s:g} s")
+    if model_payload is not None and model_payload != kwargs["payload"]:
+        parts.append(f"model identified at {model_payload:g} kg")
+    parts.append(f"target ({target}) rad in {kwargs['td']:g} s")
+    run = f"{kwargs['duration']:g} s run"
+    if kwargs["duration"] < kwargs["td"]:
+        run += f" (shorter than the {kwargs['td']:g} s move: it ends mid-move)"
+    parts.append(run)
+    sensors = kwargs.get("sensors")
+    if sensors is not None and not sensors.is_ideal:
+        parts.append(sensors.label())
+    else:
+        parts.append("ideal sensors")
+    return f"scenario: {', '.join(parts)}; controllers: {', '.join(names)}"
+
+
 def _compare(args: argparse.Namespace) -> int:
     from tlfm_rs.report import Job, Progress, comparison_figures, json_ready, run_jobs
     from tlfm_rs.scenario import run_scenario  # noqa: F401 - import errors surface early
 
     _check_controllers(args.controllers)
+    json_path = None if args.json is None else _output_file(args.json, "--json")
+    plot_dir = None if args.plot is None else _output_dir(args.plot, "--plot")
     kwargs: dict[str, Any] = {
         "payload": args.payload,
         "target": tuple(args.target),
@@ -199,25 +333,31 @@ def _compare(args: argparse.Namespace) -> int:
         "sensors": _sensors(args),
     }
     _validate_scenario(kwargs)
+    print(_header(kwargs, args.controllers, args.model_payload), flush=True)
     jobs = [Job("compare", name, kwargs, model_payload=args.model_payload)
             for name in args.controllers]
     progress = Progress(len(jobs), enabled=len(jobs) > 1 and sys.stderr.isatty())
-    runs = run_jobs(jobs, workers=max(args.jobs, 1), progress=progress)["compare"]
+    runs = run_jobs(jobs, workers=args.jobs, progress=progress)["compare"]
     metrics = {name: res.metrics() for name, res in runs.items()}
     print(_table(metrics))
     scenario = dict(next(iter(runs.values())).scenario)
     scenario["controllers"] = list(runs)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(
+    written: list[Path] = []
+    if json_path is not None:
+        json_path.write_text(
             json.dumps(json_ready({"scenario": scenario, "results": metrics}), indent=2,
                        allow_nan=False) + "\n",
             encoding="utf-8",
         )
-    if args.plot is not None:
-        comparison_figures(runs, args.plot, "compare", title=_title(scenario))
+        written.append(json_path)
+    if plot_dir is not None:
+        figs = comparison_figures(runs, plot_dir, "compare", title=_title(scenario))
+        written += list(figs.values())
         for name, res in runs.items():
-            res.plot(path=args.plot / f"compare_{name}.png")
+            res.plot(path=plot_dir / f"compare_{name}.png")
+            written.append(plot_dir / f"compare_{name}.png")
+    for path in written:
+        print(f"wrote {path}")
     return 0
 
 
@@ -245,6 +385,10 @@ def _validate_scenario(kwargs: dict[str, Any]) -> None:
         )
     if kwargs["duration"] < 1e-3:
         raise UsageError("tlfm-rs: error: --duration must be at least one tick (0.001 s)")
+    top = _max_payload()
+    for kg in (kwargs["payload"], None if sw is None else sw[1]):
+        if kg is not None and not 0.0 <= kg <= top:
+            _fail(f"payload {kg:g} kg is outside the supported range 0-{top:g} kg")
 
 
 def _title(scenario: dict[str, Any]) -> str:
@@ -268,11 +412,14 @@ def _paper(args: argparse.Namespace) -> int:
     from tlfm_rs.report import run_paper
 
     _check_controllers(args.controllers)
+    out = _output_dir(args.out, "--out")
     start = time.perf_counter()
-    path = run_paper(args.out, controllers=args.controllers, workers=max(args.jobs, 1),
+    path = run_paper(out, controllers=args.controllers, workers=args.jobs,
                      progress=not args.no_progress, duration=args.duration,
-                     extra=not args.no_extra)
+                     extra=not args.no_extra, save_runs=args.save_runs)
     print(f"report: {path}  ({time.perf_counter() - start:.1f} s)")
+    print(f"wrote {path}, {out / 'results.json'}, {out / 'figures'}"
+          + (f", {out / 'runs'}" if args.save_runs else ""))
     return 0
 
 
@@ -288,12 +435,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SystemExit as exc:  # --help / --version
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
-    except ValueError as exc:  # SettingError, ShapeError, ... from the library: bad input
+    except TlfmError as exc:
+        # the library's deliberate errors only: a bad setting (SettingError, ShapeError, ...,
+        # all ValueErrors) is a usage error; anything else (SolverError) a failed run.  Other
+        # exceptions are bugs and keep their traceback.
         print(f"tlfm-rs: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    except TlfmError as exc:  # e.g. SolverError while running
-        print(f"tlfm-rs: error: {_one_line(exc)}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, ValueError) else 1
     except KeyboardInterrupt:
         print("tlfm-rs: interrupted", file=sys.stderr)
         return 130

@@ -821,11 +821,11 @@ def run_paper(
     workers: int = 2,
     progress: bool = True,
     duration: float = PAPER_DURATION,
-    save_runs: bool = True,
+    save_runs: bool = False,
     stream: TextIO | None = None,
     extra: bool = True,
 ) -> Path:
-    """Run the paper study and write report, figures, results.json and per-run data.
+    """Run the paper study and write report, figures, results.json (and, on request, runs).
 
     Parameters
     ----------
@@ -842,7 +842,8 @@ def run_paper(
         payload-switch time is scaled by ``duration / 8``: the paper's 4 s switch moves half
         way, the 2 s one a quarter of the way).
     save_runs : bool
-        Also write every run as ``runs/<scenario>_<row>.npz/.csv``.
+        Also write every run as ``runs/<scenario>_<row>.npz/.csv`` (default: only the report,
+        its figures and ``results.json``).
     stream : TextIO, optional
         Progress stream (default stderr).
     extra : bool

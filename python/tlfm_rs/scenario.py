@@ -30,6 +30,7 @@ from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 __all__ = [
     "DIVERGENCE_DEFLECTION",
     "DIVERGENCE_RAD",
+    "MAX_DURATION_S",
     "STABLE_ERROR_RAD",
     "TORQUE_LIMIT_NM",
     "Controller",
@@ -54,6 +55,9 @@ DIVERGENCE_RAD = 2.0
 #: The runner also stops once a tip deflection exceeds this fraction of its link's length: far
 #: outside the small-deflection regime the assumed-modes plant describes.
 DIVERGENCE_DEFLECTION = 0.2
+
+#: Longest run :func:`run_scenario` accepts, s: 600 000 ticks at 1 ms, about 50 MB of records.
+MAX_DURATION_S = 600.0
 
 #: Deflection settling threshold, as a fraction of the peak link-2 tip deflection.
 SETTLING_FRACTION = 0.05
@@ -554,7 +558,8 @@ def run_scenario(
     td : float
         Duration of the reference move, s (``> 0``).
     duration : float
-        Length of the run, s (``≥ dt``); the last sample is at ``round(duration/dt)·dt``.
+        Length of the run, s (``dt ≤ duration ≤`` :data:`MAX_DURATION_S`); the last sample is
+        at ``round(duration/dt)·dt``.  It may end before the move does (``duration < td``).
     payload_switch : (t_s, kg), optional
         Change the payload to ``kg`` at the first tick with ``t ≥ t_s`` (``0 ≤ t_s ≤
         duration``), without telling the controller.
@@ -619,6 +624,11 @@ def run_scenario(
     duration = _positive(duration, "duration")
     if duration < dt:
         raise SettingError(f"duration must be >= dt ({dt} s), got {duration!r}")
+    if duration > MAX_DURATION_S:
+        raise SettingError(
+            f"duration {duration:g} s is outside the supported range (at most "
+            f"{MAX_DURATION_S:g} s)"
+        )
     switch: tuple[float, float] | None = None
     if payload_switch is not None:
         try:
