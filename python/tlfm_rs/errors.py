@@ -11,6 +11,7 @@ __all__ = [
     "ArrayTypeError",
     "InternalError",
     "NonFiniteError",
+    "OptionalDependencyError",
     "SettingError",
     "SettingTypeError",
     "ShapeError",
@@ -61,3 +62,7 @@ class InternalError(TlfmError, RuntimeError):
     The call that raised it did not complete; an object it was called on may hold a partial
     update, so recreate or ``reset()`` it.  Please report the message.
     """
+
+
+class OptionalDependencyError(TlfmError, ImportError):
+    """A feature needs an optional package that is not installed (the message names the extra)."""
