@@ -245,3 +245,90 @@ def test_claim_needs_a_stable_nampc():
     assert "does **not** fully hold" in lines and "**unstable**" in lines
     m["nampc"]["stable"] = True
     assert "holds in this run" in "\n".join(_ranking_lines(m))
+
+
+# ---- comparison figures: drawing order, zoom, clipping, switch marks, titles -------------------
+
+
+def _synthetic(name: str, scale: float, *, stopped: bool = False,
+               switch: tuple[float, float] | None = (2.0, 0.457)) -> ScenarioResult:
+    t = np.arange(0.0, 4.001, 0.01)
+    wave = np.sin(2 * np.pi * t / 4.0)[:, None] * np.array([1.0, 1.0])
+    res = ScenarioResult(
+        t=t, tip_angle=np.zeros((t.size, 2)), reference=wave * scale * 1e-3 / 0.202,
+        torque=wave * scale * 1e-2, tip_deflection=wave * scale * 1e-3,
+        controller=name, scenario={"payload": 0.157, "payload_switch": list(switch)
+                                   if switch else None},
+        stopped_at=3.0 if stopped else None,
+    )
+    return res
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    """The Figure objects comparison_figures saves, by file name."""
+    from matplotlib.figure import Figure
+
+    figs: dict[str, Any] = {}
+    original = Figure.savefig
+
+    def spy_save(self, fname, *args, **kwargs):
+        figs[str(fname).rsplit("/", 1)[-1]] = self
+        return original(self, fname, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", spy_save)
+    return figs
+
+
+def test_figures_draw_default_last_zoom_clip_and_mark_the_switch(tmp_path, drawn):
+    results = {
+        "nampc": _synthetic("nampc", 0.01),   # the default: best by far
+        "stc": _synthetic("stc", 0.8),
+        "nac": _synthetic("nac", 0.4),
+        "pd": _synthetic("pd", 500.0, stopped=True),  # diverged
+    }
+    paths = report.comparison_figures(results, tmp_path, "t", title="payload 0.157 kg",
+                                      figure_numbers={"deflection": 14})
+    assert set(paths) == {"deflection", "error", "torque1", "torque2"}
+    fig = drawn["t_deflection.png"]
+    main, zoom = fig.axes[:2]
+    # the default controller is drawn last, thicker than the others
+    lines = [ln for ln in main.get_lines() if ln.get_label() in {"NAMPC", "STC", "NAC", "PD"}]
+    assert lines[-1].get_label() == "NAMPC"
+    assert lines[-1].get_linewidth() > max(ln.get_linewidth() for ln in lines[:-1])
+    # the diverging curve is off the axis, named with its peak and stop time
+    lo, hi = main.get_ylim()
+    assert hi < 5.0 and lo > -5.0  # PD reaches 500 mm
+    notes = " ".join(t.get_text() for t in main.texts)
+    assert "PD off scale: peak 500 mm, stopped at 3 s" in notes
+    # scales differ by 40-80x: a zoom panel on the best, with its own axis
+    assert [ln.get_label() for ln in zoom.get_lines() if not ln.get_label().startswith("_")] \
+        == ["NAMPC"]
+    assert zoom.get_ylim()[1] < 0.05
+    # the switch time is marked on both panels
+    for ax in (main, zoom):
+        assert any(np.allclose(ln.get_xdata(), 2.0) for ln in ax.get_lines())
+    assert "payload → 0.457 kg" in " ".join(t.get_text() for t in main.texts)
+    # units and the paper's figure number in the title
+    assert main.get_title() == ("link-2 tip deflection: payload 0.157 kg (cf. paper Fig. 14)")
+
+
+def test_figures_without_spread_have_one_panel_and_no_clipping(tmp_path, drawn):
+    results = {"nampc": _synthetic("nampc", 0.5, switch=None),
+               "stc": _synthetic("stc", 0.8, switch=None)}
+    report.comparison_figures(results, tmp_path, "u", title="payload 0.457 kg")
+    fig = drawn["u_error.png"]
+    assert len(fig.axes) == 1
+    assert not fig.axes[0].texts
+    assert fig.axes[0].get_ylim()[1] > 0.8  # every curve on the axis
+
+
+def test_plot_order_and_scale_helpers():
+    res = {n: _synthetic(n, 1.0) for n in ("nampc", "stc", "nac")}
+    assert report._plot_order(res) == ["stc", "nac", "nampc"]
+    peaks = {"nampc": 0.01, "stc": 0.8, "nac": 0.4}
+    assert report._off_scale(res, peaks) == set()
+    assert report._zoomed(list(peaks), peaks) == ["nampc"]
+    assert report._zoomed(["stc", "nac"], peaks) == []  # within 10x: no zoom
+    peaks["stc"] = 1e3
+    assert report._off_scale(res, peaks) == {"stc"}

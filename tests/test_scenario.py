@@ -353,10 +353,22 @@ def test_save_round_trip(tmp_path):
     assert back.stopped_at is None
     assert back.metrics() == res.metrics()
     header = csv_path.read_text().splitlines()[0].split(",")
-    assert header[0] == "t_s" and "torque2_Nm" in header and "tip_deflection2_m" in header
+    assert header[0] == "t_s"
+    units = ("_s", "_rad", "_mrad", "_mm", "_nm", "_us")
+    assert all(name.endswith(units) for name in header), header
     table = np.loadtxt(csv_path, delimiter=",", skiprows=1)
     assert table.shape == (res.t.size, len(header))
-    np.testing.assert_allclose(table[:, header.index("torque1_Nm")], res.torque[:, 0])
+    np.testing.assert_allclose(table[:, header.index("torque1_nm")], res.torque[:, 0])
+    # the columns that metrics() summarises use its units: their extrema are its numbers
+    m = res.metrics()
+    col = {name: table[:, i] for i, name in enumerate(header)}
+    assert np.nanmax(np.abs(col["tip_deflection2_mm"])) == pytest.approx(m["max_tip_deflection_mm"])
+    assert np.nanmax(np.abs(col["tip_tracking_error2_mm"])) == pytest.approx(
+        m["max_tracking_error_mm"])
+    for i in (1, 2):
+        assert np.nanmax(np.abs(col[f"tracking_error{i}_mrad"])) == pytest.approx(
+            m["max_tracking_error_mrad"][i - 1])
+        assert np.nanmax(np.abs(col[f"torque{i}_nm"])) == pytest.approx(m["max_torque_nm"][i - 1])
 
 
 def test_save_stopped_run_without_joint_angles(tmp_path):

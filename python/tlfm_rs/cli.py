@@ -392,7 +392,7 @@ def _validate_scenario(kwargs: dict[str, Any]) -> None:
 
 
 def _title(scenario: dict[str, Any]) -> str:
-    text = f"{scenario['payload']} kg"
+    text = f"payload {scenario['payload']} kg"
     if scenario.get("payload_switch"):
         t_s, kg = scenario["payload_switch"]
         text += f" -> {kg} kg at {t_s} s"

@@ -330,31 +330,46 @@ class ScenarioResult:
         l2 = float(self.link_lengths[1])
         a1.plot(self.t, self.tracking_error[:, 1] * l2 * 1e3, label="link-2 tip error")
         a1.plot(self.t, self.tip_deflection[:, 1] * 1e3, label="link-2 tip deflection")
-        a1.set_ylabel("mm")
+        a1.set_ylabel("link 2 (mm)")
         a1.legend(loc="best", fontsize="small")
         a2.plot(self.t, self.torque[:, 0], label="joint 1")
         a2.plot(self.t, self.torque[:, 1], label="joint 2")
         a2.set_ylabel("torque (N m)")
         a2.set_xlabel("time (s)")
         a2.legend(loc="best", fontsize="small")
+        switch = self.scenario.get("payload_switch") if self.scenario else None
+        if switch:
+            for a in axes:
+                a.axvline(float(switch[0]), color="0.3", ls=":", lw=1.0, zorder=0)
+            a0.text(float(switch[0]), 0.02, f" payload → {float(switch[1]):g} kg",
+                    transform=a0.get_xaxis_transform(), fontsize="x-small", color="0.3")
         if path is not None:
             fig.savefig(str(path), dpi=120)
         return fig
 
     # ---- persistence ----------------------------------------------------------------------
 
+    #: CSV header: every column name ends in its unit, and quantities that :meth:`metrics`
+    #: reports use its units (deflection and tip error in mm, tracking error in mrad, torque
+    #: in N m, spelled ``nm`` as in ``max_torque_nm``).
     _CSV_COLUMNS = (
         "t_s",
         "tip_angle1_rad", "tip_angle2_rad",
         "reference1_rad", "reference2_rad",
-        "torque1_Nm", "torque2_Nm",
-        "tip_deflection1_m", "tip_deflection2_m",
+        "tracking_error1_mrad", "tracking_error2_mrad",
+        "tip_tracking_error2_mm",
+        "torque1_nm", "torque2_nm",
+        "tip_deflection1_mm", "tip_deflection2_mm",
         "joint_angle1_rad", "joint_angle2_rad",
         "controller_step_us",
     )
 
     def save(self, path: str | Path) -> tuple[Path, Path]:
-        """Write the run as ``<path>.npz`` (everything) and ``<path>.csv`` (time series).
+        """Write the run as ``<path>.npz`` (everything, SI units) and ``<path>.csv`` (time series).
+
+        The CSV's columns carry their units in their names (``docs/study.md``): angles in rad,
+        tracking errors in mrad and the link-2 tip error in mm as in :meth:`metrics`, torques in
+        N m (``_nm``), tip deflections in mm, controller step time in µs.
 
         Parameters
         ----------
@@ -394,9 +409,11 @@ class ScenarioResult:
             controller=np.array(self.controller),
             scenario_json=np.array(json.dumps(self.scenario)),
         )
+        err = self.tracking_error
         table = np.column_stack(
-            [self.t, self.tip_angle, self.reference, self.torque, self.tip_deflection, joint,
-             steps / 1e3]
+            [self.t, self.tip_angle, self.reference, err * 1e3,
+             err[:, 1] * float(self.link_lengths[1]) * 1e3, self.torque,
+             self.tip_deflection * 1e3, joint, steps / 1e3]
         )
         with open(csv_path, "w", newline="") as fh:
             writer = csv.writer(fh)
