@@ -606,7 +606,30 @@ fn out3<'py>(
 
 // ---------------------------------------------------------------- NarmaxStructure
 
-/// One output's polynomial NARMAX structure.
+/// One output's polynomial NARMAX model: its terms, the output it predicts and its target.
+///
+/// A term is a product of factors such as ``y1[k-2]``, ``dy2[k-1]^2``, ``u1[k-1]`` or ``e1[k-1]``
+/// (output, output increment, input and a-priori prediction error, 1-based channel numbers, lag
+/// >= 1), or the constant ``"1"``. Outputs are in the units of the measured signals (rad for the
+/// arm's tip angles), inputs in those of the actuators (N m for its joint torques). Immutable,
+/// hashable and picklable.
+///
+/// Parameters
+/// ----------
+/// terms : list of str
+///     Term names, e.g. ``["y1[k-1]", "u1[k-1]*y1[k-1]", "1"]``.
+/// output : int
+///     The predicted output, 0-based (``y{output+1}`` in names).
+/// n_outputs, n_inputs : int, default 2
+///     Channels of the system the structure belongs to.
+/// target : {"increment", "level"}, default "increment"
+///     ``"level"``: ``y(t) = phi(t)^T theta + e(t)``; ``"increment"``:
+///     ``y(t) - y(t-1) = phi(t)^T theta + e(t)``.
+///
+/// Raises
+/// ------
+/// SettingError
+///     For an unknown or malformed term, a channel out of range or a size above its limit.
 #[pyclass(name = "NarmaxStructure", module = "tlfm_rs._core", frozen, eq)]
 #[derive(Clone, PartialEq)]
 pub struct PyStructure {
@@ -616,7 +639,7 @@ pub struct PyStructure {
 #[pymethods]
 impl PyStructure {
     #[new]
-    #[pyo3(signature = (terms, *, output, n_outputs = None, n_inputs = None, target = None))]
+    #[pyo3(signature = (terms, *, output, n_outputs = None, n_inputs = None, target = None), text_signature = "(terms, *, output, n_outputs=2, n_inputs=2, target='increment')")]
     fn new(
         terms: &Bound<'_, PyAny>,
         output: &Bound<'_, PyAny>,
@@ -642,9 +665,22 @@ impl PyStructure {
         })
     }
 
-    /// The paper's eq. (25) structure (level target).
+    /// The paper's eq. (25) structure for one output (level target).
+    ///
+    /// Parameters
+    /// ----------
+    /// output : int
+    ///     The predicted output, 0-based.
+    /// ny, nu, ne : int, default 2, 2, 1
+    ///     Lags of the own output, of every input and of the prediction error.
+    /// n_outputs, n_inputs : int, default 2
+    ///     Channels of the system.
+    ///
+    /// Returns
+    /// -------
+    /// NarmaxStructure
     #[staticmethod]
-    #[pyo3(signature = (output, *, ny = None, nu = None, ne = None, n_outputs = None, n_inputs = None))]
+    #[pyo3(signature = (output, *, ny = None, nu = None, ne = None, n_outputs = None, n_inputs = None), text_signature = "(output, *, ny=2, nu=2, ne=1, n_outputs=2, n_inputs=2)")]
     fn paper(
         output: &Bound<'_, PyAny>,
         ny: Option<&Bound<'_, PyAny>>,
@@ -667,10 +703,27 @@ impl PyStructure {
         })
     }
 
-    /// The increment form (target y(t) - y(t-1)).
+    /// The increment form: target ``y(t) - y(t-1)``, regressors in output increments.
+    ///
+    /// Parameters
+    /// ----------
+    /// output : int
+    ///     The predicted output, 0-based.
+    /// ny, nu, ne : int, default 2, 2, 0
+    ///     Lags of the output increments, of every input and of the prediction error.
+    /// nonlinear : bool, default False
+    ///     Add ``dy[k-1]*uj[k-1]`` and ``uj[k-1]^2`` for every input j.
+    /// cross : bool, default True
+    ///     Add the increments of the other outputs.
+    /// n_outputs, n_inputs : int, default 2
+    ///     Channels of the system.
+    ///
+    /// Returns
+    /// -------
+    /// NarmaxStructure
     #[staticmethod]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (output, *, ny = None, nu = None, ne = None, nonlinear = None, cross = None, n_outputs = None, n_inputs = None))]
+    #[pyo3(signature = (output, *, ny = None, nu = None, ne = None, nonlinear = None, cross = None, n_outputs = None, n_inputs = None), text_signature = "(output, *, ny=2, nu=2, ne=0, nonlinear=False, cross=True, n_outputs=2, n_inputs=2)")]
     fn increment(
         output: &Bound<'_, PyAny>,
         ny: Option<&Bound<'_, PyAny>>,
@@ -697,36 +750,57 @@ impl PyStructure {
         })
     }
 
+    /// The term names, in regressor order (list of str).
     #[getter]
     fn term_names(&self) -> Vec<String> {
         self.inner.term_names()
     }
+    /// Number of terms = parameters (int).
     #[getter]
     fn n_params(&self) -> usize {
         self.inner.n_params()
     }
+    /// History rows a regressor needs: the largest lag, +1 for ``dy`` factors (int).
     #[getter]
     fn max_lag(&self) -> usize {
         self.inner.max_lag()
     }
+    /// The predicted output, 0-based (int).
     #[getter]
     fn output(&self) -> usize {
         self.inner.output()
     }
+    /// ``"level"`` or ``"increment"`` (str).
     #[getter]
     fn target(&self) -> &'static str {
         self.inner.target().name()
     }
+    /// Outputs of the system (int).
     #[getter]
     fn n_outputs(&self) -> usize {
         self.inner.n_outputs()
     }
+    /// Inputs of the system (int).
     #[getter]
     fn n_inputs(&self) -> usize {
         self.inner.n_inputs()
     }
 
-    /// phi(t) from histories ending at t-1 (rows = time, oldest first).
+    /// The regressor phi(t) from histories ending at t-1.
+    ///
+    /// Parameters
+    /// ----------
+    /// y_hist : (rows, n_outputs) array
+    ///     Outputs, oldest first, rows >= max_lag.
+    /// u_hist : (rows, n_inputs) array
+    ///     Inputs at the same times.
+    /// e_hist : (rows, n_outputs) array
+    ///     A-priori prediction errors at the same times (zeros if unknown).
+    ///
+    /// Returns
+    /// -------
+    /// (n_params,) float64 array
+    #[pyo3(text_signature = "($self, y_hist, u_hist, e_hist)")]
     fn regressor<'py>(
         &self,
         py: Python<'py>,
@@ -744,9 +818,28 @@ impl PyStructure {
         })
     }
 
-    /// Regression rows for every t in start..N (default start = max_lag): (phi, target).
+    /// Regression rows phi(t) and targets for every t in start..N-1 (offline identification).
+    ///
+    /// Runs without the GIL.
+    ///
+    /// Parameters
+    /// ----------
+    /// y : (N, n_outputs) array
+    ///     Outputs, oldest first.
+    /// u : (N, n_inputs) array
+    ///     Inputs at the same times.
+    /// e : (N, n_outputs) array or None, default None
+    ///     Prediction errors; None: zeros.
+    /// start : int or None, default None
+    ///     First row; None: ``max_lag``.
+    ///
+    /// Returns
+    /// -------
+    /// phi : (N - start, n_params) float64 array
+    /// target : (N - start,) float64 array
+    ///     ``y(t)`` (level) or ``y(t) - y(t-1)`` (increment) of the structure's output.
     #[allow(clippy::type_complexity)]
-    #[pyo3(signature = (y, u, e = None, *, start = None))]
+    #[pyo3(signature = (y, u, e = None, *, start = None), text_signature = "($self, y, u, e=None, *, start=None)")]
     fn regressor_matrix<'py>(
         &self,
         py: Python<'py>,
@@ -813,7 +906,18 @@ fn structures_arg(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Structure>> {
     Ok(out)
 }
 
-/// One structure per output; predictions and the move Jacobian.
+/// One :class:`NarmaxStructure` per output (structure i predicts output i): multi-step
+/// predictions and their exact Jacobian with respect to the input moves.
+///
+/// Parameters
+/// ----------
+/// structures : list of NarmaxStructure
+///     ``structures[i].output == i``; all with the same ``n_outputs`` and ``n_inputs``.
+///
+/// Raises
+/// ------
+/// SettingError
+///     If the structures do not form a system (order, sizes).
 #[pyclass(name = "NarmaxSystem", module = "tlfm_rs._core", frozen)]
 pub struct PySystem {
     inner: System,
@@ -822,6 +926,7 @@ pub struct PySystem {
 #[pymethods]
 impl PySystem {
     #[new]
+    #[pyo3(text_signature = "(structures)")]
     fn new(structures: &Bound<'_, PyAny>) -> PyResult<Self> {
         guard(|| {
             let inner = System::new(structures_arg(structures)?).py()?;
@@ -829,6 +934,7 @@ impl PySystem {
         })
     }
 
+    /// The structures, one per output (list of NarmaxStructure).
     #[getter]
     fn structures(&self) -> Vec<PyStructure> {
         self.inner
@@ -837,24 +943,45 @@ impl PySystem {
             .map(|s| PyStructure { inner: s.clone() })
             .collect()
     }
+    /// Outputs (int).
     #[getter]
     fn n_outputs(&self) -> usize {
         self.inner.n_outputs()
     }
+    /// Inputs (int).
     #[getter]
     fn n_inputs(&self) -> usize {
         self.inner.n_inputs()
     }
+    /// History rows a prediction needs: the largest ``max_lag`` of the structures (int).
     #[getter]
     fn max_lag(&self) -> usize {
         self.inner.max_lag()
     }
+    /// Parameters per structure (list of int).
     #[getter]
     fn n_params(&self) -> Vec<usize> {
         self.inner.n_params()
     }
 
-    /// Np-step predictions (Np, n_outputs) for future inputs u_future (Np, n_inputs).
+    /// Multi-step predictions for given future inputs.
+    ///
+    /// Parameters
+    /// ----------
+    /// thetas : list of arrays
+    ///     Parameters, one array per structure.
+    /// y_hist, e_hist : (rows, n_outputs) arrays
+    ///     Outputs and prediction errors, oldest first, ending at time k.
+    /// u_hist : (rows, n_inputs) array
+    ///     Inputs ending at time k-1 (the ones already applied).
+    /// u_future : (Np, n_inputs) array
+    ///     ``u(k) .. u(k+Np-1)``.
+    ///
+    /// Returns
+    /// -------
+    /// (Np, n_outputs) float64 array
+    ///     ``yhat(k+1) .. yhat(k+Np)``.
+    #[pyo3(text_signature = "($self, thetas, y_hist, u_hist, e_hist, u_future)")]
     fn predict<'py>(
         &self,
         py: Python<'py>,
@@ -880,10 +1007,28 @@ impl PySystem {
         })
     }
 
-    /// Predictions (Np, n_outputs) and Jacobian (Np, n_outputs, n_inputs*Nc) for moves du
-    /// (n_inputs, Nc).
+    /// Predictions and their exact Jacobian for blocked input moves.
+    ///
+    /// Parameters
+    /// ----------
+    /// thetas : list of arrays
+    ///     Parameters, one array per structure.
+    /// y_hist, u_hist, e_hist : arrays
+    ///     Histories as in :meth:`predict`.
+    /// du : (n_inputs, Nc) array
+    ///     Input moves, in input units (N m).
+    /// horizon : int
+    ///     Np, in model steps.
+    /// blocks : list of int or None, default None
+    ///     Move lengths in model steps (Nc entries); None: all 1.
+    ///
+    /// Returns
+    /// -------
+    /// predictions : (Np, n_outputs) float64 array
+    /// jacobian : (Np, n_outputs, n_inputs * Nc) float64 array
+    ///     d prediction / d du, input-major columns.
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
-    #[pyo3(signature = (thetas, y_hist, u_hist, e_hist, du, *, horizon, blocks = None))]
+    #[pyo3(signature = (thetas, y_hist, u_hist, e_hist, du, *, horizon, blocks = None), text_signature = "($self, thetas, y_hist, u_hist, e_hist, du, *, horizon, blocks=None)")]
     fn predict_moves<'py>(
         &self,
         py: Python<'py>,
@@ -926,9 +1071,23 @@ impl PySystem {
         })
     }
 
-    /// Offline regression rows of every structure for t in max_lag..N: [(phi, target), ...].
+    /// Regression rows of every structure for t in max_lag..N-1 (the system's max_lag).
+    ///
+    /// Runs without the GIL.
+    ///
+    /// Parameters
+    /// ----------
+    /// y : (N, n_outputs) array
+    /// u : (N, n_inputs) array
+    /// e : (N, n_outputs) array or None, default None
+    ///     Prediction errors; None: zeros.
+    ///
+    /// Returns
+    /// -------
+    /// list of (phi, target)
+    ///     One pair per structure, as :meth:`NarmaxStructure.regressor_matrix` returns.
     #[allow(clippy::type_complexity)]
-    #[pyo3(signature = (y, u, e = None))]
+    #[pyo3(signature = (y, u, e = None), text_signature = "($self, y, u, e=None)")]
     fn regressor_matrix<'py>(
         &self,
         py: Python<'py>,
@@ -1000,7 +1159,26 @@ struct RlsCell {
     phi: Vec<f64>,
 }
 
-/// Recursive least squares with forgetting and a trace bound.
+/// Recursive least squares with exponential forgetting and a covariance trace bound.
+///
+/// ``eps = y - phi^T theta``, ``theta <- theta + P phi eps / (lam + phi^T P phi)``,
+/// ``P <- (P - P phi phi^T P / (lam + phi^T P phi)) / lam``, and ``P`` is scaled down whenever its
+/// trace exceeds ``trace_max`` (no wind-up while the data are not exciting). A rejected update
+/// changes nothing. Thread-safe (calls on one object serialise) and picklable.
+///
+/// Parameters
+/// ----------
+/// n_params : int
+///     Number of parameters (>= 1).
+/// forgetting : float, default 0.998
+///     Forgetting factor lam in (0, 1]; the memory is about ``1 / (1 - lam)`` updates.
+/// p0 : float or (n_params, n_params) array, default 100.0
+///     Initial covariance: ``p0 * I`` or a symmetric positive definite matrix, in units of
+///     theta squared.
+/// trace_max : float or None, default None
+///     Bound on ``trace(P)``; None: ``trace(P0)``; ``inf``: no bound.
+/// theta0 : (n_params,) array or None, default None
+///     Initial estimate; None: zeros.
 #[pyclass(name = "Rls", module = "tlfm_rs._core", frozen)]
 pub struct PyRls {
     cell: Mutex<RlsCell>,
@@ -1015,7 +1193,7 @@ impl PyRls {
 #[pymethods]
 impl PyRls {
     #[new]
-    #[pyo3(signature = (n_params, *, forgetting = None, p0 = None, trace_max = None, theta0 = None))]
+    #[pyo3(signature = (n_params, *, forgetting = None, p0 = None, trace_max = None, theta0 = None), text_signature = "(n_params, *, forgetting=0.998, p0=100.0, trace_max=None, theta0=None)")]
     fn new(
         py: Python<'_>,
         n_params: &Bound<'_, PyAny>,
@@ -1054,7 +1232,23 @@ impl PyRls {
         })
     }
 
-    /// One update; returns the a-priori error y - phi^T theta.
+    /// One update with the regressor phi and the measurement y.
+    ///
+    /// Parameters
+    /// ----------
+    /// phi : (n_params,) array
+    /// y : float
+    ///
+    /// Returns
+    /// -------
+    /// float
+    ///     The a-priori error ``y - phi^T theta`` (before the update).
+    ///
+    /// Raises
+    /// ------
+    /// ShapeError, NonFiniteError
+    ///     For a wrong or non-finite input, or an update that would not be finite; nothing changes.
+    #[pyo3(text_signature = "($self, phi, y)")]
     fn update(
         &self,
         py: Python<'_>,
@@ -1078,7 +1272,16 @@ impl PyRls {
         })
     }
 
-    /// phi^T theta.
+    /// ``phi^T theta`` with the current estimate.
+    ///
+    /// Parameters
+    /// ----------
+    /// phi : (n_params,) array
+    ///
+    /// Returns
+    /// -------
+    /// float
+    #[pyo3(text_signature = "($self, phi)")]
     fn predict(&self, py: Python<'_>, phi: &Bound<'_, PyAny>) -> PyResult<f64> {
         guard(|| {
             let phi = arr1(phi, "phi", None)?;
@@ -1088,28 +1291,34 @@ impl PyRls {
         })
     }
 
+    /// The current estimate, a copy ((n_params,) float64 array).
     #[getter]
     fn theta<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         Ok(out1(py, self.lock(py)?.rls.theta()))
     }
+    /// The covariance P, a copy ((n_params, n_params) float64 array, symmetric).
     #[getter]
     fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let cell = self.lock(py)?;
         let n = cell.rls.n_params();
         out2(py, cell.rls.covariance(), n, n)
     }
+    /// The forgetting factor in (0, 1] (float).
     #[getter]
     fn forgetting(&self, py: Python<'_>) -> PyResult<f64> {
         Ok(self.lock(py)?.rls.forgetting())
     }
+    /// The bound on trace(P) (float; inf: none).
     #[getter]
     fn trace_max(&self, py: Python<'_>) -> PyResult<f64> {
         Ok(self.lock(py)?.rls.trace_max())
     }
+    /// Number of parameters (int).
     #[getter]
     fn n_params(&self, py: Python<'_>) -> PyResult<usize> {
         Ok(self.lock(py)?.rls.n_params())
     }
+    /// Updates applied so far (int).
     #[getter]
     fn n_updates(&self, py: Python<'_>) -> PyResult<u64> {
         Ok(self.lock(py)?.rls.n_updates())
@@ -1128,9 +1337,24 @@ impl PyRls {
     }
 }
 
-/// Solve (Phi^T Phi + ridge I) theta = Phi^T y (min-norm least squares by SVD when ridge == 0).
+/// Solve ``(Phi^T Phi + ridge I) theta = Phi^T y``.
+///
+/// With ``ridge == 0`` the minimum-norm least-squares solution (SVD). Runs without the GIL.
+///
+/// Parameters
+/// ----------
+/// phi : (rows, n) array
+///     Regression rows.
+/// y : (rows,) array
+///     Targets.
+/// ridge : float, default 0.0
+///     Tikhonov weight (>= 0), in units of phi squared.
+///
+/// Returns
+/// -------
+/// (n,) float64 array
 #[pyfunction(name = "batch_least_squares")]
-#[pyo3(signature = (phi, y, *, ridge = None))]
+#[pyo3(signature = (phi, y, *, ridge = None), text_signature = "(phi, y, *, ridge=0.0)")]
 fn py_batch_least_squares<'py>(
     py: Python<'py>,
     phi: &Bound<'py, PyAny>,
@@ -1192,7 +1416,10 @@ fn nampc_settings(
     Ok(s)
 }
 
-/// Result of one NAMPC step.
+/// Result of one NAMPC step (read-only).
+///
+/// ``du`` are the input moves, ``u`` the input to apply now, ``predicted`` the model's predictions
+/// along the horizon, ``status`` how the step ended.
 #[pyclass(name = "NampcSolution", module = "tlfm_rs._core", frozen)]
 pub struct PySolution {
     inner: Solution,
@@ -1202,31 +1429,34 @@ pub struct PySolution {
 
 #[pymethods]
 impl PySolution {
-    /// Moves (n_inputs, Nc).
+    /// The input moves, input-major ((n_inputs, Nc) float64 array, input units: N m).
     #[getter]
     fn du<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let nc = self.inner.du.len() / self.n_inputs.max(1);
         out2(py, &self.inner.du, self.n_inputs, nc)
     }
-    /// u(k), the input of the first move (n_inputs,).
+    /// u(k), the input after the first move ((n_inputs,) float64 array, N m).
     #[getter]
     fn u<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         out1(py, &self.inner.u)
     }
-    /// Predictions at the final moves (Np, n_outputs).
+    /// Predictions with the final moves ((Np, n_outputs) float64 array, output units: rad).
     #[getter]
     fn predicted<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let np = self.inner.predicted.len() / self.n_outputs.max(1);
         out2(py, &self.inner.predicted, np, self.n_outputs)
     }
+    /// The cost at the final moves with the nonlinear predictions (float).
     #[getter]
     fn cost(&self) -> f64 {
         self.inner.cost
     }
+    /// ``"optimal"``, ``"constrained"`` (a limit active), ``"iteration_limit"`` or ``"fallback"`` (no usable step: moves 0, input held) (str).
     #[getter]
     fn status(&self) -> &'static str {
         self.inner.status.name()
     }
+    /// Gauss-Newton iterations done (int).
     #[getter]
     fn iterations(&self) -> usize {
         self.inner.iterations
@@ -1259,7 +1489,36 @@ struct NampcCell {
     solution: Solution,
 }
 
-/// The NAMPC step on a NarmaxSystem.
+/// The NAMPC step: Gauss-Newton on the tracking cost over blocked input moves of all inputs,
+/// each iteration a box-constrained QP.
+///
+/// Cost: ``sum_j sum_o q_o (r_o(k+j) - yhat_o(k+j))^2 + sum r_u u^2 + sum r_du du^2`` over the
+/// horizon's model steps and the moves. One model step is the model period of the data the system
+/// was identified on (10 ms in the study: ``decimation`` ticks of the 1 ms loop). Per-channel
+/// settings take a float (every channel) or one value per channel. Thread-safe and picklable.
+///
+/// Parameters
+/// ----------
+/// system : NarmaxSystem
+///     The prediction model.
+/// horizon : int, default 30
+///     Prediction horizon Np, in model steps.
+/// moves : int, default 3
+///     Control horizon Nc: number of input moves per input.
+/// blocks : list of int or None, default None
+///     Length of each move in model steps (``moves`` entries, sum <= horizon); None: all 1.
+/// q : float or sequence, default 1.0
+///     Weight per output on the squared tracking error, in 1/(output unit)^2 (1/rad^2).
+/// r_u : float or sequence, default 0.3
+///     Weight per input on the squared input level, in 1/(input unit)^2 (1/(N m)^2).
+/// r_du : float or sequence, default 0.0
+///     Weight per input on the squared input move, in 1/(input unit)^2 (1/(N m)^2).
+/// u_min, u_max : float, sequence or None, default None
+///     Input limits per input, in input units (N m); None: no limit.
+/// du_max : float, sequence or None, default None
+///     Largest move per input and model step, in input units (N m); None: no limit.
+/// gn_iterations : int, default 1
+///     Gauss-Newton iterations per step (1 with no active limit: the paper's closed form).
 #[pyclass(name = "Nampc", module = "tlfm_rs._core", frozen)]
 pub struct PyNampc {
     /// Copies of the (immutable) system and settings: read without the lock.
@@ -1272,7 +1531,7 @@ pub struct PyNampc {
 impl PyNampc {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (system, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None))]
+    #[pyo3(signature = (system, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None), text_signature = "(system, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1)")]
     fn new(
         system: &Bound<'_, PyAny>,
         horizon: Option<&Bound<'_, PyAny>>,
@@ -1318,7 +1577,23 @@ impl PyNampc {
         })
     }
 
-    /// One NAMPC step: y_hist, e_hist end at k, u_hist at k-1; reference (Np, n_outputs).
+    /// One NAMPC step at time k. Runs without the GIL.
+    ///
+    /// Parameters
+    /// ----------
+    /// thetas : list of arrays
+    ///     Parameters, one array per structure.
+    /// y_hist, e_hist : (rows, n_outputs) arrays
+    ///     Outputs (rad) and prediction errors, oldest first, ending at time k.
+    /// u_hist : (rows, n_inputs) array
+    ///     Inputs (N m) ending at time k-1; its last row must lie within [u_min, u_max].
+    /// reference : (horizon, n_outputs) array
+    ///     ``r(k+1) .. r(k+Np)``, in output units (rad).
+    ///
+    /// Returns
+    /// -------
+    /// NampcSolution
+    #[pyo3(text_signature = "($self, thetas, y_hist, u_hist, e_hist, reference)")]
     fn solve(
         &self,
         py: Python<'_>,
@@ -1343,48 +1618,59 @@ impl PyNampc {
         })
     }
 
+    /// The prediction model (NarmaxSystem).
     #[getter]
     fn system(&self) -> PySystem {
         PySystem {
             inner: self.system.clone(),
         }
     }
+    /// Prediction horizon Np, in model steps (int).
     #[getter]
     fn horizon(&self) -> usize {
         self.settings.horizon
     }
+    /// Control horizon Nc: moves per input (int).
     #[getter]
     fn moves(&self) -> usize {
         self.settings.moves()
     }
+    /// Move lengths in model steps (list of int).
     #[getter]
     fn blocks(&self) -> Vec<usize> {
         self.settings.blocks.clone()
     }
+    /// Tracking-error weight per output, 1/(output unit)^2 (list of float).
     #[getter]
     fn q(&self) -> Vec<f64> {
         self.settings.q.clone()
     }
+    /// Input-level weight per input, 1/(input unit)^2 (list of float).
     #[getter]
     fn r_u(&self) -> Vec<f64> {
         self.settings.r_u.clone()
     }
+    /// Input-move weight per input, 1/(input unit)^2 (list of float).
     #[getter]
     fn r_du(&self) -> Vec<f64> {
         self.settings.r_du.clone()
     }
+    /// Lower input limit per input, input units (list of float; -inf: none).
     #[getter]
     fn u_min(&self) -> Vec<f64> {
         self.settings.u_min.clone()
     }
+    /// Upper input limit per input, input units (list of float; inf: none).
     #[getter]
     fn u_max(&self) -> Vec<f64> {
         self.settings.u_max.clone()
     }
+    /// Largest move per input and model step, input units (list of float; inf: none).
     #[getter]
     fn du_max(&self) -> Vec<f64> {
         self.settings.du_max.clone()
     }
+    /// Gauss-Newton iterations per step (int).
     #[getter]
     fn gn_iterations(&self) -> usize {
         self.settings.gn_iterations
@@ -1494,7 +1780,49 @@ struct ControllerCell {
     reference: Vec<f64>,
 }
 
-/// The streaming NAMPC controller (RLS + NAMPC, decimated, input held in between).
+/// The streaming NAMPC controller: RLS on every model and a NAMPC step every
+/// ``decimation`` ticks, the input held in between.
+///
+/// Call :meth:`tick` once per tick of the control loop (1 ms in the study) with the measured
+/// outputs (rad) and the reference over the horizon; it returns the input to apply (N m). A model
+/// step (every ``decimation`` ticks) updates each model by RLS with the new measurement, then solves
+/// the NAMPC step with the updated estimates. Thread-safe and picklable (a copy continues
+/// bit-identically).
+///
+/// Parameters
+/// ----------
+/// structures : list of NarmaxStructure
+///     One per output (structure i predicts output i).
+/// thetas : list of arrays
+///     Initial parameter estimates, one per structure.
+/// horizon : int, default 30
+///     Prediction horizon Np, in model steps (``decimation`` ticks each: 0.3 s with the defaults).
+/// moves : int, default 3
+///     Control horizon Nc: input moves per input.
+/// blocks : list of int or None, default None
+///     Length of each move in model steps; None: all 1.
+/// q : float or sequence, default 1.0
+///     Weight per output on the squared tracking error, in 1/(output unit)^2 (1/rad^2).
+/// r_u : float or sequence, default 0.3
+///     Weight per input on the squared input level, in 1/(input unit)^2 (1/(N m)^2).
+/// r_du : float or sequence, default 0.0
+///     Weight per input on the squared move, in 1/(input unit)^2 (1/(N m)^2).
+/// u_min, u_max : float, sequence or None, default None
+///     Input limits per input, in input units (N m); None: no limit.
+/// du_max : float, sequence or None, default None
+///     Largest move per input and model step (N m); None: no limit.
+/// gn_iterations : int, default 1
+///     Gauss-Newton iterations per model step.
+/// decimation : int, default 10
+///     Ticks per model step (the model period in ticks).
+/// forgetting : float, default 0.998
+///     RLS forgetting factor in (0, 1].
+/// p0 : float or list, default 100.0
+///     Initial RLS covariance: a float for every model, or one float or matrix per model.
+/// trace_max : float, list or None, default None
+///     RLS trace bound per model; None: trace(P0).
+/// adapt : bool, default True
+///     Update the models online; False keeps the estimates fixed.
 #[pyclass(name = "NampcController", module = "tlfm_rs._core", frozen)]
 pub struct PyController {
     /// (n_outputs, n_inputs, horizon, moves, decimation): fixed at construction.
@@ -1537,7 +1865,7 @@ impl PyController {
 impl PyController {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (structures, thetas, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None, decimation = None, forgetting = None, p0 = None, trace_max = None, adapt = None))]
+    #[pyo3(signature = (structures, thetas, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None, decimation = None, forgetting = None, p0 = None, trace_max = None, adapt = None), text_signature = "(structures, thetas, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1, decimation=10, forgetting=0.998, p0=100.0, trace_max=None, adapt=True)")]
     fn new(
         structures: &Bound<'_, PyAny>,
         thetas: &Bound<'_, PyAny>,
@@ -1592,8 +1920,16 @@ impl PyController {
         })
     }
 
-    /// Fill the history with y0 / u0 (default 0), zero errors; counter = 0; hold u0.
-    #[pyo3(signature = (y0, u0 = None))]
+    /// Start over from rest: fill the history with y0, u0 and zero errors, zero the tick
+    /// counter and hold u0. The parameter estimates are kept.
+    ///
+    /// Parameters
+    /// ----------
+    /// y0 : (n_outputs,) array
+    ///     Outputs (rad).
+    /// u0 : (n_inputs,) array or None, default None
+    ///     Inputs (N m), within [u_min, u_max]; None: zeros.
+    #[pyo3(signature = (y0, u0 = None), text_signature = "($self, y0, u0=None)")]
     fn reset(
         &self,
         py: Python<'_>,
@@ -1611,7 +1947,28 @@ impl PyController {
         })
     }
 
-    /// One 1 ms tick: y (n_outputs,), reference (Np, n_outputs). Returns the held input.
+    /// One tick of the control loop.
+    ///
+    /// On a model step (every ``decimation`` ticks) update the models with y and solve the NAMPC step;
+    /// otherwise hold the last input. Control steps with long horizons run without the GIL.
+    ///
+    /// Parameters
+    /// ----------
+    /// y : (n_outputs,) array
+    ///     The measured outputs now (rad).
+    /// reference : (horizon, n_outputs) array
+    ///     ``r(k+1) .. r(k+Np)`` at the model period (rad).
+    ///
+    /// Returns
+    /// -------
+    /// (n_inputs,) float64 array
+    ///     The input to apply (N m).
+    ///
+    /// Raises
+    /// ------
+    /// ShapeError, NonFiniteError
+    ///     For a wrong or non-finite input; nothing changes.
+    #[pyo3(text_signature = "($self, y, reference)")]
     fn tick<'py>(
         &self,
         py: Python<'py>,
@@ -1649,9 +2006,18 @@ impl PyController {
         })
     }
 
-    /// The a-priori one-step errors (n_outputs,) the next model step would compute for the
-    /// measurement y (history ending at the previous model step, current estimates). Changes
-    /// no state.
+    /// The a-priori one-step errors the next model step would compute for y (changes nothing).
+    ///
+    /// Parameters
+    /// ----------
+    /// y : (n_outputs,) array
+    ///     A measurement (rad).
+    ///
+    /// Returns
+    /// -------
+    /// (n_outputs,) float64 array
+    ///     ``target_i(y) - phi_i^T theta_i`` per model, in output units (rad).
+    #[pyo3(text_signature = "($self, y)")]
     fn prediction_errors<'py>(
         &self,
         py: Python<'py>,
@@ -1673,8 +2039,15 @@ impl PyController {
         })
     }
 
-    /// Replace the parameter estimates; optionally also the covariances.
-    #[pyo3(signature = (thetas, *, p0 = None))]
+    /// Replace the parameter estimates, and the covariances if p0 is given.
+    ///
+    /// Parameters
+    /// ----------
+    /// thetas : list of arrays
+    ///     One per structure.
+    /// p0 : float, list or None, default None
+    ///     New covariances as for the constructor's p0; None: keep them.
+    #[pyo3(signature = (thetas, *, p0 = None), text_signature = "($self, thetas, *, p0=None)")]
     fn set_thetas(
         &self,
         py: Python<'_>,
@@ -1693,6 +2066,7 @@ impl PyController {
         })
     }
 
+    /// The current estimates, copies (list of float64 arrays).
     #[getter]
     fn thetas<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
         let cell = self.lock(py)?;
@@ -1703,6 +2077,7 @@ impl PyController {
             .map(|r| out1(py, r.theta()))
             .collect())
     }
+    /// The RLS covariances, copies (list of float64 arrays).
     #[getter]
     fn covariances<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
         let cell = self.lock(py)?;
@@ -1712,6 +2087,7 @@ impl PyController {
             .map(|r| out2(py, r.covariance(), r.n_params(), r.n_params()))
             .collect()
     }
+    /// The solution of the last model step, None before the first one (NampcSolution or None).
     #[getter]
     fn last_solution(&self, py: Python<'_>) -> PyResult<Option<Py<PySolution>>> {
         let (no, ni, ..) = self.dims;
@@ -1721,26 +2097,32 @@ impl PyController {
             .map(|s| solution_obj(py, s, ni, no))
             .transpose()
     }
+    /// Ticks since construction or reset (int).
     #[getter]
     fn counter(&self, py: Python<'_>) -> PyResult<u64> {
         Ok(self.lock(py)?.ctrl.counter())
     }
+    /// Ticks per model step (int).
     #[getter]
     fn decimation(&self) -> usize {
         self.dims.4
     }
+    /// Prediction horizon Np, in model steps (int).
     #[getter]
     fn horizon(&self) -> usize {
         self.dims.2
     }
+    /// Control horizon Nc: moves per input (int).
     #[getter]
     fn moves(&self) -> usize {
         self.dims.3
     }
+    /// The input being applied, a copy ((n_inputs,) float64 array, N m).
     #[getter]
     fn held_input<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         Ok(out1(py, self.lock(py)?.ctrl.held_input()))
     }
+    /// Whether the models are updated online (bool; settable).
     #[getter]
     fn adapt(&self, py: Python<'_>) -> PyResult<bool> {
         Ok(self.lock(py)?.ctrl.adapt())
@@ -1751,14 +2133,17 @@ impl PyController {
         self.lock(py)?.ctrl.set_adapt(adapt);
         Ok(())
     }
+    /// Outputs (int).
     #[getter]
     fn n_outputs(&self) -> usize {
         self.dims.0
     }
+    /// Inputs (int).
     #[getter]
     fn n_inputs(&self) -> usize {
         self.dims.1
     }
+    /// The prediction model (NarmaxSystem).
     #[getter]
     fn system(&self, py: Python<'_>) -> PyResult<PySystem> {
         Ok(PySystem {
@@ -1782,6 +2167,9 @@ impl PyController {
 
 // ---------------------------------------------------------------- module
 
+/// Compiled core of tlfm-rs: NARMAX structures and systems, recursive least squares, the NAMPC
+/// step and the streaming NAMPC controller. Histories are 2-D float arrays, rows = time (oldest
+/// first), columns = channels; errors are the classes of ``tlfm_rs.errors``.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

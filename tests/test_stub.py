@@ -129,3 +129,70 @@ def test_properties_are_properties_in_the_stub():
             decorators = {ast.unparse(d) for d in node.decorator_list}
             stub_prop = "property" in decorators or any(d.endswith(".setter") for d in decorators)
             assert runtime_prop == stub_prop, f"{name}.{m}"
+
+
+# ---------------------------------------------------------------- docstrings and defaults
+
+
+def _public_members():
+    yield "_core", _core
+    for name in sorted(n for n in dir(_core) if _public(n)):
+        obj = getattr(_core, name)
+        if name == "__version__":
+            continue
+        yield name, obj
+        if inspect.isclass(obj):
+            for m in sorted(n for n in vars(obj) if _public(n)):
+                yield f"{name}.{m}", inspect.getattr_static(obj, m)
+
+
+@pytest.mark.parametrize("label,obj", list(_public_members()), ids=lambda x: str(x))
+def test_every_public_name_has_a_docstring(label, obj):
+    if isinstance(obj, (staticmethod, classmethod)):
+        obj = obj.__func__
+    doc = inspect.getdoc(obj)
+    assert doc and len(doc.strip()) >= 10, f"{label} has no docstring"
+    if inspect.isclass(obj) and label != "NampcSolution":
+        # a constructor with parameters documents them, numpy style
+        assert "Parameters\n----------" in doc, label
+
+
+def _stub_defaults(fn: ast.FunctionDef) -> dict[str, object]:
+    args = fn.args
+    positional = args.posonlyargs + args.args
+    out: dict[str, object] = {}
+    for a, d in zip(positional[len(positional) - len(args.defaults) :], args.defaults):
+        out[a.arg] = ast.literal_eval(d)
+    for a, d in zip(args.kwonlyargs, args.kw_defaults):
+        if d is not None:
+            out[a.arg] = ast.literal_eval(d)
+    return out
+
+
+def _runtime_defaults(obj) -> dict[str, object]:
+    sig = inspect.signature(obj)
+    return {
+        p.name: p.default
+        for p in sig.parameters.values()
+        if p.default is not inspect.Parameter.empty
+    }
+
+
+@pytest.mark.parametrize("label,obj,node", _CALLABLES, ids=[c[0] for c in _CALLABLES])
+def test_signature_defaults_match_the_stub(label, obj, node):
+    # every compiled callable has a real signature (text_signature), with the stub's defaults
+    runtime = _runtime_params(obj)
+    assert runtime is not None, f"{label}: no runtime signature"
+    assert runtime == _stub_params(node), label
+    assert _runtime_defaults(obj) == _stub_defaults(node), label
+
+
+def test_help_shows_the_real_defaults():
+    text = inspect.getdoc(_core.Rls) or ""
+    assert str(inspect.signature(_core.Rls)) == (
+        "(n_params, *, forgetting=0.998, p0=100.0, trace_max=None, theta0=None)"
+    )
+    assert "forgetting : float, default 0.998" in text
+    ctrl = inspect.getdoc(_core.NampcController) or ""
+    for needle in ["horizon : int, default 30", "model steps", "q : float", "1/rad^2", "r_du"]:
+        assert needle in ctrl, needle

@@ -160,7 +160,8 @@ def make_controller(
     payload_hint : float, optional
         Payload the scenario starts with, kg.
     model : object, optional
-        The identified model (from :func:`identify`), shared by every controller of a comparison.
+        The identified model (from :func:`tlfm_rs.identification.identify_model`), shared by every
+        controller of a comparison.
     **options
         Passed to the factory.
 
