@@ -251,6 +251,12 @@ impl Nampc {
         })
     }
 
+    /// Cap the QP's iterations (`None`: its default `10 * (n + m)`); tests use it to force the
+    /// `IterationLimit` path.
+    pub fn set_qp_iteration_limit(&mut self, limit: Option<usize>) {
+        self.qp.set_iteration_limit(limit);
+    }
+
     pub fn system(&self) -> &System {
         &self.system
     }
@@ -417,6 +423,9 @@ impl Nampc {
             self.du.copy_from_slice(&self.x);
         }
         if !failed {
+            // Whatever the QP returned (an iterate cut off by its iteration limit, or a point
+            // whose working-set rows drifted by rounding), the applied moves satisfy every box.
+            self.make_feasible();
             self.predictor.set_moves(&self.du);
             self.predictor.run(&self.system, thetas, false);
             failed = !self.predictor.predictions().iter().all(|v| v.is_finite());
@@ -444,6 +453,27 @@ impl Nampc {
         }
         out.predicted.copy_from_slice(self.predictor.predictions());
         out.cost = self.cost(reference);
+    }
+
+    /// Move `self.du` into the feasible set, leaving a feasible point unchanged: for each input,
+    /// move by move, clip `dU` to `[-du_max, du_max]` intersected with the step that keeps the
+    /// input level in `[u_min, u_max]`. The intersection always contains 0 (the previous level
+    /// is within the limits, by induction from `u_prev`), so the clipped point is feasible.
+    fn make_feasible(&mut self) {
+        let nc = self.settings.moves();
+        for j in 0..self.system.n_inputs() {
+            let (lo, hi) = (self.settings.u_min[j], self.settings.u_max[j]);
+            let dmax = self.settings.du_max[j];
+            let mut level = self.u_prev[j];
+            for m in 0..nc {
+                let d = &mut self.du[j * nc + m];
+                let down = (-dmax).max(lo - level).min(0.0);
+                let up = dmax.min(hi - level).max(0.0);
+                *d = d.max(down).min(up);
+                // the clipped level, kept inside the box against rounding of level + d
+                level = (level + *d).max(lo).min(hi);
+            }
+        }
     }
 
     /// The cost at the current moves with the predictor's (nonlinear) predictions.
@@ -755,6 +785,90 @@ mod tests {
             costs.push(sol.cost);
         }
         assert!(costs[2] <= costs[0] + 1e-12, "{costs:?}");
+    }
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        }
+    }
+
+    #[test]
+    fn every_solution_satisfies_every_box_whatever_its_status() {
+        let s0 = Structure::increment(0, 2, 2, 0, true, true, 2, 2).unwrap();
+        let s1 = Structure::increment(1, 2, 2, 0, true, true, 2, 2).unwrap();
+        let sys = System::new(vec![s0, s1]).unwrap();
+        let mut rng = Lcg(17);
+        let mut seen = std::collections::HashMap::new();
+        for case in 0..3000 {
+            let th: Vec<Vec<f64>> = (0..2)
+                .map(|_| (0..12).map(|_| 0.6 * rng.next()).collect())
+                .collect();
+            let mut st = NampcSettings::defaults(2, 2);
+            st.horizon = 5 + (case % 20);
+            st.blocks = vec![1 + case % 2; 1 + case % 4];
+            st.gn_iterations = 1 + case % 3;
+            st.r_u = vec![1e-3 * rng.next().abs(); 2];
+            st.r_du = vec![1e-2 * rng.next().abs(); 2];
+            let lo: Vec<f64> = (0..2).map(|_| -0.05 - rng.next().abs()).collect();
+            let hi: Vec<f64> = (0..2).map(|_| 0.05 + rng.next().abs()).collect();
+            st.u_min = lo.clone();
+            st.u_max = hi.clone();
+            st.du_max = (0..2).map(|_| 1e-3 + 0.05 * rng.next().abs()).collect();
+            if case % 3 == 0 {
+                st.du_max = vec![f64::INFINITY; 2];
+            }
+            let u_prev: Vec<f64> = (0..2)
+                .map(|j| lo[j] + (hi[j] - lo[j]) * 0.5 * (1.0 + rng.next()))
+                .collect();
+            let y: Vec<f64> = (0..6).map(|_| 0.1 * rng.next()).collect();
+            let mut u: Vec<f64> = (0..6).map(|_| 0.1 * rng.next()).collect();
+            u[4..6].copy_from_slice(&u_prev);
+            let e = vec![0.0; 6];
+            let amp = if case % 3 == 0 { 1e-3 } else { 3.0 };
+            let r: Vec<f64> = (0..2 * st.horizon).map(|_| amp * rng.next()).collect();
+            let mut mpc = Nampc::new(sys.clone(), st.clone()).unwrap();
+            // QP iteration caps from 1 (cut off almost every QP) to the default
+            mpc.set_qp_iteration_limit(if case % 5 == 4 {
+                None
+            } else {
+                Some(1 + case % 5)
+            });
+            let mut sol = mpc.new_solution();
+            mpc.solve(&th, &y, &u, &e, 3, &r, &mut sol).unwrap();
+            *seen.entry(sol.status.name()).or_insert(0) += 1;
+            let nc = st.moves();
+            for j in 0..2 {
+                let mut level = u_prev[j];
+                for m in 0..nc {
+                    let d = sol.du[j * nc + m];
+                    assert!(
+                        d.abs() <= st.du_max[j] + 1e-12,
+                        "case {case}, {:?}: du {d} > {}",
+                        sol.status,
+                        st.du_max[j]
+                    );
+                    level += d;
+                    assert!(
+                        level <= hi[j] + 1e-12 && level >= lo[j] - 1e-12,
+                        "case {case}, {:?}: u {level} outside [{}, {}]",
+                        sol.status,
+                        lo[j],
+                        hi[j]
+                    );
+                }
+                assert!(sol.u[j] >= lo[j] && sol.u[j] <= hi[j]);
+                assert!((sol.u[j] - u_prev[j]).abs() <= st.du_max[j] + 1e-12);
+            }
+        }
+        for status in ["iteration_limit", "constrained", "optimal"] {
+            assert!(seen.get(status).copied().unwrap_or(0) > 20, "{seen:?}");
+        }
     }
 
     #[test]

@@ -1232,6 +1232,62 @@ impl PyRls {
         })
     }
 
+    /// An estimator from its exact state: theta (n,), the covariance factors U (n, n) unit upper
+    /// triangular and D (n,) > 0 (as read from `factors`), so that its next update is
+    /// bit-identical to the original's.
+    ///
+    /// Parameters
+    /// ----------
+    /// theta : (n_params,) array
+    /// u : (n_params, n_params) array, unit upper triangular
+    /// d : (n_params,) array, all > 0
+    /// forgetting : float, in (0, 1]
+    /// trace_max : float, > 0 (inf: no bound)
+    /// n_updates : int
+    ///
+    /// Returns
+    /// -------
+    /// Rls
+    #[staticmethod]
+    #[pyo3(signature = (theta, u, d, *, forgetting, trace_max, n_updates = 0))]
+    #[pyo3(text_signature = "(theta, u, d, *, forgetting, trace_max, n_updates=0)")]
+    fn from_factors(
+        theta: &Bound<'_, PyAny>,
+        u: &Bound<'_, PyAny>,
+        d: &Bound<'_, PyAny>,
+        forgetting: &Bound<'_, PyAny>,
+        trace_max: &Bound<'_, PyAny>,
+        n_updates: u64,
+    ) -> PyResult<Self> {
+        guard(|| {
+            let theta = arr1(theta, "theta", None)?;
+            let n = theta.len();
+            crate::limits::check("n_params", n, crate::limits::MAX_PARAMS, "MAX_PARAMS").py()?;
+            let (full, _, _) = arr2(u, "u", Some(n), Some(n))?;
+            let d = arr1(d, "d", Some(n))?;
+            let mut packed = vec![0.0; n * n];
+            for i in 0..n {
+                if full[i * n + i] != 1.0 || (0..i).any(|j| full[i * n + j] != 0.0) {
+                    return Err(setting_err(format!(
+                        "u row {i} is not that of a unit upper triangular matrix"
+                    )));
+                }
+                for j in (i + 1)..n {
+                    packed[j * n + i] = full[i * n + j];
+                }
+            }
+            let forgetting = float_arg(forgetting, "forgetting")?;
+            let trace_max = float_arg(trace_max, "trace_max")?;
+            let inner = Rls::from_state(forgetting, trace_max, theta, packed, d, n_updates).py()?;
+            Ok(PyRls {
+                cell: Mutex::new(RlsCell {
+                    rls: inner,
+                    phi: Vec::new(),
+                }),
+            })
+        })
+    }
+
     /// One update with the regressor phi and the measurement y.
     ///
     /// Parameters
@@ -1301,7 +1357,27 @@ impl PyRls {
     fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let cell = self.lock(py)?;
         let n = cell.rls.n_params();
-        out2(py, cell.rls.covariance(), n, n)
+        out2(py, &cell.rls.covariance(), n, n)
+    }
+    /// The factors of the covariance, ``P = U diag(D) U^T``: U (n_params, n_params) unit upper
+    /// triangular and D (n_params,) all > 0, copies (the RLS update keeps P in this form).
+    #[getter]
+    #[allow(clippy::type_complexity)]
+    fn factors<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
+        let cell = self.lock(py)?;
+        let n = cell.rls.n_params();
+        let (u, d) = cell.rls.factors();
+        let mut full = vec![0.0; n * n];
+        for i in 0..n {
+            full[i * n + i] = 1.0;
+            for j in (i + 1)..n {
+                full[i * n + j] = u[j * n + i];
+            }
+        }
+        Ok((out2(py, &full, n, n)?, out1(py, d)))
     }
     /// The forgetting factor in (0, 1] (float).
     #[getter]
@@ -2084,7 +2160,7 @@ impl PyController {
         cell.ctrl
             .rls()
             .iter()
-            .map(|r| out2(py, r.covariance(), r.n_params(), r.n_params()))
+            .map(|r| out2(py, &r.covariance(), r.n_params(), r.n_params()))
             .collect()
     }
     /// The solution of the last model step, None before the first one (NampcSolution or None).

@@ -41,6 +41,8 @@ pub struct QpSolver {
     rhs: Vec<f64>,
     working: Vec<usize>,
     in_w: Vec<bool>,
+    /// Iteration cap (`None`: `10 * (n + m)`).
+    max_iterations: Option<usize>,
 }
 
 impl QpSolver {
@@ -48,6 +50,12 @@ impl QpSolver {
         let mut s = QpSolver::default();
         s.resize(n, 0);
         s
+    }
+
+    /// Cap the iterations below the default `10 * (n + m)` (`None` restores the default); for
+    /// tests that need the `IterationLimit` path.
+    pub fn set_iteration_limit(&mut self, limit: Option<usize>) {
+        self.max_iterations = limit;
     }
 
     fn resize(&mut self, n: usize, m: usize) {
@@ -95,7 +103,9 @@ impl QpSolver {
         if !cholesky(h, n, &mut self.chol) {
             return fail(0);
         }
-        let limit = 10 * (n + m);
+        let limit = self
+            .max_iterations
+            .unwrap_or_else(|| n.saturating_add(m).saturating_mul(10));
         let mut iterations = 0;
         while iterations < limit {
             iterations += 1;

@@ -1,5 +1,13 @@
-//! Recursive least squares with forgetting (paper eqs. 26-28), a symmetric covariance and a
-//! trace bound against wind-up; offline batch least squares (ridge, or SVD when ridge == 0).
+//! Recursive least squares with forgetting (paper eqs. 26-28) in UD-factorised form (Bierman's
+//! measurement update), with a trace bound against wind-up; offline batch least squares (ridge,
+//! or SVD when ridge == 0).
+//!
+//! The covariance is kept as `P = U D U^T` with `U` unit upper triangular and `D` diagonal. One
+//! update runs Bierman's algorithm with "measurement variance" `lam`, which gives the factors of
+//! `P - P phi phi^T P / (lam + phi^T P phi)` exactly in exact arithmetic, then divides `D` by
+//! `lam`. Every new `d_j = d_j alpha_{j-1} / alpha_j` with `alpha_j = alpha_{j-1} + d_j f_j^2 >=
+//! alpha_{j-1} >= lam > 0`, so `D` stays positive and `P` symmetric positive definite by
+//! construction, for any finite regressor and scaling (no subtraction of two covariances).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -13,17 +21,20 @@ pub enum InitialCovariance {
     Matrix(Vec<f64>),
 }
 
-/// RLS state. `P` is stored row-major and kept exactly symmetric.
+/// Smallest diagonal factor kept (the smallest normal f64): `D` never underflows to 0.
+const D_MIN: f64 = f64::MIN_POSITIVE;
+
+/// RLS state: `theta` and the factors of `P = U D U^T`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rls {
     n: usize,
     forgetting: f64,
     trace_max: f64,
     theta: Vec<f64>,
-    p: Vec<f64>,
-    /// An upper bound on `max |P_ij|` (see [`Rls::prepare`]): lets the update skip the
-    /// per-entry finiteness test while the bound proves every entry finite.
-    p_bound: f64,
+    /// `U` column-major `n x n`: column `j` is `u[j*n .. j*n + j]` (the entries above the unit
+    /// diagonal); the rest of the buffer is unused (zero).
+    u: Vec<f64>,
+    d: Vec<f64>,
     n_updates: u64,
     scratch: RlsCandidate,
 }
@@ -32,9 +43,12 @@ pub struct Rls {
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct RlsCandidate {
     theta: Vec<f64>,
-    p: Vec<f64>,
-    p_bound: f64,
-    pphi: Vec<f64>,
+    u: Vec<f64>,
+    d: Vec<f64>,
+    /// `U^T phi`.
+    f: Vec<f64>,
+    /// Bierman's unnormalised gain `P phi` (the gain is `b / (lam + phi^T P phi)`).
+    b: Vec<f64>,
     eps: f64,
 }
 
@@ -42,9 +56,10 @@ impl RlsCandidate {
     pub fn new(n: usize) -> Self {
         RlsCandidate {
             theta: vec![0.0; n],
-            p: vec![0.0; n * n],
-            p_bound: 0.0,
-            pphi: vec![0.0; n],
+            u: vec![0.0; n * n],
+            d: vec![0.0; n],
+            f: vec![0.0; n],
+            b: vec![0.0; n],
             eps: 0.0,
         }
     }
@@ -68,6 +83,53 @@ impl AsRef<[f64]> for Rls {
     }
 }
 
+/// Validate an initial covariance and return its UD factors (`U` column-major, `D`).
+fn initial_factors(p0: InitialCovariance, n: usize) -> Result<(Vec<f64>, Vec<f64>)> {
+    match p0 {
+        InitialCovariance::Scalar(v) => {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(CoreError::Setting(format!(
+                    "p0 is {v}, expected a finite value > 0"
+                )));
+            }
+            Ok((vec![0.0; n * n], vec![v; n]))
+        }
+        InitialCovariance::Matrix(m) => {
+            let p = check_spd("p0", m, n)?;
+            ud_factorise(&p, n).ok_or_else(|| {
+                CoreError::Setting("p0 is not positive definite (UD factorisation failed)".into())
+            })
+        }
+    }
+}
+
+/// `P = U D U^T` of a symmetric row-major `p` (`U` column-major unit upper triangular); `None`
+/// unless every `d_j` is finite and > 0.
+fn ud_factorise(p: &[f64], n: usize) -> Option<(Vec<f64>, Vec<f64>)> {
+    let mut u = vec![0.0; n * n];
+    let mut d = vec![0.0; n];
+    // work on a copy of the upper triangle, last column first
+    let mut a = p.to_vec();
+    for j in (0..n).rev() {
+        let dj = a[j * n + j];
+        if !(dj.is_finite() && dj > 0.0) {
+            return None;
+        }
+        d[j] = dj;
+        for i in 0..j {
+            u[j * n + i] = a[i * n + j] / dj;
+        }
+        for i in 0..j {
+            for k in 0..=i {
+                let v = a[k * n + i] - u[j * n + i] * u[j * n + k] * dj;
+                a[k * n + i] = v;
+                a[i * n + k] = v;
+            }
+        }
+    }
+    Some((u, d))
+}
+
 impl Rls {
     /// Validated RLS; `trace_max` defaults to `trace(P0)`, `theta0` to zeros.
     pub fn new(
@@ -82,22 +144,8 @@ impl Rls {
         }
         limits::check("n_params", n, MAX_PARAMS, "MAX_PARAMS")?;
         check_forgetting(forgetting)?;
-        let p = match p0 {
-            InitialCovariance::Scalar(v) => {
-                if !(v.is_finite() && v > 0.0) {
-                    return Err(CoreError::Setting(format!(
-                        "p0 is {v}, expected a finite value > 0"
-                    )));
-                }
-                let mut p = vec![0.0; n * n];
-                for i in 0..n {
-                    p[i * n + i] = v;
-                }
-                p
-            }
-            InitialCovariance::Matrix(m) => check_spd("p0", m, n)?,
-        };
-        let trace: f64 = (0..n).map(|i| p[i * n + i]).sum();
+        let (u, d) = initial_factors(p0, n)?;
+        let trace = factor_trace(&u, &d, n);
         let trace_max = trace_max.unwrap_or(trace);
         if trace_max.is_nan() || trace_max <= 0.0 {
             return Err(CoreError::Setting(format!(
@@ -112,14 +160,13 @@ impl Rls {
             }
             None => vec![0.0; n],
         };
-        let p_bound = max_abs(&p);
         Ok(Rls {
             n,
             forgetting,
             trace_max,
             theta,
-            p,
-            p_bound,
+            u,
+            d,
             n_updates: 0,
             scratch: RlsCandidate::new(n),
         })
@@ -128,6 +175,30 @@ impl Rls {
     /// Defaults of core-spec.md: forgetting 0.998, p0 = 100, trace_max = trace(P0).
     pub fn with_defaults(n: usize) -> Result<Rls> {
         Rls::new(n, 0.998, InitialCovariance::Scalar(100.0), None, None)
+    }
+
+    /// An RLS from its exact state (as read by [`Rls::factors`], [`Rls::theta`], ...), for
+    /// copies that must continue bit-identically. Validated: `u` column-major `n x n` unit upper
+    /// triangular (only the entries above the diagonal are read), finite; `d` finite and > 0.
+    pub fn from_state(
+        forgetting: f64,
+        trace_max: f64,
+        theta: Vec<f64>,
+        u: Vec<f64>,
+        d: Vec<f64>,
+        n_updates: u64,
+    ) -> Result<Rls> {
+        let n = theta.len();
+        let mut r = Rls::new(
+            n,
+            forgetting,
+            InitialCovariance::Scalar(1.0),
+            Some(trace_max),
+            Some(theta),
+        )?;
+        r.set_factors(&u, &d)?;
+        r.n_updates = n_updates;
+        Ok(r)
     }
 
     pub fn n_params(&self) -> usize {
@@ -142,15 +213,36 @@ impl Rls {
     pub fn theta(&self) -> &[f64] {
         &self.theta
     }
-    /// Row-major `n x n`.
-    pub fn covariance(&self) -> &[f64] {
-        &self.p
+    /// `P = U D U^T`, row-major `n x n` (computed; exactly symmetric).
+    pub fn covariance(&self) -> Vec<f64> {
+        let n = self.n;
+        let mut p = vec![0.0; n * n];
+        // P_ik = sum_{j >= max(i,k)} U_ij d_j U_kj  (U_jj = 1)
+        for i in 0..n {
+            for k in i..n {
+                let mut s = 0.0;
+                for j in k..n {
+                    let uij = if i == j { 1.0 } else { self.u[j * n + i] };
+                    let ukj = if k == j { 1.0 } else { self.u[j * n + k] };
+                    s += uij * self.d[j] * ukj;
+                }
+                p[i * n + k] = s;
+                p[k * n + i] = s;
+            }
+        }
+        p
+    }
+    /// The factors of `P = U D U^T`: `U` column-major `n x n` (unit upper triangular; entries
+    /// on and below the diagonal are stored as 0) and `D` (all > 0).
+    pub fn factors(&self) -> (&[f64], &[f64]) {
+        (&self.u, &self.d)
     }
     pub fn n_updates(&self) -> u64 {
         self.n_updates
     }
+    /// `trace(P) = sum_j d_j (1 + sum_{i<j} U_ij^2)`.
     pub fn trace(&self) -> f64 {
-        (0..self.n).map(|i| self.p[i * self.n + i]).sum()
+        factor_trace(&self.u, &self.d, self.n)
     }
 
     /// Replace theta (validated; P untouched).
@@ -163,24 +255,30 @@ impl Rls {
 
     /// Replace P (validated like `p0`).
     pub fn set_covariance(&mut self, p: InitialCovariance) -> Result<()> {
+        let (u, d) = initial_factors(p, self.n)?;
+        self.u = u;
+        self.d = d;
+        Ok(())
+    }
+
+    /// Replace the factors (validated as in [`Rls::from_state`]).
+    pub fn set_factors(&mut self, u: &[f64], d: &[f64]) -> Result<()> {
         let n = self.n;
-        let m = match p {
-            InitialCovariance::Scalar(v) => {
-                if !(v.is_finite() && v > 0.0) {
-                    return Err(CoreError::Setting(format!(
-                        "p0 is {v}, expected a finite value > 0"
-                    )));
-                }
-                let mut m = vec![0.0; n * n];
-                for i in 0..n {
-                    m[i * n + i] = v;
-                }
-                m
-            }
-            InitialCovariance::Matrix(m) => check_spd("p0", m, n)?,
-        };
-        self.p_bound = max_abs(&m);
-        self.p = m;
+        check_len("u", u.len(), n * n)?;
+        check_len("d", d.len(), n)?;
+        check_finite("u", u)?;
+        if let Some(j) = d.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(CoreError::Setting(format!(
+                "d[{j}] is {}, expected a finite value > 0",
+                d[j]
+            )));
+        }
+        let mut clean = vec![0.0; n * n];
+        for j in 0..n {
+            clean[j * n..j * n + j].copy_from_slice(&u[j * n..j * n + j]);
+        }
+        self.u = clean;
+        self.d.copy_from_slice(d);
         Ok(())
     }
 
@@ -188,14 +286,26 @@ impl Rls {
     pub fn predict(&self, phi: &[f64]) -> Result<f64> {
         check_len("phi", phi.len(), self.n)?;
         check_finite("phi", phi)?;
-        Ok(dot(phi, &self.theta))
+        let v = dot(phi, &self.theta);
+        if !v.is_finite() {
+            return Err(CoreError::NonFinite(format!(
+                "prediction phi^T theta overflows ({v}) for this finite phi"
+            )));
+        }
+        Ok(v)
     }
 
     /// The a-priori error `y - phi^T theta` (no update).
     pub fn error(&self, phi: &[f64], y: f64) -> Result<f64> {
         let p = self.predict(phi)?;
         check_finite("y", &[y])?;
-        Ok(y - p)
+        let e = y - p;
+        if !e.is_finite() {
+            return Err(CoreError::NonFinite(format!(
+                "a-priori error y - phi^T theta overflows ({e}) for y = {y}"
+            )));
+        }
+        Ok(e)
     }
 
     /// One RLS update; returns the a-priori error. On any error the state is unchanged.
@@ -210,59 +320,54 @@ impl Rls {
     }
 
     /// Compute the update into `cand` without touching the state.
+    ///
+    /// Refused (an error, nothing changed) only for a wrong-length or non-finite `phi` / `y`, or
+    /// when the result would overflow (theta, the gain or a factor not finite); never for a loss
+    /// of definiteness, which the factorised update cannot produce.
     pub fn prepare(&self, phi: &[f64], y: f64, cand: &mut RlsCandidate) -> Result<f64> {
         let n = self.n;
         check_len("phi", phi.len(), n)?;
         check_finite("phi", phi)?;
         check_finite("y", &[y])?;
-        if cand.theta.len() != n {
+        if cand.theta.len() != n || cand.u.len() != n * n {
             *cand = RlsCandidate::new(n);
         }
         let lam = self.forgetting;
         let eps = y - dot(phi, &self.theta);
-        covariance_times(&self.p, phi, &mut cand.pphi);
-        let denom = lam + dot(phi, &cand.pphi);
-        let inv = 1.0 / denom;
-        let mut bad = !(eps.is_finite() && denom.is_finite());
-        for i in 0..n {
-            let gi = cand.pphi[i] * inv;
-            let t = self.theta[i] + gi * eps;
-            cand.theta[i] = t;
-            bad |= !t.is_finite();
-        }
-        // P <- (P - g (P phi)^T) / lam, symmetrised. With h = P phi, g h^T = h h^T / denom;
-        // computing (h_i h_j) / denom makes the result exactly symmetric (P is), which is
-        // the symmetrised update up to rounding.
-        // The wind-up guard rescales P so that its trace is at most trace_max. The new trace is
-        // known before the O(n^2) pass, trace(P') = (trace(P) - |h|^2 / denom) / lam, so the
-        // scale folds into the pass instead of costing a second one.
-        let h = &cand.pphi;
-        let trace_old: f64 = (0..n).map(|i| self.p[i * n + i]).sum();
-        let trace_new = (trace_old - dot(h, h) * inv) / lam;
+        let (ok, alpha, trace) = bierman(
+            &self.u,
+            &self.d,
+            phi,
+            lam,
+            &mut cand.u,
+            &mut cand.d,
+            &mut cand.f,
+            &mut cand.b,
+        );
+        // forgetting and the wind-up guard act on D only: trace(P) is linear in D
+        let trace_new = trace / lam;
         let scale = if trace_new > self.trace_max {
             self.trace_max / trace_new
         } else {
             1.0
         };
-        // Finiteness of the new P without testing every entry: the committed P is finite with
-        // |P_ij| <= p_bound, so with h, 1/denom and s = scale/lam finite every new entry obeys
-        // |P'_ij| <= (p_bound + max|h|^2 |1/denom|) s (times 1 + a few ulps of rounding). While
-        // that bound is far below f64::MAX no entry can overflow, and without overflow finite
-        // operands give finite results (no inf - inf, no 0 * inf). When the bound is not small
-        // enough (it grows by 1/lam per update without the trace guard) the entries are tested
-        // one by one and the bound is reset to the exact max |P'_ij|.
         let s = scale / lam;
-        let h_max = h.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-        let h_finite = h.iter().all(|v| v.is_finite());
-        let bound = (self.p_bound + h_max * h_max * inv.abs()) * s * (1.0 + 1e-12);
-        let fast = h_finite && s.is_finite() && inv.is_finite() && bound < f64::MAX / 16.0;
-        let (trace, nonfinite, p_max) = covariance_downdate(&self.p, h, inv, s, !fast, &mut cand.p);
-        cand.p_bound = if fast { bound } else { p_max };
-        bad |= nonfinite != 0 || !trace.is_finite() || !trace_new.is_finite();
-        if bad || denom <= 0.0 {
+        let mut bad = !(ok && eps.is_finite() && alpha.is_finite() && trace_new.is_finite());
+        for dj in cand.d.iter_mut() {
+            let v = *dj * s;
+            bad |= !v.is_finite();
+            *dj = v.max(D_MIN);
+        }
+        let k = eps / alpha;
+        for ((t, &th), &bi) in cand.theta.iter_mut().zip(&self.theta).zip(&cand.b) {
+            let v = th + bi * k;
+            bad |= !v.is_finite();
+            *t = v;
+        }
+        if bad {
             return Err(CoreError::NonFinite(format!(
-                "RLS update with this phi and y = {y} would make theta or P non-finite \
-                 (phi^T P phi + forgetting = {denom}); state left unchanged"
+                "RLS update with this phi and y = {y} would overflow theta or P \
+                 (a-priori error {eps}, phi^T P phi + forgetting = {alpha}); state left unchanged"
             )));
         }
         cand.eps = eps;
@@ -272,10 +377,157 @@ impl Rls {
     /// Apply a candidate computed by [`Rls::prepare`] on this state.
     pub fn commit(&mut self, cand: &mut RlsCandidate) {
         std::mem::swap(&mut self.theta, &mut cand.theta);
-        std::mem::swap(&mut self.p, &mut cand.p);
-        self.p_bound = cand.p_bound;
+        std::mem::swap(&mut self.u, &mut cand.u);
+        std::mem::swap(&mut self.d, &mut cand.d);
         self.n_updates += 1;
     }
+}
+
+/// Lanes of the vectorised loops: independent partial sums let the compiler use SIMD without
+/// reassociating a single sum (the result is fixed by this order on every target).
+const LANES: usize = 4;
+
+/// `a . b` with `LANES` partial sums.
+#[inline(always)]
+fn dot_lanes(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..LANES {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// One column of Bierman's update: `u_new = u + b mu`, `b += u v` (old `u`); returns
+/// `|u_new|^2` (with `LANES` partial sums).
+#[inline(always)]
+fn update_column(u: &[f64], u_new: &mut [f64], b: &mut [f64], mu: f64, v: f64) -> f64 {
+    let mut acc = [0.0; LANES];
+    let mut cu = u.chunks_exact(LANES);
+    let mut cn = u_new.chunks_exact_mut(LANES);
+    let mut cb = b.chunks_exact_mut(LANES);
+    for ((x, xn), bb) in (&mut cu).zip(&mut cn).zip(&mut cb) {
+        for l in 0..LANES {
+            let w = x[l] + bb[l] * mu;
+            xn[l] = w;
+            bb[l] += x[l] * v;
+            acc[l] += w * w;
+        }
+    }
+    let mut tail = 0.0;
+    for ((x, xn), bb) in cu
+        .remainder()
+        .iter()
+        .zip(cn.into_remainder())
+        .zip(cb.into_remainder())
+    {
+        let w = x + *bb * mu;
+        *xn = w;
+        *bb += x * v;
+        tail += w * w;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// `trace(U D U^T)` for column-major `u`.
+fn factor_trace(u: &[f64], d: &[f64], n: usize) -> f64 {
+    (0..n)
+        .map(|j| d[j] * (1.0 + u[j * n..j * n + j].iter().map(|v| v * v).sum::<f64>()))
+        .sum()
+}
+
+/// Bierman's UD measurement update with variance `lam` of `P = U D U^T` for regressor `phi`,
+/// written to (`u_new`, `d_new`); `b` receives the unnormalised gain (`K = b / alpha`), `f`
+/// is scratch. Returns (all new `U` entries finite, `alpha = lam + phi^T P phi`, `trace` of the
+/// new factors before forgetting). `D` is not yet divided by `lam`.
+#[allow(clippy::too_many_arguments)]
+fn bierman(
+    u: &[f64],
+    d: &[f64],
+    phi: &[f64],
+    lam: f64,
+    u_new: &mut [f64],
+    d_new: &mut [f64],
+    f: &mut [f64],
+    b: &mut [f64],
+) -> (bool, f64, f64) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the only precondition of calling a `#[target_feature(enable = "avx2")]`
+        // function is that the running CPU supports AVX2, which the line above just checked.
+        // The function body is safe code (slice indexing is bounds-checked).
+        return unsafe { bierman_avx2(u, d, phi, lam, u_new, d_new, f, b) };
+    }
+    bierman_body(u, d, phi, lam, u_new, d_new, f, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn bierman_avx2(
+    u: &[f64],
+    d: &[f64],
+    phi: &[f64],
+    lam: f64,
+    u_new: &mut [f64],
+    d_new: &mut [f64],
+    f: &mut [f64],
+    b: &mut [f64],
+) -> (bool, f64, f64) {
+    bierman_body(u, d, phi, lam, u_new, d_new, f, b)
+}
+
+/// The update as plain loops over contiguous columns (vectorised by the compiler; no fused
+/// multiply-add, so the AVX2 and baseline builds round identically).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn bierman_body(
+    u: &[f64],
+    d: &[f64],
+    phi: &[f64],
+    lam: f64,
+    u_new: &mut [f64],
+    d_new: &mut [f64],
+    f: &mut [f64],
+    b: &mut [f64],
+) -> (bool, f64, f64) {
+    let n = phi.len();
+    // f = U^T phi  (f_j = phi_j + sum_{i<j} U_ij phi_i)
+    for j in 0..n {
+        f[j] = phi[j] + dot_lanes(&u[j * n..j * n + j], &phi[..j]);
+    }
+    let mut alpha = lam;
+    let mut trace = 0.0;
+    let mut sq_all = 0.0;
+    for j in 0..n {
+        let fj = f[j];
+        let vj = d[j] * fj;
+        let alpha_new = alpha + vj * fj;
+        // alpha_new >= alpha > 0: d_j shrinks by alpha / alpha_new in (0, 1]
+        let dj = d[j] * (alpha / alpha_new);
+        d_new[j] = dj;
+        let mu = -fj / alpha;
+        let sq = update_column(
+            &u[j * n..j * n + j],
+            &mut u_new[j * n..j * n + j],
+            &mut b[..j],
+            mu,
+            vj,
+        );
+        b[j] = vj;
+        sq_all += sq;
+        trace += dj * (1.0 + sq);
+        alpha = alpha_new;
+    }
+    // a non-finite U entry makes its squared sum inf or NaN
+    (sq_all.is_finite(), alpha, trace)
 }
 
 pub(crate) fn check_forgetting(forgetting: f64) -> Result<()> {
@@ -314,8 +566,6 @@ fn check_spd(name: &str, m: Vec<f64>, n: usize) -> Result<Vec<f64>> {
     }
     Ok(s)
 }
-
-const EXP_MASK: u64 = 0x7ff0_0000_0000_0000;
 
 #[inline]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -398,6 +648,7 @@ pub fn batch_least_squares(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{DMatrix, DVector};
 
     use crate::narmax::{Structure, Target};
 
@@ -540,6 +791,7 @@ mod tests {
             rls.update(&phi, 0.3).unwrap();
         }
         let p = rls.covariance();
+        let p = &p[..];
         assert!(p.iter().all(|v| v.is_finite()));
         for i in 0..n {
             for j in 0..n {
@@ -567,117 +819,147 @@ mod tests {
         assert!(batch_least_squares(&phi, 3, 2, &y[..2], 0.0).is_err());
         assert!(batch_least_squares(&[], 0, 2, &[], 0.0).is_err());
     }
-}
 
-// The two O(n^2) passes of the update. They are plain loops over contiguous rows that the
-// compiler vectorises; on x86-64 the same code is also compiled for AVX2 and picked at run time
-// (the wheel targets baseline x86-64, whose SSE2 vectors are half as wide). No fused multiply-add
-// is used, so both variants round identically.
-
-/// `out = P phi` for a symmetric row-major `P` (sum of rows `phi_j P[j, :]`).
-#[inline(always)]
-fn covariance_times_body(p: &[f64], phi: &[f64], out: &mut [f64]) {
-    let n = phi.len();
-    out.fill(0.0);
-    for (j, &pj) in phi.iter().enumerate() {
-        let row = &p[j * n..(j + 1) * n];
-        for (acc, v) in out.iter_mut().zip(row) {
-            *acc += pj * v;
-        }
+    /// The textbook update (covariance form, symmetrised, trace guard) as the oracle.
+    struct Textbook {
+        lam: f64,
+        trace_max: f64,
+        theta: Vec<f64>,
+        p: DMatrix<f64>,
     }
-}
 
-/// `dst = (P - h h^T * inv) * inv_lam`; returns the trace of `dst` and, when `CHECK`, a
-/// nonzero flag if any entry is inf or NaN and the largest |entry| (else 0 and 0).
-/// `h h^T` keeps `dst` exactly symmetric when `P` is.
-#[inline(always)]
-fn covariance_downdate_body<const CHECK: bool>(
-    p: &[f64],
-    h: &[f64],
-    inv: f64,
-    inv_lam: f64,
-    dst: &mut [f64],
-) -> (f64, u64, f64) {
-    let n = h.len();
-    let mut trace = 0.0;
-    let mut nonfinite = 0u64;
-    let mut p_max = 0.0_f64;
-    for i in 0..n {
-        let hi = h[i];
-        let src = &p[i * n..(i + 1) * n];
-        let row = &mut dst[i * n..(i + 1) * n];
-        for ((d, &pv), &hj) in row.iter_mut().zip(src).zip(h.iter()) {
-            let v = (pv - (hi * hj) * inv) * inv_lam;
-            *d = v;
-            if CHECK {
-                // exponent bits all ones <=> inf or NaN (integer OR vectorises)
-                nonfinite |= u64::from(v.to_bits() & EXP_MASK == EXP_MASK);
-                p_max = p_max.max(v.abs());
+    impl Textbook {
+        fn update(&mut self, phi: &[f64], y: f64) {
+            let n = phi.len();
+            let ph = DVector::from_column_slice(phi);
+            let eps = y - ph.dot(&DVector::from_column_slice(&self.theta));
+            let h = &self.p * &ph;
+            let denom = self.lam + ph.dot(&h);
+            for i in 0..n {
+                self.theta[i] += h[i] / denom * eps;
             }
+            let mut p = (&self.p - &h * h.transpose() / denom) / self.lam;
+            p = (&p + p.transpose()) * 0.5;
+            let tr = p.trace();
+            if tr > self.trace_max {
+                p *= self.trace_max / tr;
+            }
+            self.p = p;
         }
-        trace += row[i];
     }
-    (trace, nonfinite, p_max)
-}
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn covariance_times_avx2(p: &[f64], phi: &[f64], out: &mut [f64]) {
-    covariance_times_body(p, phi, out)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn covariance_downdate_avx2(
-    p: &[f64],
-    h: &[f64],
-    inv: f64,
-    inv_lam: f64,
-    check: bool,
-    dst: &mut [f64],
-) -> (f64, u64, f64) {
-    if check {
-        covariance_downdate_body::<true>(p, h, inv, inv_lam, dst)
-    } else {
-        covariance_downdate_body::<false>(p, h, inv, inv_lam, dst)
+    #[test]
+    fn agrees_with_the_textbook_update_on_well_conditioned_data() {
+        let mut rng = Lcg(11);
+        for &(n, lam, p0, tmax) in &[
+            (1, 1.0, 10.0, None),
+            (4, 0.98, 1.0, None),
+            (8, 0.995, 100.0, Some(50.0)),
+            (28, 0.998, 100.0, None),
+        ] {
+            let mut r = Rls::new(n, lam, InitialCovariance::Scalar(p0), tmax, None).unwrap();
+            let mut t = Textbook {
+                lam,
+                trace_max: r.trace_max(),
+                theta: vec![0.0; n],
+                p: DMatrix::identity(n, n) * p0,
+            };
+            let mut worst: f64 = 0.0;
+            for _ in 0..300 {
+                let phi: Vec<f64> = (0..n).map(|_| rng.next()).collect();
+                let y = rng.next();
+                r.update(&phi, y).unwrap();
+                t.update(&phi, y);
+                let p = r.covariance();
+                let pmax = t.p.amax();
+                for i in 0..n {
+                    worst = worst.max((r.theta()[i] - t.theta[i]).abs() / (1.0 + t.theta[i].abs()));
+                    for j in 0..n {
+                        worst = worst.max((p[i * n + j] - t.p[(i, j)]).abs() / pmax);
+                    }
+                }
+            }
+            assert!(worst < 1e-10, "n = {n}: worst relative difference {worst}");
+        }
     }
-}
 
-fn covariance_times(p: &[f64], phi: &[f64], out: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the only precondition of calling a `#[target_feature(enable = "avx2")]`
-        // function is that the running CPU supports AVX2, which the line above just checked.
-        // The function body is safe code (slice indexing is bounds-checked).
-        return unsafe { covariance_times_avx2(p, phi, out) };
+    fn assert_spd_factors(r: &Rls) {
+        let (u, d) = r.factors();
+        assert!(d.iter().all(|v| v.is_finite() && *v > 0.0), "D = {d:?}");
+        assert!(u.iter().all(|v| v.is_finite()));
+        let n = r.n_params();
+        for j in 0..n {
+            assert!(u[j * n + j..(j + 1) * n].iter().all(|v| *v == 0.0));
+        }
     }
-    covariance_times_body(p, phi, out)
-}
 
-fn covariance_downdate(
-    p: &[f64],
-    h: &[f64],
-    inv: f64,
-    inv_lam: f64,
-    check: bool,
-    dst: &mut [f64],
-) -> (f64, u64, f64) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: as in `covariance_times`: AVX2 support was checked on the line above, and
-        // that is the only precondition of the call; the body is safe code.
-        return unsafe { covariance_downdate_avx2(p, h, inv, inv_lam, check, dst) };
+    #[test]
+    fn large_constant_regressor_is_never_refused() {
+        // before the factorised form, P lost definiteness and every update from the 6th on was
+        // refused
+        let mut r = Rls::with_defaults(28).unwrap();
+        let phi = vec![1e6; 28];
+        for k in 0..2000 {
+            r.update(&phi, 1.0 + 1e-3 * (k % 7) as f64)
+                .unwrap_or_else(|e| panic!("update {k} refused: {e}"));
+            assert_spd_factors(&r);
+        }
+        assert!(r.trace() <= r.trace_max() * (1.0 + 1e-12));
+        assert!((r.predict(&phi).unwrap() - 1.003).abs() < 0.01);
     }
-    if check {
-        covariance_downdate_body::<true>(p, h, inv, inv_lam, dst)
-    } else {
-        covariance_downdate_body::<false>(p, h, inv, inv_lam, dst)
-    }
-}
 
-/// Largest |entry| of a finite matrix.
-fn max_abs(m: &[f64]) -> f64 {
-    m.iter().fold(0.0_f64, |acc, v| acc.max(v.abs()))
+    #[test]
+    fn column_scales_from_1e_minus_8_to_1e8_are_never_refused() {
+        let n = 9;
+        let scales: Vec<f64> = (0..n).map(|i| 10f64.powi(-8 + 2 * i as i32)).collect();
+        let truth: Vec<f64> = (0..n).map(|i| (i as f64 - 4.0) / scales[i]).collect();
+        let mut rng = Lcg(5);
+        let mut r = Rls::new(n, 0.9, InitialCovariance::Scalar(100.0), None, None).unwrap();
+        for k in 0..20_000 {
+            let phi: Vec<f64> = (0..n).map(|i| scales[i] * rng.next()).collect();
+            let y = dot(&phi, &truth);
+            r.update(&phi, y)
+                .unwrap_or_else(|e| panic!("update {k} refused: {e}"));
+        }
+        assert_spd_factors(&r);
+        assert!(r.trace() > 0.0 && r.trace() <= r.trace_max() * (1.0 + 1e-12));
+        // with a scale-aware P0 the estimate converges in every column
+        let p0: Vec<f64> = (0..n * n)
+            .map(|k| {
+                if k % (n + 1) == 0 {
+                    100.0 / scales[k / n].powi(2)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut r = Rls::new(n, 0.9, InitialCovariance::Matrix(p0), None, None).unwrap();
+        for _ in 0..500 {
+            let phi: Vec<f64> = (0..n).map(|i| scales[i] * rng.next()).collect();
+            r.update(&phi, dot(&phi, &truth)).unwrap();
+        }
+        assert_spd_factors(&r);
+        for i in 0..n {
+            let rel = (r.theta()[i] - truth[i]).abs() / truth[i].abs().max(1.0 / scales[i]);
+            assert!(rel < 1e-6, "column {i}: {} vs {}", r.theta()[i], truth[i]);
+        }
+    }
+
+    #[test]
+    fn factors_round_trip() {
+        let m = vec![4.0, 1.0, 0.5, 1.0, 3.0, -0.2, 0.5, -0.2, 2.0];
+        let r = Rls::new(3, 0.99, InitialCovariance::Matrix(m.clone()), None, None).unwrap();
+        for (a, b) in r.covariance().iter().zip(&m) {
+            assert!((a - b).abs() < 1e-14, "{:?}", r.covariance());
+        }
+        assert!((r.trace() - 9.0).abs() < 1e-14);
+        let (u, d) = r.factors();
+        let copy = Rls::from_state(0.99, 9.0, vec![0.0; 3], u.to_vec(), d.to_vec(), 0).unwrap();
+        assert_eq!(copy, r);
+        assert!(
+            Rls::from_state(0.99, 9.0, vec![0.0; 3], u.to_vec(), vec![1.0, 0.0, 1.0], 0).is_err()
+        );
+    }
 }
 
 #[cfg(test)]
@@ -685,10 +967,9 @@ mod overflow_tests {
     use super::*;
 
     #[test]
-    fn overflow_of_p_is_caught_on_the_fast_and_the_slow_path() {
-        // No trace bound, forgetting 0.5, phi = 0: P doubles on every update. The entry-free
-        // finiteness proof (p_bound) covers the first ~1020 updates; near f64::MAX the entries
-        // are tested one by one, and the update that would overflow is refused.
+    fn overflow_of_p_is_refused() {
+        // No trace bound, forgetting 0.5, phi = 0: P doubles on every update; the update that
+        // would overflow is refused and the state stays at the last finite P.
         let inf = f64::INFINITY;
         let mut rls = Rls::new(1, 0.5, InitialCovariance::Scalar(1.0), Some(inf), None).unwrap();
         let mut refused_at = None;

@@ -147,6 +147,20 @@ class Rls:
     def theta(self) -> _F64: ...
     @property
     def covariance(self) -> _F64: ...
+    @staticmethod
+    def from_factors(
+        theta: _ArrayLike,
+        u: _ArrayLike,
+        d: _ArrayLike,
+        *,
+        forgetting: float,
+        trace_max: float,
+        n_updates: int = 0,
+    ) -> Rls:
+        """An estimator from its exact state (theta and the covariance factors)."""
+    @property
+    def factors(self) -> tuple[_F64, _F64]:
+        """``(U, D)`` with ``covariance = U @ diag(D) @ U.T``, U unit upper triangular, D > 0."""
     @property
     def forgetting(self) -> float: ...
     @property

@@ -1,14 +1,29 @@
 """Recursive least squares with forgetting (paper eqs. 26-28) and a batch least-squares fit.
 
 Readable twin of the Rust RLS kernel (see ``docs/core-spec.md``).  One update, with forgetting
-factor ``lam`` in (0, 1]:
+factor ``lam`` in (0, 1], is mathematically
 
     eps   = y - phi^T theta                      (a-priori error)
     g     = P phi / (lam + phi^T P phi)          (gain)
     theta = theta + g eps
-    P     = (P - g (P phi)^T) / lam,  then  P = (P + P^T) / 2
+    P     = (P - g (P phi)^T) / lam
     if trace(P) > trace_max:  P = P * trace_max / trace(P)      (wind-up guard)
 
+but P is kept as ``U diag(D) U^T`` (U unit upper triangular, D > 0) and updated by Bierman's
+UD measurement update with variance ``lam``:
+
+    f = U^T phi,  v = D f,  alpha_0 = lam
+    for j = 0..n-1:
+        alpha_j = alpha_{j-1} + v_j f_j
+        D_j     = D_j alpha_{j-1} / alpha_j
+        mu      = -f_j / alpha_{j-1}
+        for i < j:  U_ij <- U_ij + b_i mu;   b_i <- b_i + U_ij(old) v_j
+        b_j = v_j
+    gain = b / alpha_{n-1};   D <- D / lam  (then the trace guard scales D)
+
+Every ``alpha_j >= alpha_{j-1} >= lam > 0``, so D stays positive and P symmetric positive
+definite by construction, whatever the scaling of ``phi``: the update never subtracts two
+covariances, which is what made the textbook form lose definiteness on badly scaled data.
 Without excitation the ``1/lam`` division inflates P in the unexcited directions by ``lam^-k``;
 the trace bound stops that while leaving the direction of P untouched.
 """
@@ -62,8 +77,9 @@ class Rls:
         n = positive_int("n_params", n_params)
         lam = _check_forgetting(forgetting)
         covariance = _initial_covariance(p0, n)
+        u, d = _ud_factorise(covariance)
         if trace_max is None:
-            bound = float(np.trace(covariance))
+            bound = float(np.sum(d * np.sum(u * u, axis=0)))
         else:
             try:
                 bound = float(trace_max)
@@ -76,8 +92,53 @@ class Rls:
         self._lam = lam
         self._trace_max = bound
         self._theta = theta
-        self._p = covariance
+        self._u = u
+        self._d = d
         self._n_updates = 0
+
+    @classmethod
+    def from_factors(
+        cls,
+        theta: np.ndarray,
+        u: np.ndarray,
+        d: np.ndarray,
+        *,
+        forgetting: float,
+        trace_max: float,
+        n_updates: int = 0,
+    ) -> Rls:
+        """An estimator from its exact state (``theta`` and the factors read from ``factors``).
+
+        Parameters
+        ----------
+        theta : ndarray, shape (n,)
+            Parameter estimate.
+        u : ndarray, shape (n, n)
+            Unit upper triangular factor of ``P``.
+        d : ndarray, shape (n,)
+            Diagonal factor of ``P`` (all > 0).
+        forgetting, trace_max : float
+            As in the constructor.
+        n_updates : int
+            Update counter of the copy.
+
+        Returns
+        -------
+        Rls
+            An estimator whose next update equals the original's bit for bit.
+        """
+        theta = np.array(as_vector("theta", theta), dtype=float)
+        n = theta.shape[0]
+        u = np.array(as_matrix("u", u, n, n), dtype=float)
+        d = np.array(as_vector("d", d, n), dtype=float)
+        if not np.array_equal(np.triu(u), u) or not np.all(np.diag(u) == 1.0):
+            raise SettingError("u must be unit upper triangular")
+        if not np.all(d > 0.0):
+            raise SettingError("d must be > 0")
+        out = cls(n, forgetting=forgetting, p0=1.0, trace_max=trace_max, theta0=theta)
+        out._u, out._d = u, d
+        out._n_updates = int(n_updates)
+        return out
 
     # -------------------------------------------------------------- properties
     @property
@@ -87,8 +148,14 @@ class Rls:
 
     @property
     def covariance(self) -> np.ndarray:
-        """Current covariance P (copy), shape (n_params, n_params)."""
-        return self._p.copy()
+        """Current covariance ``P = U diag(D) U^T``, shape (n_params, n_params)."""
+        p = (self._u * self._d) @ self._u.T
+        return 0.5 * (p + p.T)
+
+    @property
+    def factors(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(U, D)`` (copies): U unit upper triangular (n, n), D (n,) > 0, ``P = U diag(D) U^T``."""
+        return self._u.copy(), self._d.copy()
 
     @property
     def forgetting(self) -> float:
@@ -145,23 +212,40 @@ class Rls:
         """
         phi = as_vector("phi", phi, self._n)
         y = as_scalar("y", y)
-        p, lam = self._p, self._lam
+        lam, n = self._lam, self._n
+        u, d = self._u.copy(), self._d.copy()
         with np.errstate(all="ignore"):
             eps = y - phi @ self._theta
-            p_phi = p @ phi
-            gain = p_phi / (lam + phi @ p_phi)
-            theta = self._theta + gain * eps
-            p_new = (p - np.outer(gain, p_phi)) / lam
-            p_new = 0.5 * (p_new + p_new.T)
-            trace = np.trace(p_new)
-            if trace > self._trace_max:
-                p_new = p_new * (self._trace_max / trace)
-        if not (
-            math.isfinite(eps) and np.all(np.isfinite(theta)) and np.all(np.isfinite(p_new))
-        ):
-            raise NonFiniteError("update: the result is not finite; the estimate is unchanged")
+            f = u.T @ phi
+            v = d * f
+            b = np.zeros(n)
+            alpha = lam
+            for j in range(n):
+                alpha_new = alpha + v[j] * f[j]
+                d[j] = d[j] * (alpha / alpha_new)
+                mu = -f[j] / alpha
+                old = u[:j, j].copy()
+                u[:j, j] = old + b[:j] * mu
+                b[:j] = b[:j] + old * v[j]
+                b[j] = v[j]
+                alpha = alpha_new
+            trace = float(np.sum(d * np.sum(u * u, axis=0))) / lam
+            scale = self._trace_max / trace if trace > self._trace_max else 1.0
+            d = d * (scale / lam)
+            theta = self._theta + b * (eps / alpha)
+        finite = (
+            math.isfinite(eps)
+            and math.isfinite(alpha)
+            and math.isfinite(trace)
+            and np.all(np.isfinite(theta))
+            and np.all(np.isfinite(u))
+            and np.all(np.isfinite(d))
+        )
+        if not finite:
+            raise NonFiniteError("update: the result would overflow; the estimate is unchanged")
         self._theta = theta
-        self._p = p_new
+        self._u = u
+        self._d = np.maximum(d, np.finfo(float).tiny)
         self._n_updates += 1
         return float(eps)
 
@@ -195,6 +279,21 @@ def _initial_covariance(p0: float | np.ndarray, n: int) -> np.ndarray:
     except np.linalg.LinAlgError as exc:
         raise SettingError("p0 must be positive definite") from exc
     return matrix
+
+
+def _ud_factorise(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``P = U diag(D) U^T`` of a symmetric positive definite ``P`` (U unit upper triangular)."""
+    n = p.shape[0]
+    a = p.copy()
+    u = np.eye(n)
+    d = np.zeros(n)
+    for j in range(n - 1, -1, -1):
+        d[j] = a[j, j]
+        if not (math.isfinite(d[j]) and d[j] > 0.0):
+            raise SettingError("p0 must be positive definite")
+        u[:j, j] = a[:j, j] / d[j]
+        a[:j, :j] -= d[j] * np.outer(u[:j, j], u[:j, j])
+    return u, d
 
 
 def batch_least_squares(phi: np.ndarray, y: np.ndarray, *, ridge: float = 0.0) -> np.ndarray:
