@@ -301,6 +301,8 @@ def test_figures_draw_default_last_zoom_clip_and_mark_the_switch(tmp_path, drawn
     assert hi < 5.0 and lo > -5.0  # PD reaches 500 mm
     notes = " ".join(t.get_text() for t in main.texts)
     assert "PD off scale: peak 500 mm, stopped at 3 s" in notes
+    pd_line = next(ln for ln in main.get_lines() if ln.get_label() == "PD")
+    assert pd_line.get_alpha() < 0.5 and pd_line.get_zorder() < lines[-1].get_zorder()
     # scales differ by 40-80x: a zoom panel on the best, with its own axis
     assert [ln.get_label() for ln in zoom.get_lines() if not ln.get_label().startswith("_")] \
         == ["NAMPC"]

@@ -422,12 +422,16 @@ def _zoomed(shown: list[str], peaks: dict[str, float]) -> list[str]:
 
 
 def _draw(ax: Any, res: ScenarioResult, y: np.ndarray, name: str,
-          labels: dict[str, str] | None) -> None:
+          labels: dict[str, str] | None, *, off: bool = False) -> None:
+    """One curve: the default row thick and on top; an off-scale row faint and underneath."""
     default = name == DEFAULT_CONTROLLER
     variant = name != res.controller  # a variant row of a controller (its own label)
-    ax.plot(res.t, y, color=_COLORS.get(name), label=_legend(name, labels),
-            lw=2.0 if default else 1.0, ls="--" if variant else "-",
-            alpha=1.0 if default else 0.85, zorder=5 if default else 2)
+    if off:
+        lw, alpha, zorder = 0.6, 0.35, 1
+    else:
+        lw, alpha, zorder = (2.0, 1.0, 5) if default else (1.0, 0.85, 2)
+    ax.plot(res.t, y, color=_COLORS.get(name), label=_legend(name, labels), lw=lw,
+            ls="--" if variant else "-", alpha=alpha, zorder=zorder)
 
 
 def _limit(ax: Any, ys: list[np.ndarray]) -> None:
@@ -496,7 +500,7 @@ def comparison_figures(
                 else [fig.subplots()])
         for ax, members in zip(axes, [names, zoom] if zoom else [names]):
             for name in members:
-                _draw(ax, results[name], curves[name], name, labels)
+                _draw(ax, results[name], curves[name], name, labels, off=name in off)
             _limit(ax, [curves[n] for n in members if n not in off])
             for t_s, kg in switches:
                 ax.axvline(t_s, color="0.3", ls=":", lw=1.0, zorder=0)
@@ -511,8 +515,8 @@ def comparison_figures(
                          + (f", stopped at {results[name].stopped_at:g} s"
                             if results[name].stopped_at is not None else ""),
                          transform=axes[0].transAxes, va="top", fontsize="small",
-                         color=_COLORS.get(name, "0.2"),
-                         bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+                         color=_COLORS.get(name, "0.2"), zorder=20,
+                         bbox={"facecolor": "white", "alpha": 0.9, "lw": 0})
         if zoom:
             axes[1].set_title(f"zoom on {', '.join(_legend(n, labels) for n in zoom)} "
                               f"(peaks within {_SCALE_FACTOR:g}x of the smallest)",
