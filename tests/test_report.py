@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from tlfm_rs import controllers, report
+from tlfm_rs import controllers
 from tlfm_rs.controllers import PdController
 from tlfm_rs.errors import SettingError
 from tlfm_rs.report import (
@@ -55,7 +55,6 @@ def spy(monkeypatch):
         return PdController(name="spy")
 
     monkeypatch.setitem(controllers.CONTROLLERS, "spy", factory)
-    monkeypatch.setattr(report, "_MODEL_CACHE", {})
     return seen
 
 

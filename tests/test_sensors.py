@@ -117,7 +117,6 @@ def test_comparison_identifies_under_the_scenario_sensors(monkeypatch) -> None:
         asked.append(kwargs)
 
     monkeypatch.setattr(controllers, "_model_provider", [provider])
-    monkeypatch.setattr(report, "_MODEL_CACHE", {})
     meter = Sensors(noise=1e-4, quantization=4e-4, seed=2)
     kw = {"duration": 0.05, "td": 0.05, "target": (0.2, 0.3)}
     report.run_jobs([report.Job("a", "pd", {**kw, "sensors": meter}),

@@ -3,6 +3,9 @@
 ``tlfm-rs compare``
     Run controllers on one scenario, print a table of metrics, optionally write JSON
     ``{"scenario": {...}, "results": {name: metrics}}`` and comparison plots.
+``tlfm-rs sweep``
+    A robustness sweep over a grid of scenarios on Dask, resumable Parquet results, robustness
+    maps and ``summary.md``; see :mod:`tlfm_rs.sweep`.
 ``tlfm-rs paper``
     The paper study (both payloads and the payload switch, all controllers, then the extra
     scenarios beyond the paper unless ``--no-extra``): Markdown report, figures, per-run data;
@@ -210,9 +213,58 @@ def build_parser() -> argparse.ArgumentParser:
     pap.add_argument("--save-runs", action="store_true",
                      help="also write every run as runs/<scenario>_<row>.npz and .csv "
                      "(default: report, figures and results.json only)")
+    pap.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="run the jobs on an existing Dask scheduler (e.g. tcp://host:8786)")
     pap.add_argument("--no-progress", action="store_true", help="no progress bar")
     pap.add_argument("--no-extra", action="store_true",
                      help="only the paper's three scenarios (no extra scenarios beyond it)")
+
+    swp = sub.add_parser(
+        "sweep",
+        help="robustness sweep over a grid of scenarios (Dask; resumable Parquet results)",
+        description="Run every combination of the axes (each a comma-separated list or a "
+        "start:stop:num range), store one Parquet row per run in --out, then draw the "
+        "robustness maps, box plots and summary.md.  Re-running the same command runs only "
+        "the missing jobs.",
+    )
+    swp.add_argument("--controllers", default="nampc,stc,nac", metavar="LIST",
+                     help="comma-separated controller names (default: nampc,stc,nac)")
+    swp.add_argument("--payload", default="0.157", metavar="KG",
+                     help="payloads at the start, kg (list or start:stop:num; default 0.157)")
+    swp.add_argument("--payload-switch", default="none", metavar="T:KG,...",
+                     help="unannounced payload changes, T:KG entries or none (default none)")
+    swp.add_argument("--model-payload", default="same", metavar="KG",
+                     help="payloads the shared model is identified at, or same (= --payload; "
+                     "default)")
+    swp.add_argument("--noise", default="0", metavar="RAD",
+                     help="std of the tip-angle measurement noise, rad (default 0)")
+    swp.add_argument("--sensors", default="white", metavar="LIST",
+                     help="sensor models: white (noise only) and/or quantized (noise, then the "
+                     "2^14-count encoder step) (default white)")
+    swp.add_argument("--target", default=f"{math.pi / 4!r}:{math.pi / 6!r}",
+                     metavar="RAD:RAD,...", help="final tip angles (default pi/4:pi/6)")
+    swp.add_argument("--td", default="4", metavar="S", help="move times, s (default 4)")
+    swp.add_argument("--duration", default="8", metavar="S", help="run lengths, s (default 8)")
+    swp.add_argument("--seeds", default="0", metavar="N",
+                     help="seeds of the noise and the identification (default 0)")
+    swp.add_argument("--workers", type=_count, default=None, metavar="N",
+                     help="worker processes of the local Dask cluster (default: the cores; "
+                     "0: run in this process)")
+    swp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="address of an existing Dask scheduler (e.g. tcp://host:8786)")
+    swp.add_argument("--out", type=str, default="out/sweep", metavar="DIR",
+                     help="sweep directory (default out/sweep)")
+    swp.add_argument("--metric", default=None, metavar="NAME",
+                     help="result column of the maps and the ranking "
+                     "(default max_tracking_error_mm)")
+    swp.add_argument("--x-axis", default=None, metavar="AXIS", help="map x axis (default "
+                     "the first axis that varies, payload first)")
+    swp.add_argument("--y-axis", default=None, metavar="AXIS",
+                     help="map y axis (default the next one, noise first)")
+    swp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    swp.add_argument("--retry-errors", action="store_true",
+                     help="also re-run jobs whose stored row is an error")
+    swp.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
@@ -415,6 +467,7 @@ def _paper(args: argparse.Namespace) -> int:
     out = _output_dir(args.out, "--out")
     start = time.perf_counter()
     path = run_paper(out, controllers=args.controllers, workers=args.jobs,
+                     scheduler=args.scheduler,
                      progress=not args.no_progress, duration=args.duration,
                      extra=not args.no_extra, save_runs=args.save_runs)
     print(f"report: {path}  ({time.perf_counter() - start:.1f} s)")
@@ -423,12 +476,80 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from tlfm_rs.sweep import (
+        AXIS_COLUMNS,
+        DEFAULT_METRIC,
+        Grid,
+        metric_names,
+        run_sweep,
+        write_summary,
+    )
+
+    axes = {
+        "controllers": args.controllers,
+        "payload": args.payload,
+        "payload_switch": args.payload_switch,
+        "model_payload": args.model_payload,
+        "noise": args.noise,
+        "sensors": args.sensors,
+        "target": args.target,
+        "td": args.td,
+        "duration": args.duration,
+        "seeds": args.seeds,
+    }
+    try:
+        grid = Grid.from_axes(**axes)
+    except TlfmError as exc:
+        raise UsageError(f"tlfm-rs: error: {_one_line(exc)}") from None
+    _check_controllers(grid.controllers)
+    metric = args.metric or DEFAULT_METRIC
+    if metric not in metric_names():
+        raise UsageError(f"tlfm-rs: error: --metric {metric!r} is not a metric "
+                         f"(e.g. {', '.join(metric_names()[:6])}, ...)")
+    for flag, axis in (("--x-axis", args.x_axis), ("--y-axis", args.y_axis)):
+        if axis is not None and axis not in AXIS_COLUMNS:
+            raise UsageError(f"tlfm-rs: error: {flag} must be one of "
+                             f"{', '.join(AXIS_COLUMNS)}, got {axis!r}")
+    out = _output_dir(args.out, "--out")
+    stats = run_sweep(grid, out, workers=args.workers, scheduler=args.scheduler,
+                      progress=not args.no_progress and not args.json,
+                      retry_errors=args.retry_errors)
+    summary = write_summary(out, metric=metric, x_axis=args.x_axis, y_axis=args.y_axis,
+                            stats=stats)
+    if args.json:
+        print(json.dumps(_json_safe({"sweep": stats, "summary": summary}), indent=2))
+        return 0
+    print(f"{stats['jobs']} jobs: {stats['ran']} ran, {stats['skipped']} already stored, "
+          f"{stats['errors']} errors, {stats['unstable']} unstable "
+          f"({stats['workers']} workers, {stats['wall_s']:.1f} s)")
+    print(f"{'controller':<12} {'median':>10} {'worst':>10} {'unstable':>9}   ({metric})")
+    for name, st in summary["ranking"].items():
+        worst = "unstable" if math.isinf(st["worst"]) else f"{st['worst']:.4g}"
+        print(f"{name:<12} {st['median']:>10.4g} {worst:>10} {st['unstable']:>9}")
+    print(f"results: {out / 'results.parquet'}  summary: {summary['summary_md']}")
+    return 0
+
+
+def _json_safe(obj: Any) -> Any:
+    """Replace non-finite floats by None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``tlfm-rs``; returns the exit status (also used by the console script)."""
     try:
         args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
         if args.command == "compare":
             return _compare(args)
+        if args.command == "sweep":
+            return _sweep(args)
         return _paper(args)
     except UsageError as exc:
         print(str(exc), file=sys.stderr)

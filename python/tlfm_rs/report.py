@@ -17,14 +17,12 @@ tests little; these make the adaptation do work.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
 import sys
 import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -233,50 +231,33 @@ class Job:
         return self.label or self.controller
 
 
-_MODEL_CACHE: dict[tuple[Any, ...], Any] = {}
+def _model_spec(job: Job) -> dict[str, Any]:
+    """Identification keywords of a job's shared model (one identification per distinct spec).
 
-
-def _shared_model(
-    payload_hint: Any, seed: int, dt: float, sensors: Sensors | None = None,
-    options: dict[str, Any] | None = None,
-) -> Any:
-    """The identified model for a scenario, identified once per process and copied per use.
-
-    The experiment measures through ``sensors`` (the scenario's); ``options`` are the
-    controller's identification settings (:func:`tlfm_rs.controllers.model_options`).
+    The experiment measures through the job's sensors (``kwargs["sensors"]`` or the
+    ``noise``/``seed`` shorthand), as the scenario does; the controller's identification
+    settings (:func:`tlfm_rs.controllers.model_options`) are part of the spec.
     """
-    from tlfm_rs.controllers import identify
+    from tlfm_rs.controllers import model_options
 
-    options = dict(options or {})
-    meter = None if sensors is None or sensors.is_ideal else sensors
-    key = (payload_hint, seed, dt, meter, repr(sorted(options.items())))
-    if key not in _MODEL_CACHE:
-        _MODEL_CACHE[key] = identify(payload_hint=payload_hint, seed=seed, dt=dt,
-                                     sensors=meter, **options)
-    model = _MODEL_CACHE[key]
-    if model is None:
-        return None
-    try:
-        return copy.deepcopy(model)  # each controller adapts its own copy online
-    except Exception:  # noqa: BLE001 - objects without deepcopy support: identify afresh
-        return identify(payload_hint=payload_hint, seed=seed, dt=dt, sensors=meter, **options)
-
-
-def _run_job(job: Job) -> tuple[Job, ScenarioResult, float]:
-    """Build the controller and run the job (top level so worker processes can pickle it).
-
-    The model is identified through the job's sensors (``kwargs["sensors"]`` or the
-    ``noise``/``seed`` shorthand), as the scenario measures.
-    """
-    from tlfm_rs.controllers import make_controller, model_options
-
-    start = time.perf_counter()
     payload = job.kwargs.get("payload", 0.157)
     model_payload = payload if job.model_payload is None else job.model_payload
     sensors = resolve(job.kwargs.get("sensors"), job.kwargs.get("noise", 0.0),
                       job.kwargs.get("seed", 0))
-    model = _shared_model(model_payload, sensors.seed, float(job.kwargs.get("dt", 1e-3)),
-                          sensors, model_options(job.controller))
+    meter = None if sensors.is_ideal else sensors
+    return {"payload_hint": model_payload, "seed": sensors.seed,
+            "dt": float(job.kwargs.get("dt", 1e-3)), "sensors": meter,
+            **model_options(job.controller)}
+
+
+def _run_job(spec: dict[str, Any], model: Any) -> tuple[Job, ScenarioResult, float]:
+    """Engine task: build the controller from the job and run it (top level: importable on
+    the workers).  ``model`` is the job's own copy of the shared identified model."""
+    from tlfm_rs.controllers import make_controller
+
+    job: Job = spec["job"]
+    start = time.perf_counter()
+    model_payload = _model_spec(job)["payload_hint"]
     ctrl = make_controller(job.controller, payload_hint=model_payload, model=model,
                            **job.options)
     result = run_scenario(ctrl, **job.kwargs)
@@ -321,17 +302,20 @@ class Progress:
 
 
 def run_jobs(
-    jobs: Sequence[Job], *, workers: int = 2, progress: Progress | None = None
+    jobs: Sequence[Job], *, workers: int = 2, progress: Progress | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, dict[str, ScenarioResult]]:
-    """Run jobs, in ``workers`` processes when more than one, and collect the results.
+    """Run jobs through :func:`tlfm_rs.engine.execute` and collect the results.
 
     Parameters
     ----------
     jobs : sequence of Job
     workers : int
-        Worker processes (``1``: run in this process, in order).
+        Worker processes of a local Dask cluster (``1``: run in this process, in order).
     progress : Progress, optional
         Updated once per finished job.
+    scheduler : str, optional
+        Address of an existing Dask scheduler to run on instead.
 
     Returns
     -------
@@ -343,8 +327,11 @@ def run_jobs(
     ------
     SettingError
         If two jobs share a scenario key and row label.
+    SolverError
+        If a job raised (the message names the job and the error).
     """
-    from tlfm_rs.errors import SettingError
+    from tlfm_rs.engine import Task, TaskError, execute
+    from tlfm_rs.errors import SettingError, SolverError
 
     out: dict[str, dict[str, ScenarioResult]] = {}
     for job in jobs:
@@ -353,23 +340,28 @@ def run_jobs(
             raise SettingError(f"two jobs for scenario {job.scenario!r} and row {job.row!r}")
         rows[job.row] = None  # type: ignore[assignment]
 
-    def _label(job: Job, elapsed: float) -> str:
-        return f"{job.row} / {job.scenario} ({elapsed:.1f} s)"
+    failures: list[tuple[str, TaskError]] = []
 
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            _, res, elapsed = _run_job(job)
-            out[job.scenario][job.row] = res
-            if progress is not None:
-                progress.update(_label(job, elapsed))
-        return out
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        futures = [pool.submit(_run_job, job) for job in jobs]
-        for fut in as_completed(futures):
-            job, res, elapsed = fut.result()
-            out[job.scenario][job.row] = res
-            if progress is not None:
-                progress.update(_label(job, elapsed))
+    def on_result(task: Any, result: Any) -> None:
+        if isinstance(result, TaskError):
+            failures.append((f"{task.spec['job'].row} / {task.spec['job'].scenario}", result))
+            return
+        job, res, elapsed = result
+        out[job.scenario][job.row] = res
+        if progress is not None:
+            progress.update(f"{job.row} / {job.scenario} ({elapsed:.1f} s)")
+
+    tasks = [Task(key=f"job-{i}-{job.scenario}-{job.row}", fn=_run_job, spec={"job": job},
+                  model_spec=_model_spec(job)) for i, job in enumerate(jobs)]
+    local = workers <= 1 or len(jobs) <= 1
+    execute(tasks, on_result, workers=0 if local and scheduler is None else workers,
+            scheduler=scheduler, progress=False)
+    if failures:
+        where, first = failures[0]
+        if first.exception is not None:  # the job's own error, e.g. a SettingError
+            raise first.exception
+        raise SolverError(f"{len(failures)} of {len(jobs)} runs failed; first: {where}: "
+                          f"{first.error}")
     return out
 
 
@@ -914,6 +906,7 @@ def run_paper(
     *,
     controllers: Iterable[str] = ("nampc", "stc", "nac"),
     workers: int = 2,
+    scheduler: str | None = None,
     progress: bool = True,
     duration: float = PAPER_DURATION,
     save_runs: bool = False,
@@ -929,7 +922,10 @@ def run_paper(
     controllers : iterable of str
         Registered controller names (see :mod:`tlfm_rs.controllers`).
     workers : int
-        Worker processes (2 on the reference 2-core machine).
+        Worker processes of the local Dask cluster (2 on the reference 2-core machine; 1
+        runs in this process).
+    scheduler : str, optional
+        Address of an existing Dask scheduler to run the jobs on instead.
     progress : bool
         Show a progress bar on ``stream`` (stderr).
     duration : float
@@ -955,7 +951,7 @@ def run_paper(
     jobs = study_jobs(controllers, duration=duration, extra=extra)
     start = time.perf_counter()
     bar = Progress(len(jobs), stream=stream, enabled=progress)
-    runs = run_jobs(jobs, workers=workers, progress=bar)
+    runs = run_jobs(jobs, workers=workers, progress=bar, scheduler=scheduler)
     out = Path(out_dir)
     extras = {k: v for k, v in EXTRA_SCENARIOS.items() if k in runs}
     figures: dict[str, dict[str, Path]] = {}

@@ -1,0 +1,282 @@
+"""Job execution on Dask distributed, shared by ``tlfm-rs sweep`` and ``tlfm-rs paper``.
+
+A *task* is a key, a top-level function, a plain-data specification and an optional
+*model specification*.  Workers build everything from the specifications (no live controller
+or plant object is shipped): ``fn(spec, model)`` where ``model`` is the identified model built
+from the model specification by :func:`tlfm_rs.controllers.identify`.  Each distinct model
+specification is identified once per execution, as a Dask task of its own whose result the job
+tasks take as an argument: Dask keeps it in worker memory under its key and moves it to the
+workers that need it (nothing is identified twice).
+
+By default a :class:`distributed.LocalCluster` with one single-threaded worker process per core
+runs the tasks; ``scheduler="tcp://host:port"`` uses an existing cluster instead (its workers
+must be able to import ``tlfm_rs``).  ``workers=0`` runs everything in this process, in order,
+without Dask (the reference the tests compare the cluster against).
+
+A task whose function raises does not stop the execution: the error is handed to the callback
+instead of a result.  A task on a worker that dies is re-run elsewhere by the scheduler (up to
+``distributed.scheduler.allowed-failures`` times, 3 by default, then reported as an error);
+results are delivered to the callback exactly once per key.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import sys
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Callable
+
+__all__ = ["Task", "TaskError", "execute", "model_key", "stable_hash"]
+
+
+def stable_hash(obj: Any, length: int = 16) -> str:
+    """Hex digest of ``obj``'s canonical JSON (sorted keys, ``repr`` of floats).
+
+    Stable across processes, machines and Python versions for plain data (dict, list, tuple,
+    str, int, float, bool, None, numpy scalars and arrays, and objects with a ``to_dict()``
+    such as :class:`tlfm_rs.Sensors`).
+    """
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_json_default)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:length]
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    to_dict = getattr(obj, "to_dict", None)  # e.g. tlfm_rs.Sensors
+    if callable(to_dict):
+        return {"__type__": type(obj).__name__, **to_dict()}
+    raise TypeError(f"not plain data: {type(obj).__name__}")
+
+
+def model_key(model_spec: dict[str, Any]) -> str:
+    """Dask key of the identification task of ``model_spec``."""
+    return "model-" + stable_hash(model_spec)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of work.
+
+    Attributes
+    ----------
+    key : str
+        Unique key (the Dask key of the task).
+    fn : callable
+        Top-level function ``fn(spec, model) -> result`` (importable on the workers).
+    spec : dict
+        Plain data the function builds its run from.
+    model_spec : dict or None
+        Keywords of :func:`tlfm_rs.controllers.identify` (``payload_hint``, ``seed``, ``dt``,
+        ``sensors`` and the controller's identification settings), or None for a task that
+        needs no model.
+    """
+
+    key: str
+    fn: Callable[[dict[str, Any], Any], Any]
+    spec: dict[str, Any]
+    model_spec: dict[str, Any] | None = None
+
+
+@dataclass
+class TaskError:
+    """What the callback receives for a task that raised (or whose worker kept dying)."""
+
+    key: str
+    error: str
+    traceback: str = ""
+    wall_s: float = 0.0
+    exception: BaseException | None = None
+
+
+def _identify(model_spec: dict[str, Any]) -> Any:
+    """Identification task: the shared model of ``model_spec`` (None if no provider)."""
+    from tlfm_rs.controllers import identify
+
+    return identify(**model_spec)
+
+
+def _call(fn: Callable[..., Any], spec: dict[str, Any], model: Any, key: str) -> Any:
+    """Run one task on a worker; exceptions become a :class:`TaskError`."""
+    start = time.perf_counter()
+    try:
+        # the model is shared by every task of this worker: each run adapts its own copy
+        own = None if model is None else copy.deepcopy(model)
+        return fn(spec, own)
+    except Exception as exc:  # noqa: BLE001 - recorded, the execution goes on
+        return TaskError(key=key, error=f"{type(exc).__name__}: {exc}",
+                         traceback=traceback.format_exc(limit=8),
+                         wall_s=time.perf_counter() - start, exception=_portable(exc))
+
+
+def _portable(exc: BaseException) -> BaseException | None:
+    """``exc`` if it survives pickling (to travel back from a worker), else None."""
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+    except Exception:  # noqa: BLE001 - any failure: keep only the message
+        return None
+    exc.__traceback__ = None
+    return exc
+
+
+def _progress_bar(total: int, enabled: bool, desc: str) -> Any:
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is part of the sweep extra
+        return None
+    return tqdm(total=total, desc=desc, unit="run", file=sys.stderr, dynamic_ncols=True,
+                smoothing=0.1)
+
+
+def _worker_env() -> dict[str, str]:
+    """One BLAS thread per worker process (the processes already use every core)."""
+    env = {}
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[name] = os.environ.get(name, "1")
+    return env
+
+
+def _make_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
+    """(client, cluster-or-None) for an address or a new LocalCluster."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    n = (os.cpu_count() or 1) if workers is None else int(workers)
+    cluster = LocalCluster(n_workers=max(n, 1), threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=":0", env=_worker_env())
+    return Client(cluster), cluster
+
+
+def execute(
+    tasks: Sequence[Task],
+    on_result: Callable[[Task, Any], None],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client: Any = None,
+    progress: bool = True,
+    desc: str = "runs",
+    retries: int = 2,
+) -> dict[str, Any]:
+    """Run ``tasks`` and call ``on_result(task, result)`` once per task as each finishes.
+
+    Parameters
+    ----------
+    tasks : sequence of Task
+        Keys must be unique.
+    on_result : callable
+        Called in this process, in completion order, with the task's return value or a
+        :class:`TaskError`.
+    workers : int, optional
+        Worker processes of the LocalCluster (default: the number of cores); ``0`` runs the
+        tasks in this process, in order, without Dask.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://host:8786``); ``workers`` is then
+        ignored.
+    client : distributed.Client, optional
+        An existing client (takes precedence over ``scheduler`` and ``workers``).
+    progress : bool
+        Show a progress bar (jobs done, rate and ETA) on stderr.
+    desc : str
+        Label of the progress bar.
+    retries : int
+        Dask retries of a task that fails outside the job function (the job function's own
+        exceptions are recorded, not retried).
+
+    Returns
+    -------
+    dict
+        ``{"tasks": n, "models": distinct model specifications, "errors": n,
+        "wall_s": s, "workers": n}``.
+    """
+    from tlfm_rs.errors import SettingError
+
+    keys = [t.key for t in tasks]
+    if len(set(keys)) != len(keys):
+        raise SettingError("task keys must be unique")
+    start = time.perf_counter()
+    bar = _progress_bar(len(tasks), progress and len(tasks) > 0, desc)
+    errors = 0
+    model_specs = {model_key(t.model_spec): t.model_spec for t in tasks if t.model_spec}
+
+    def deliver(task: Task, result: Any) -> None:
+        nonlocal errors
+        errors += isinstance(result, TaskError)
+        on_result(task, result)
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        if not tasks:
+            n_workers = 0
+        elif client is None and scheduler is None and workers == 0:
+            n_workers = 0
+            cache: dict[str, Any] = {}
+            for task in tasks:
+                model = None
+                if task.model_spec:
+                    mk = model_key(task.model_spec)
+                    if mk not in cache:
+                        cache[mk] = _identify(task.model_spec)
+                    model = cache[mk]
+                deliver(task, _call(task.fn, task.spec, model, task.key))
+        else:
+            own = client is None
+            cluster = None
+            if own:
+                client, cluster = _make_client(workers, scheduler)
+            try:
+                n_workers = len(client.scheduler_info().get("workers", {}))
+                n_workers = _run_on(client, tasks, model_specs, deliver, retries)
+            finally:
+                if own:
+                    client.close()
+                    if cluster is not None:
+                        cluster.close()
+    finally:
+        if bar is not None:
+            bar.close()
+    return {"tasks": len(tasks), "models": len(model_specs), "errors": errors,
+            "wall_s": time.perf_counter() - start, "workers": n_workers}
+
+
+def _run_on(client: Any, tasks: Sequence[Task], model_specs: dict[str, dict[str, Any]],
+            deliver: Callable[[Task, Any], None], retries: int) -> int:
+    from distributed import as_completed
+
+    models = {mk: client.submit(_identify, spec, key=mk, pure=False, retries=retries)
+              for mk, spec in model_specs.items()}
+    futures = {}
+    for task in tasks:
+        model = models[model_key(task.model_spec)] if task.model_spec else None
+        fut = client.submit(_call, task.fn, task.spec, model, task.key, key=task.key,
+                            pure=False, retries=retries)
+        futures[fut.key] = (fut, task)
+    done: set[str] = set()
+    for fut in as_completed([f for f, _ in futures.values()]):
+        _, task = futures[fut.key]
+        if task.key in done:  # pragma: no cover - as_completed yields each future once
+            continue
+        try:
+            result = fut.result()
+        except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker, a model that raised
+            result = TaskError(key=task.key, error=f"{type(exc).__name__}: {exc}")
+        done.add(task.key)
+        deliver(task, result)
+        fut.release()
+    return len(client.scheduler_info().get("workers", {}))

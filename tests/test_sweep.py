@@ -1,0 +1,306 @@
+"""Robustness sweeps: axes, job keys, Dask execution, worker loss, resume, figures, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("distributed")
+pytest.importorskip("pyarrow")
+
+import tlfm_rs
+from tlfm_rs import controllers
+from tlfm_rs.cli import main
+from tlfm_rs.errors import SettingError
+from tlfm_rs.sweep import (
+    TIMING_COLUMNS,
+    Grid,
+    job_spec,
+    load_results,
+    parse_axis,
+    run_sweep,
+    write_summary,
+)
+
+# the small grid of the cluster tests: 2 controllers x 2 payloads x 2 noise levels, 2 s runs
+AXES = {"controllers": "pd,stc", "payload": "0.157,0.457", "noise": "0,1e-4",
+        "duration": "2", "td": "1.5"}
+
+
+def _rows(out: Path) -> dict[str, dict]:
+    """Rows by key, without the wall-clock columns."""
+    rows = {}
+    for r in load_results(out).to_pylist():
+        rows[r["key"]] = {k: v for k, v in r.items() if k not in TIMING_COLUMNS}
+    return rows
+
+
+def _same(a: dict, b: dict) -> bool:
+    if a.keys() != b.keys():
+        return False
+    for k, x in a.items():
+        y = b[k]
+        if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+            continue
+        if x != y:
+            return False
+    return True
+
+
+def _assert_same_dataset(a: dict[str, dict], b: dict[str, dict]) -> None:
+    assert a.keys() == b.keys()
+    diff = [k for k in a if not _same(a[k], b[k])]
+    assert not diff, f"rows differ, e.g. {a[diff[0]]} vs {b[diff[0]]}"
+
+
+# ---- axes and keys -------------------------------------------------------------------------
+
+
+def test_parse_axis_lists_and_ranges():
+    assert parse_axis("payload", "0:1:3") == [0.0, 0.5, 1.0]
+    assert parse_axis("payload", [0.1, 0.2, 0.1]) == [0.1, 0.2]
+    assert parse_axis("noise", "0,1e-4,0:3e-4:4") == pytest.approx([0.0, 1e-4, 2e-4, 3e-4])
+    assert parse_axis("seeds", "0:4:5") == [0, 1, 2, 3, 4]
+    assert parse_axis("payload_switch", "none,2:0.457") == [None, (2.0, 0.457)]
+    assert parse_axis("target", "0.5:0.25") == [(0.5, 0.25)]
+    assert parse_axis("model_payload", "same,0.157") == [None, 0.157]
+    assert parse_axis("controllers", "NAMPC, stc") == ["nampc", "stc"]
+    assert parse_axis("sensors", "white,Quantized") == ["white", "quantized"]
+
+
+def test_sensor_models_of_a_job():
+    from tlfm_rs.sensors import Sensors
+    from tlfm_rs.sweep import sensors_of
+
+    white = job_spec("pd", noise=1e-4, seed=3)
+    quant = job_spec("pd", noise=5e-5, seed=3, sensors="quantized")
+    assert sensors_of(white.spec) == Sensors(noise=1e-4, seed=3)
+    assert sensors_of(quant.spec) == Sensors.realistic(seed=3)
+    assert white.model_spec["sensors"] == Sensors(noise=1e-4, seed=3)
+    assert job_spec("pd").model_spec["sensors"] is None  # ideal: the default experiment
+    with pytest.raises(SettingError, match="sensors"):
+        parse_axis("sensors", "perfect")
+
+
+@pytest.mark.parametrize("axis,value,match", [
+    ("payload", "", "payload"),
+    ("payload", [], "no values"),
+    ("payload", "nan", "finite"),
+    ("noise", "-1e-4", ">= 0"),
+    ("td", "0", "> 0"),
+    ("duration", "1:2:0", "num >= 1"),
+    ("seeds", "0.5", "integers"),
+    ("payload", "20", "outside"),
+    ("payload_switch", "2", "T:KG"),
+    ("payload_switch", "-1:0.2", ">= 0"),
+    ("target", "none", "RAD:RAD"),
+    ("payload", "0:1", "start:stop:num"),
+    ("bogus", "1", "unknown axis"),
+])
+def test_parse_axis_rejects(axis, value, match):
+    with pytest.raises(SettingError, match=match):
+        parse_axis(axis, value)
+
+
+def test_grid_checks_combinations():
+    with pytest.raises(SettingError, match="after the end"):
+        Grid.from_axes(payload_switch="3:0.4", duration="2")
+    with pytest.raises(SettingError, match="unknown controller"):
+        Grid.from_axes(controllers="nope")
+
+
+def test_job_keys_are_stable_and_cover_the_whole_spec(monkeypatch):
+    a = job_spec("stc", payload=0.157, noise=1e-4, seed=2)
+    assert a.key == job_spec("stc", payload=0.157, noise=1e-4, seed=2).key
+    assert a.key.startswith("job-") and len(a.key) == 20
+    others = [
+        job_spec("nac", payload=0.157, noise=1e-4, seed=2),
+        job_spec("stc", payload=0.157, noise=1e-4, seed=3),
+        job_spec("stc", payload=0.157, noise=1e-4, seed=2, options={"forgetting": 0.99}),
+        job_spec("stc", payload=0.157, noise=1e-4, seed=2, model_payload=0.457),
+        job_spec("stc", payload=0.157, noise=1e-4, seed=2, payload_switch=(1.0, 0.457)),
+    ]
+    assert len({a.key, *(o.key for o in others)}) == 6
+    # model_payload None means the payload: same job, same key
+    assert job_spec("stc", payload=0.2).key == job_spec("stc", payload=0.2, model_payload=0.2).key
+    monkeypatch.setattr(tlfm_rs, "__version__", "99.0.0")
+    assert job_spec("stc", payload=0.157, noise=1e-4, seed=2).key != a.key
+    grid = Grid.from_axes(**AXES)
+    jobs = grid.jobs()
+    assert len(jobs) == 8 and len({j.key for j in jobs}) == 8
+
+
+# ---- in-process reference and errors -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def reference_dir(tmp_path_factory) -> Path:
+    """The small grid run in this process, without Dask (the reference of the cluster tests)."""
+    out = tmp_path_factory.mktemp("sweep-ref")
+    stats = run_sweep(Grid.from_axes(**AXES), out, workers=0, progress=False)
+    # one identification per payload x sensor model (the experiment measures through them)
+    assert stats["ran"] == 8 and stats["errors"] == 0 and stats["models"] == 4
+    return out
+
+
+def test_in_process_rows_hold_spec_metrics_and_provenance(reference_dir):
+    rows = load_results(reference_dir).to_pylist()
+    assert len(rows) == 8
+    r = rows[0]
+    for col in ("key", "controller", "payload", "noise", "seed", "model_payload", "target_1",
+                "td", "duration", "version", "wall_s", "stable", "max_tracking_error_mm",
+                "max_tracking_error_mrad_1", "max_tracking_error_mrad_2", "error"):
+        assert col in r
+    assert r["version"] == tlfm_rs.__version__ and r["wall_s"] > 0 and r["error"] is None
+    assert {x["controller"] for x in rows} == {"pd", "stc"}
+    assert all(x["stable"] for x in rows)
+    # the noise axis changed what the controllers saw
+    by = {(x["controller"], x["payload"], x["noise"]): x["max_tracking_error_mm"] for x in rows}
+    assert by[("stc", 0.157, 0.0)] != by[("stc", 0.157, 1e-4)]
+    assert (reference_dir / "results.parquet").exists()
+    assert not list((reference_dir / "rows").glob("*.parquet"))  # compacted
+
+
+def test_a_job_that_raises_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
+    def boom(**kwargs):
+        raise RuntimeError("factory exploded")
+
+    monkeypatch.setitem(controllers.CONTROLLERS, "boom", boom)
+    grid = Grid.from_axes(controllers="boom,pd", payload="0.157", duration="0.2")
+    stats = run_sweep(grid, tmp_path, workers=0, progress=False)
+    assert stats["ran"] == 2 and stats["errors"] == 1
+    rows = {r["controller"]: r for r in load_results(tmp_path).to_pylist()}
+    assert rows["boom"]["error"] == "RuntimeError: factory exploded"
+    assert rows["boom"]["stable"] is False
+    assert rows["pd"]["error"] is None and rows["pd"]["stable"]
+    # errors count as done; --retry-errors runs them again
+    assert run_sweep(grid, tmp_path, workers=0, progress=False)["ran"] == 0
+    again = run_sweep(grid, tmp_path, workers=0, progress=False, retry_errors=True)
+    assert again["ran"] == 1 and again["errors"] == 1 and again["stored"] == 2
+
+
+# ---- Dask ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=":0")
+    c = Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def test_two_worker_cluster_equals_in_process(client, reference_dir, tmp_path):
+    stats = run_sweep(Grid.from_axes(**AXES), tmp_path, client=client, progress=False)
+    assert stats["ran"] == 8 and stats["workers"] == 2 and stats["models"] == 4
+    _assert_same_dataset(_rows(tmp_path), _rows(reference_dir))
+    workers = {r["worker"] for r in load_results(tmp_path).to_pylist()}
+    assert len(workers) == 2  # both processes ran jobs
+
+
+def test_killed_worker_jobs_are_retried_every_row_once(client, tmp_path):
+    axes = {**AXES, "seeds": "1"}  # new keys, new models: nothing cached from other tests
+    out = tmp_path / "killed"
+    pids_before = set(client.run(os.getpid).values())
+    killed: list[int] = []
+
+    def killer():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            done = len(list((out / "rows").glob("job-*.parquet"))) if out.exists() else 0
+            if done >= 1:
+                pid = min(pids_before)
+                os.kill(pid, signal.SIGKILL)
+                killed.append(done)
+                return
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=killer)
+    thread.start()
+    stats = run_sweep(Grid.from_axes(**axes), out, client=client, progress=False)
+    thread.join()
+    assert killed and killed[0] < 8, "the worker was not killed mid-sweep"
+    assert stats["ran"] == 8 and stats["errors"] == 0
+    keys = load_results(out).column("key").to_pylist()
+    assert len(keys) == 8 and set(keys) == {j.key for j in Grid.from_axes(**axes).jobs()}
+    # the nanny replaced the killed process
+    assert set(client.run(os.getpid).values()) != pids_before
+
+
+def _cli_args(out: Path, workers: str) -> list[str]:
+    args = ["sweep", "--out", str(out), "--workers", workers, "--no-progress"]
+    for axis, value in AXES.items():
+        args += [f"--{axis.replace('_', '-')}", value]
+    return args
+
+
+def test_interrupted_sweep_resumes_with_only_the_missing_jobs(reference_dir, tmp_path):
+    out = tmp_path / "interrupted"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(Path(tlfm_rs.__file__).parents[1]), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-m", "tlfm_rs.cli", *_cli_args(out, "0")],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if out.exists() and len(list((out / "rows").glob("job-*.parquet"))) >= 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the sweep finished before it could be interrupted"
+        proc.kill()
+    finally:
+        proc.wait()
+    stored = len(load_results(out).to_pylist())
+    assert 2 <= stored < 8  # the finished rows survived the kill
+    stats = run_sweep(Grid.from_axes(**AXES), out, workers=0, progress=False)
+    assert stats["skipped"] == stored and stats["ran"] == 8 - stored
+    _assert_same_dataset(_rows(out), _rows(reference_dir))
+    assert run_sweep(Grid.from_axes(**AXES), out, workers=0, progress=False)["ran"] == 0
+
+
+# ---- summary and CLI -----------------------------------------------------------------------
+
+
+def test_summary_figures_and_ranking(reference_dir):
+    summary = write_summary(reference_dir)
+    assert summary["axes"] == {"x": "payload", "y": "noise"}
+    assert list(summary["ranking"]) == ["stc", "pd"]  # the better median first
+    for path in summary["figures"].values():
+        assert Path(path).stat().st_size > 10_000
+    md = (reference_dir / "summary.md").read_text()
+    assert "| 1 | stc |" in md and "## By payload (kg)" in md and "## By noise" in md
+    with pytest.raises(SettingError, match="metric"):
+        write_summary(reference_dir, metric="nope")
+
+
+def test_cli_sweep_json_resumes_from_stored_rows(reference_dir, capsys):
+    assert main(_cli_args(reference_dir, "0") + ["--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["sweep"]["ran"] == 0 and out["sweep"]["skipped"] == 8
+    assert out["summary"]["rows"] == 8 and set(out["summary"]["ranking"]) == {"pd", "stc"}
+
+
+@pytest.mark.parametrize("bad", [
+    ["--payload", ""], ["--payload", "nan"], ["--noise", "-1"], ["--td", "0:1:0"],
+    ["--seeds", "a"], ["--controllers", "nope"], ["--metric", "nope"],
+    ["--payload-switch", "9:0.4"],
+])
+def test_cli_sweep_bad_axes_exit_2_before_running(bad, tmp_path, capsys):
+    out = tmp_path / "never"
+    assert main(["sweep", "--out", str(out), *bad]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("tlfm-rs: error:") and "\n" not in err
+    assert not out.exists()
