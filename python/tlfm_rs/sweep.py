@@ -872,11 +872,13 @@ def boxplots(rows: list[dict[str, Any]], path: Path, *, metric: str, x_axis: str
                 data.append(vals)
                 pos.append(j - 0.4 + width * (k + 0.5))
         if data:
-            bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True,
-                            manage_ticks=False)
-            for patch in bp["boxes"]:
-                patch.set_facecolor(f"C{k}")
-                patch.set_alpha(0.6)
+            color = f"C{k}"
+            ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True,
+                       manage_ticks=False,
+                       boxprops={"facecolor": color, "edgecolor": color, "alpha": 0.6},
+                       medianprops={"color": color, "lw": 2},
+                       whiskerprops={"color": color}, capprops={"color": color},
+                       flierprops={"markeredgecolor": color, "marker": "."})
             ax.plot([], [], color=f"C{k}", lw=6, alpha=0.6, label=c)
     ax.set_xticks(range(len(xs)), [_fmt(v) for v in xs])
     ax.set_xlabel(AXIS_LABELS[x_axis])
