@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from tlfm_rs import controllers
+from tlfm_rs import controllers, report
 from tlfm_rs.controllers import PdController
 from tlfm_rs.errors import SettingError
 from tlfm_rs.report import (
