@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from tlfm_rs import reference, run_scenario
-from tlfm_rs.controllers import make_controller
+from tlfm_rs.controllers import make_controller, model_options
 from tlfm_rs.controllers.nampc import NampcLoop, kernel_module, make_nampc
 from tlfm_rs.errors import SettingError, ShapeError
 from tlfm_rs.identification import IdentifiedModel, identify_model
@@ -26,6 +26,7 @@ def _bare_kernel(model: IdentifiedModel, loop: NampcLoop) -> reference.NampcCont
         moves=loop.settings["moves"],
         q=loop.settings["q"],
         r_u=loop.settings["r_u"],
+        r_du=loop.settings["r_du"],
         u_min=loop.settings["u_min"],
         u_max=loop.settings["u_max"],
         decimation=model.decimation,
@@ -45,7 +46,7 @@ SCENARIOS = {
 def test_acceptance(scenario: str) -> None:
     kwargs = SCENARIOS[scenario]
     # the model is identified at the payload the scenario starts with (never told of a switch)
-    m = identify_model(payload_hint=kwargs["payload"])
+    m = identify_model(payload_hint=kwargs["payload"], **model_options("nampc"))
     controller = make_controller("nampc", payload_hint=kwargs["payload"], model=m)
     result = run_scenario(controller, **kwargs)
     metrics = result.metrics()
@@ -93,7 +94,7 @@ def test_preview_subsampled_at_the_model_rate(model: IdentifiedModel) -> None:
 
 
 def test_reset_restarts_from_the_identified_model(model: IdentifiedModel) -> None:
-    loop = NampcLoop(model)
+    loop = NampcLoop(model, dead_zone=0.0)  # adapt on every model step
     a = run_scenario(loop, duration=1.0)
     adapted = [t.copy() for t in loop.thetas]
     b = run_scenario(loop, duration=1.0)

@@ -505,7 +505,8 @@ class _GateSpy:
             sample = np.asarray(y, dtype=float)
             old = _old_loop_errors(self.loop, self.y_hist, self.u_hist, self.e_hist, sample)
             new = np.asarray(self.loop.kernel.prediction_errors(sample))
-            np.testing.assert_allclose(new, old, rtol=1e-12, atol=1e-18, err_msg=f"tick {k}")
+            # atol: a few ulp of the ~1e-4 rad terms the 28-term error is a sum of
+            np.testing.assert_allclose(new, old, rtol=1e-12, atol=1e-17, err_msg=f"tick {k}")
             self.worst = max(self.worst, float(np.max(np.abs(new - old))))
         u = self.loop.step(k, y, reference)
         if model_step:
@@ -527,7 +528,7 @@ def test_nampc_loop_gates_on_the_kernels_prediction_errors(backend):
     if backend == "core":
         rust("NampcController")
     model = identify_model(payload_hint=0.157)
-    loop = NampcLoop(model, horizon=10, backend=backend)
+    loop = NampcLoop(model, horizon=10, backend=backend, dead_zone=3.0)
     spy = _GateSpy(loop)
     result = run_scenario(spy, duration=1.0, noise=1e-5, seed=4)
     assert result.stopped_at is None

@@ -153,3 +153,10 @@ def test_factories_never_simulate_or_identify(monkeypatch) -> None:
         ctrl = make_controller(name, payload_hint=0.157, model=model)
         res = run_scenario(ctrl, plant=arm, payload=0.157, duration=0.3)
         assert res.metrics()["stable"], name
+
+
+def test_registry_model_options_match_nampc() -> None:
+    from tlfm_rs.controllers import nampc
+
+    assert controllers.model_options("NAMPC") == nampc.MODEL_OPTIONS
+    assert controllers.model_options("stc") == {}

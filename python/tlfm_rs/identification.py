@@ -488,20 +488,33 @@ def _validate(
     model: IdentifiedModel, y: np.ndarray, u: np.ndarray, horizon: int
 ) -> dict[str, Any]:
     """One-step and ``horizon``-step free-run errors of ``model`` on the record ``y``, ``u``."""
+    from tlfm_rs.frols import noise_residuals
+
     module = kernels()
     structures = model._structures(module)
     system = module.NarmaxSystem(structures)
     thetas = [np.asarray(t, dtype=float) for t in model.thetas]
-    one_step = []
-    for s, theta in zip(structures, thetas):
-        phi, target = s.regressor_matrix(y, u)
-        one_step.append(float(np.sqrt(np.mean((np.asarray(phi) @ theta - target) ** 2))))
     lag = int(system.max_lag)
+    # the one-step errors the online predictor makes (they feed the e terms, if any)
+    unstable = False
+    try:
+        e = np.column_stack([
+            noise_residuals(names, theta, y, u, output=i, target=target, start=lag)
+            for i, (names, theta, target) in enumerate(
+                zip(model.structures, thetas, model.targets))
+        ])
+    except SettingError:
+        unstable = True  # the noise model diverges on the held-out record
+        e = np.zeros_like(y)
+    if unstable:
+        one_step = [math.inf] * len(structures)
+    else:
+        one_step = [float(np.sqrt(np.mean(e[lag:, i] ** 2))) for i in range(len(structures))]
     errors = []
-    zeros = np.zeros((lag, 2))
     for k in range(lag, y.shape[0] - horizon):
         yhat = system.predict(
-            thetas, y[k - lag + 1 : k + 1], u[k - lag : k], zeros, u[k : k + horizon]
+            thetas, y[k - lag + 1 : k + 1], u[k - lag : k], e[k - lag + 1 : k + 1],
+            u[k : k + horizon]
         )
         errors.append(np.asarray(yhat) - y[k + 1 : k + 1 + horizon])
     err = np.asarray(errors)
@@ -515,6 +528,7 @@ def _validate(
         "free_run_rms_mrad": [float(1e3 * v) for v in free_rms],
         "free_run_max_mrad": [float(1e3 * v) for v in free_max],
         "validation_horizon": int(horizon),
+        "noise_model_unstable": unstable,
     }
 
 
@@ -533,6 +547,10 @@ def _identify_cached(
     validation_horizon: int,
     sampling: str = "point",
     sensors: Any = None,
+    method: str = "ls",
+    ne: int = 0,
+    criterion: str = "bic",
+    max_terms: int = 40,
 ) -> IdentifiedModel:
     module = kernels()
     y, u = run_experiment(
@@ -545,6 +563,8 @@ def _identify_cached(
         sensors=sensors,
     )
     terms, targets = _structure_names(structure, ny, nu)
+    frols_diag: list[dict[str, Any]] = []
+    els_passes: list[int] = []
     n = y.shape[0]
     n_train = round((1.0 - holdout) * n)
     model = IdentifiedModel(
@@ -562,6 +582,17 @@ def _identify_cached(
         sampling=sampling,
         sensors=sensors,
     )
+    if method == "frols":
+        terms, frols_diag = _select_structures(
+            y[:n_train], u[:n_train], targets, ny=ny, nu=nu, ne=ne, criterion=criterion,
+            max_terms=max_terms, ridge=ridge,
+        )
+        model.structures = terms
+    elif ne > 0:
+        model.structures = [
+            list(names) + [f"e{i + 1}[k-{lag}]" for lag in range(1, ne + 1)]
+            for i, names in enumerate(terms)
+        ]
     structures = model._structures(module)
     lag = max(int(s.max_lag) for s in structures)
     if n_train <= lag + 1 or n - n_train <= lag + validation_horizon:
@@ -570,19 +601,54 @@ def _identify_cached(
             f"at a {model.dt} s model period"
         )
     thetas = []
-    for s in structures:
-        phi, target = s.regressor_matrix(y[:n_train], u[:n_train])
-        phi = np.asarray(phi)
-        # ridge relative to the regressor scale, so it acts alike on every structure and rate
-        scale = float(np.mean(np.sum(phi * phi, axis=0))) if phi.size else 1.0
-        thetas.append(np.asarray(module.batch_least_squares(phi, target, ridge=ridge * scale)))
+    for i, s in enumerate(structures):
+        if method == "ls" and ne == 0:
+            phi, target = s.regressor_matrix(y[:n_train], u[:n_train])
+            phi = np.asarray(phi)
+            # ridge relative to the regressor scale, so it acts alike on every structure
+            scale = float(np.mean(np.sum(phi * phi, axis=0))) if phi.size else 1.0
+            thetas.append(np.asarray(module.batch_least_squares(phi, target,
+                                                                ridge=ridge * scale)))
+        else:
+            from tlfm_rs.frols import extended_least_squares
+
+            theta, _, passes = extended_least_squares(
+                model.structures[i], y[:n_train], u[:n_train], output=i,
+                target=model.targets[i], ridge=ridge, start=lag,
+            )
+            thetas.append(theta)
+            els_passes.append(passes)
     model.thetas = thetas
     diag = _validate(model, y[n_train - lag :], u[n_train - lag :], validation_horizon)
     diag["n_train"] = n_train
     diag["n_validation"] = n - n_train
     diag["ridge"] = ridge
+    diag["method"] = method
+    if els_passes:
+        diag["els_iterations"] = els_passes
+    if frols_diag:
+        diag["frols"] = frols_diag
     model.diagnostics = diag
     return model
+
+
+def _select_structures(
+    y: np.ndarray, u: np.ndarray, targets: list[str], *, ny: int, nu: int, ne: int,
+    criterion: str, max_terms: int, ridge: float,
+) -> tuple[list[list[str]], list[dict[str, Any]]]:
+    """FROLS per output over degree-2 candidates of the family's output kind (``dy`` for
+    increment models, ``y`` for level models), both inputs and ``ne`` own-error lags."""
+    from tlfm_rs.frols import candidate_terms, frols
+
+    terms, diags = [], []
+    for i, target in enumerate(targets):
+        process, noise = candidate_terms(i, n_outputs=y.shape[1], n_inputs=u.shape[1],
+                                         target=target, ny=ny, nu=nu, ne=ne)
+        result = frols(y, u, output=i, candidates=process, noise_candidates=noise,
+                       target=target, criterion=criterion, max_terms=max_terms, ridge=ridge)
+        terms.append(list(result.terms))
+        diags.append(result.to_dict())
+    return terms, diags
 
 
 def identify_model(
@@ -601,6 +667,10 @@ def identify_model(
     sampling: str = "point",
     noise: float = 0.0,
     sensors: Any = None,
+    method: str = "ls",
+    ne: int = 0,
+    criterion: str = "bic",
+    max_terms: int = 40,
 ) -> IdentifiedModel:
     """Identify MISO NARMAX models of the arm from an excitation experiment.
 
@@ -640,6 +710,21 @@ def identify_model(
         The sensor model of the experiment (the scenario's sensors: a rig identifies through
         the sensors it is controlled with); see :class:`tlfm_rs.Sensors`.  Stored in
         ``IdentifiedModel.sensors``.  Not together with a non-zero ``noise``.
+    method : {"ls", "els", "frols"}
+        ``"ls"``: the fixed ``structure`` fitted by least squares (with ``ne`` noise terms:
+        by extended least squares); ``"els"``: the same structure plus ``ne`` own-error lags
+        ``e_i[k-1..ne]``, fitted by extended least squares; ``"frols"``: the NARMAX method of
+        :mod:`tlfm_rs.frols`, structure selection by FROLS over the degree-2 candidates of
+        the family's output kind (``dy`` for increment families), both inputs (lags up to
+        ``ny``, ``nu``) and ``ne`` noise lags, stopped by ``criterion``, then extended least
+        squares.  The selected terms, their ERR and the criterion path go into
+        ``diagnostics["frols"]`` (one entry per output).
+    ne : int
+        Noise (prediction-error) lags (``≥ 0``).
+    criterion : {"bic", "aic", "validation"}
+        FROLS stopping criterion (``method="frols"``), on the fitting part of the record.
+    max_terms : int
+        Largest number of process terms FROLS tries per output.
 
     Returns
     -------
@@ -680,8 +765,18 @@ def identify_model(
         raise SettingError(f"ridge must be finite and >= 0, got {ridge!r}")
     if sampling not in SAMPLINGS:
         raise SettingError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
+    if method not in ("ls", "els", "frols"):
+        raise SettingError(f"method must be 'ls', 'els' or 'frols', got {method!r}")
+    for name, value, low in (("ne", ne, 0), ("max_terms", max_terms, 1)):
+        if isinstance(value, bool) or int(value) != value or value < low:
+            raise SettingError(f"{name} must be an integer >= {low}, got {value!r}")
+    if method == "els" and ne < 1:
+        raise SettingError("method 'els' needs ne >= 1 noise lags")
+    from tlfm_rs.frols import CRITERIA
     from tlfm_rs.sensors import Sensors, resolve
 
+    if criterion not in CRITERIA:
+        raise SettingError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     if sensors is None:
         meter = Sensors.from_noise(noise, int(seed))
     else:
@@ -700,5 +795,9 @@ def identify_model(
         int(validation_horizon),
         str(sampling),
         meter,
+        str(method),
+        int(ne),
+        str(criterion),
+        int(max_terms),
     )
     return copy.deepcopy(model)

@@ -131,7 +131,10 @@ def identify(
 #: (keyword arguments of :func:`tlfm_rs.identification.identify_model`), by controller name.
 #: A comparison identifies one model per distinct setting, from the same kind of experiment and
 #: through the scenario's sensors; a controller absent here takes the default model.
-MODEL_OPTIONS: dict[str, dict[str, Any]] = {}
+MODEL_OPTIONS: dict[str, dict[str, Any]] = {
+    # NAMPC: 20 ms model period on 20-tick averages (tlfm_rs.controllers.nampc.MODEL_OPTIONS)
+    "nampc": {"decimation": 20, "sampling": "mean", "duration": 40.0},
+}
 
 
 def model_options(name: str) -> dict[str, Any]:

@@ -37,6 +37,7 @@ from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
 __all__ = [
     "DEFAULT_SETTINGS",
+    "MODEL_OPTIONS",
     "NampcLoop",
     "kernel_module",
     "make_nampc",
@@ -44,26 +45,44 @@ __all__ = [
 
 Weights = Union[float, Sequence[float]]
 
-#: :class:`NampcLoop` constructor defaults, tuned on the 10 ms point-sampled model
-#: (``docs/nampc.md``).
+#: Identification settings of NAMPC's model (keyword arguments of
+#: :func:`tlfm_rs.identification.identify_model`, registered in
+#: :data:`tlfm_rs.controllers.MODEL_OPTIONS`): a 20 ms model period fed with 20-tick averages of
+#: the 1 ms measurements (anti-alias boxcar: white noise / sqrt(20) per sample, quantisation
+#: steps averaged into finer levels) and a 40 s experiment (twice the default record: with
+#: quantised sensors the 20 s record left link-2 errors of 1.3-1.6 mm at 0.457 kg, the 40 s one
+#: 0.35 mm); the linear increment structure fitted by least squares (it wins the held-out
+#: free-run validation against the FROLS-selected NARMAX and the ELS noise model,
+#: docs/nampc.md, "Structure").
+MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration": 40.0}
+
+#: :class:`NampcLoop` constructor defaults: one setting for every scenario (noise-free, noisy,
+#: quantised, payload changes), on the :data:`MODEL_OPTIONS` model.  ``horizon = None``
+#: (:data:`HORIZON_S` = 0.3 s, 15 model periods at 20 ms), a move weight ``r_du = 0.3`` and a light torque weight ``r_u = 1e-4``
+#: (the move weight is what keeps sensor noise out of the torque), RLS ``p0 = 1000`` and a dead
+#: zone of 6 standard deviations of the measurement noise's share of the a-priori error (so the
+#: estimates do not chase noise).  Measured in ``docs/nampc.md``, "Default".
 DEFAULT_SETTINGS: dict[str, Any] = {
-    "horizon": 30,
+    "horizon": None,
     "moves": 5,
     "blocks": None,
     "q": (1.0, 1.0),
-    "r_u": (1e-3, 1e-3),
-    "r_du": (0.0, 0.0),
+    "r_u": (1e-4, 1e-4),
+    "r_du": (0.3, 0.3),
     "u_min": (-2.0, -2.0),
     "u_max": (2.0, 2.0),
     "du_max": (math.inf, math.inf),
     "gn_iterations": 1,
     "forgetting": 0.998,
-    "p0": 100.0,
+    "p0": 1000.0,
     "trace_max": None,
     "adapt": True,
-    "dead_zone": 3.0,
+    "dead_zone": 6.0,
     "noise_std": None,
 }
+
+#: Default preview of the prediction horizon, s (``horizon=None``).
+HORIZON_S = 0.3
 
 #: Forgetting time of the online measurement-noise estimate, loop ticks.
 NOISE_WINDOW = 1000
@@ -105,8 +124,9 @@ class NampcLoop:
     model : IdentifiedModel
         The identified models (structures, parameters, model period, ``sampling``); a deep copy
         is kept.
-    horizon : int
-        Prediction horizon Np in model periods (``horizon * model.dt`` s of preview).
+    horizon : int, optional
+        Prediction horizon Np in model periods (``horizon * model.dt`` s of preview); default
+        None: :data:`HORIZON_S` of preview at the model's period (15 periods at 20 ms).
     moves : int
         Control horizon Nc (moves per joint).
     blocks : sequence of int, optional
@@ -161,7 +181,7 @@ class NampcLoop:
         self,
         model: Any,
         *,
-        horizon: int = DEFAULT_SETTINGS["horizon"],
+        horizon: int | None = DEFAULT_SETTINGS["horizon"],
         moves: int = DEFAULT_SETTINGS["moves"],
         blocks: Sequence[int] | None = DEFAULT_SETTINGS["blocks"],
         q: Weights = DEFAULT_SETTINGS["q"],
@@ -208,7 +228,8 @@ class NampcLoop:
         self._module = kernel_module(backend)
         self.backend = "core" if self._module.__name__.endswith("_core") else "reference"
         self.settings: dict[str, Any] = {
-            "horizon": int(horizon),
+            "horizon": (max(1, round(HORIZON_S / (self.decimation * float(self.model.tick))))
+                        if horizon is None else int(horizon)),
             "moves": int(moves),
             "blocks": None if blocks is None else [int(b) for b in blocks],
             "q": _pair(q, "q"),
