@@ -379,6 +379,8 @@ fn prefix(e: CoreError, p: &str) -> CoreError {
     }
 }
 
+pub mod state;
+
 #[cfg(test)]
 mod tests {
     use super::*;

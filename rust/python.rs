@@ -11,6 +11,7 @@ use pyo3::sync::GILOnceCell;
 use pyo3::types::{PyBool, PyComplex, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
 use std::sync::{Mutex, MutexGuard, TryLockError};
 
+use crate::controller::state::{status_from_name, ControllerState, RingState};
 use crate::controller::{Controller, ControllerSettings};
 use crate::error::CoreError;
 use crate::nampc::{Nampc, NampcSettings, Solution};
@@ -872,6 +873,26 @@ impl PyStructure {
         self.inner.to_string()
     }
 
+    /// Consistent with ``==``: equal structures have equal terms, output, sizes and target.
+    fn __hash__(&self) -> u64 {
+        use std::hash::{Hash, Hasher};
+        let s = &self.inner;
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        s.term_names().hash(&mut h);
+        (s.output(), s.n_outputs(), s.n_inputs(), s.target().name()).hash(&mut h);
+        h.finish()
+    }
+
+    fn __copy__(slf: Py<Self>) -> Py<Self> {
+        slf
+    }
+
+    #[pyo3(signature = (memo = None))]
+    fn __deepcopy__(slf: Py<Self>, memo: Option<&Bound<'_, PyAny>>) -> Py<Self> {
+        let _ = memo;
+        slf
+    }
+
     fn __getnewargs_ex__<'py>(
         &self,
         py: Python<'py>,
@@ -1125,6 +1146,23 @@ impl PySystem {
         })
     }
 
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Vec<PyStructure>,))> {
+        let structures = slf.get().structures();
+        Ok((slf.get_type().into_any(), (structures,)))
+    }
+
+    fn __copy__(slf: Py<Self>) -> Py<Self> {
+        slf
+    }
+
+    #[pyo3(signature = (memo = None))]
+    fn __deepcopy__(slf: Py<Self>, memo: Option<&Bound<'_, PyAny>>) -> Py<Self> {
+        let _ = memo;
+        slf
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "NarmaxSystem(n_outputs={}, n_inputs={}, n_params={:?}, max_lag={})",
@@ -1249,7 +1287,7 @@ impl PyRls {
     /// -------
     /// Rls
     #[staticmethod]
-    #[pyo3(signature = (theta, u, d, *, forgetting, trace_max, n_updates = 0))]
+    #[pyo3(signature = (theta, u, d, *, forgetting, trace_max, n_updates = None))]
     #[pyo3(text_signature = "(theta, u, d, *, forgetting, trace_max, n_updates=0)")]
     fn from_factors(
         theta: &Bound<'_, PyAny>,
@@ -1257,9 +1295,10 @@ impl PyRls {
         d: &Bound<'_, PyAny>,
         forgetting: &Bound<'_, PyAny>,
         trace_max: &Bound<'_, PyAny>,
-        n_updates: u64,
+        n_updates: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         guard(|| {
+            let n_updates = count_or(n_updates, "n_updates", 0)? as u64;
             let theta = arr1(theta, "theta", None)?;
             let n = theta.len();
             crate::limits::check("n_params", n, crate::limits::MAX_PARAMS, "MAX_PARAMS").py()?;
@@ -1398,6 +1437,43 @@ impl PyRls {
     #[getter]
     fn n_updates(&self, py: Python<'_>) -> PyResult<u64> {
         Ok(self.lock(py)?.rls.n_updates())
+    }
+
+    /// Private: the estimator from the plain-value state of `__reduce__` (validated).
+    #[staticmethod]
+    fn _from_state(state: &Bound<'_, PyAny>) -> PyResult<Self> {
+        guard(|| {
+            Ok(PyRls {
+                cell: Mutex::new(RlsCell {
+                    rls: rls_from_state(state)?,
+                    phi: Vec::new(),
+                }),
+            })
+        })
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let state = rls_state(py, &slf.get().lock(py)?.rls)?;
+        Ok((slf.get_type().getattr("_from_state")?, (state,)))
+    }
+
+    fn __copy__(&self, py: Python<'_>) -> PyResult<Self> {
+        let rls = self.lock(py)?.rls.clone();
+        Ok(PyRls {
+            cell: Mutex::new(RlsCell {
+                rls,
+                phi: Vec::new(),
+            }),
+        })
+    }
+
+    #[pyo3(signature = (memo = None))]
+    fn __deepcopy__(&self, py: Python<'_>, memo: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+        let _ = memo;
+        self.__copy__(py)
     }
 
     fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
@@ -1751,6 +1827,56 @@ impl PyNampc {
     fn gn_iterations(&self) -> usize {
         self.settings.gn_iterations
     }
+    /// Private: the NAMPC step from the plain-value state of `__reduce__` (validated).
+    #[staticmethod]
+    fn _from_state(state: &Bound<'_, PyAny>) -> PyResult<Self> {
+        guard(|| {
+            let d = state_dict(state, "Nampc")?;
+            let sys = System::new(structures_from_state(&state_item(&d, "structures")?)?).py()?;
+            let settings_obj = state_item(&d, "settings")?;
+            let settings_d = settings_obj
+                .downcast::<PyDict>()
+                .map_err(|_| setting_type_err("state settings is not a dict".into()))?;
+            let settings = nampc_settings_from_state(settings_d, sys.n_outputs(), sys.n_inputs())?;
+            let nampc = Nampc::new(sys.clone(), settings.clone()).py()?;
+            let solution = nampc.new_solution();
+            Ok(PyNampc {
+                system: sys,
+                settings,
+                cell: Mutex::new(NampcCell { nampc, solution }),
+            })
+        })
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let me = slf.get();
+        let state = new_state(py)?;
+        state.set_item("structures", structures_state(py, &me.system)?)?;
+        state.set_item("settings", nampc_settings_state(py, &me.settings)?)?;
+        Ok((slf.get_type().getattr("_from_state")?, (state,)))
+    }
+
+    fn __copy__(&self, py: Python<'_>) -> PyResult<Self> {
+        let cell = lock(py, &self.cell, "Nampc")?;
+        Ok(PyNampc {
+            system: self.system.clone(),
+            settings: self.settings.clone(),
+            cell: Mutex::new(NampcCell {
+                nampc: cell.nampc.clone(),
+                solution: cell.solution.clone(),
+            }),
+        })
+    }
+
+    #[pyo3(signature = (memo = None))]
+    fn __deepcopy__(&self, py: Python<'_>, memo: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+        let _ = memo;
+        self.__copy__(py)
+    }
+
     fn __repr__(&self) -> String {
         let s = &self.settings;
         format!(
@@ -2226,6 +2352,31 @@ impl PyController {
             inner: self.lock(py)?.ctrl.system().clone(),
         })
     }
+    /// Private: the controller from the plain-value state of `__reduce__` (validated).
+    #[staticmethod]
+    fn _from_state(state: &Bound<'_, PyAny>) -> PyResult<Self> {
+        guard(|| Ok(PyController::wrap(controller_from_state(state)?)))
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let state = controller_state(py, &slf.get().lock(py)?.ctrl)?;
+        Ok((slf.get_type().getattr("_from_state")?, (state,)))
+    }
+
+    fn __copy__(&self, py: Python<'_>) -> PyResult<Self> {
+        let ctrl = self.lock(py)?.ctrl.clone();
+        Ok(PyController::wrap(ctrl))
+    }
+
+    #[pyo3(signature = (memo = None))]
+    fn __deepcopy__(&self, py: Python<'_>, memo: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+        let _ = memo;
+        self.__copy__(py)
+    }
+
     fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
         let cell = self.lock(py)?;
         let s = cell.ctrl.settings();
@@ -2239,6 +2390,295 @@ impl PyController {
             cell.ctrl.counter()
         ))
     }
+}
+
+// ---------------------------------------------------------------- state (pickle and copy)
+
+/// Version of the pickled state of the compiled classes.
+const STATE_VERSION: i64 = 1;
+
+/// `d[key]` of a state dict, or a `SettingError` naming the missing key.
+fn state_item<'py>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<Bound<'py, PyAny>> {
+    d.get_item(key)?
+        .ok_or_else(|| setting_err(format!("state is missing {key:?}")))
+}
+
+/// The state dict, checked for its version.
+fn state_dict<'py>(state: &Bound<'py, PyAny>, what: &str) -> PyResult<Bound<'py, PyDict>> {
+    let d = state.downcast::<PyDict>().map_err(|_| {
+        setting_type_err(format!(
+            "{what} state is of type {}, expected a dict",
+            type_name(state)
+        ))
+    })?;
+    let version = int_arg(&state_item(d, "version")?, "state version")?;
+    if version != STATE_VERSION {
+        return Err(setting_err(format!(
+            "{what} state has version {version}, expected {STATE_VERSION}"
+        )));
+    }
+    Ok(d.clone())
+}
+
+fn new_state(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("version", STATE_VERSION)?;
+    Ok(d)
+}
+
+fn structure_state<'py>(py: Python<'py>, s: &Structure) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("terms", s.term_names())?;
+    d.set_item("output", s.output())?;
+    d.set_item("n_outputs", s.n_outputs())?;
+    d.set_item("n_inputs", s.n_inputs())?;
+    d.set_item("target", s.target().name())?;
+    Ok(d)
+}
+
+fn structure_from_state(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Structure> {
+    let d = obj.downcast::<PyDict>().map_err(|_| {
+        setting_type_err(format!(
+            "{name} is of type {}, expected a dict",
+            type_name(obj)
+        ))
+    })?;
+    let terms = str_list_arg(&state_item(d, "terms")?, &format!("{name} terms"))?;
+    let target = Target::parse(&str_arg(&state_item(d, "target")?, "target")?).py()?;
+    Structure::from_names(
+        &terms,
+        count_arg(&state_item(d, "output")?, "output")?,
+        count_arg(&state_item(d, "n_outputs")?, "n_outputs")?,
+        count_arg(&state_item(d, "n_inputs")?, "n_inputs")?,
+        target,
+    )
+    .py()
+}
+
+fn structures_state<'py>(py: Python<'py>, sys: &System) -> PyResult<Bound<'py, PyList>> {
+    let items = sys
+        .structures()
+        .iter()
+        .map(|s| structure_state(py, s))
+        .collect::<PyResult<Vec<_>>>()?;
+    PyList::new(py, items)
+}
+
+fn structures_from_state(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Structure>> {
+    if obj.is_instance_of::<PyString>() {
+        return Err(setting_type_err(
+            "state structures is a str, expected a list".into(),
+        ));
+    }
+    obj.try_iter()
+        .map_err(|_| setting_type_err("state structures is not a list".into()))?
+        .enumerate()
+        .map(|(i, item)| structure_from_state(&item?, &format!("structures[{i}]")))
+        .collect()
+}
+
+fn nampc_settings_state<'py>(py: Python<'py>, s: &NampcSettings) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("horizon", s.horizon)?;
+    d.set_item("blocks", s.blocks.clone())?;
+    d.set_item("q", s.q.clone())?;
+    d.set_item("r_u", s.r_u.clone())?;
+    d.set_item("r_du", s.r_du.clone())?;
+    d.set_item("u_min", s.u_min.clone())?;
+    d.set_item("u_max", s.u_max.clone())?;
+    d.set_item("du_max", s.du_max.clone())?;
+    d.set_item("gn_iterations", s.gn_iterations)?;
+    Ok(d)
+}
+
+fn nampc_settings_from_state(
+    d: &Bound<'_, PyDict>,
+    no: usize,
+    ni: usize,
+) -> PyResult<NampcSettings> {
+    let blocks = state_item(d, "blocks")?;
+    let moves = blocks.len()?;
+    nampc_settings(
+        no,
+        ni,
+        Some(&state_item(d, "horizon")?),
+        Some(&moves.into_pyobject(d.py())?.into_any()),
+        Some(&blocks),
+        Some(&state_item(d, "q")?),
+        Some(&state_item(d, "r_u")?),
+        Some(&state_item(d, "r_du")?),
+        Some(&state_item(d, "u_min")?),
+        Some(&state_item(d, "u_max")?),
+        Some(&state_item(d, "du_max")?),
+        Some(&state_item(d, "gn_iterations")?),
+    )
+}
+
+/// The exact state of one estimator in plain values: theta, the covariance factors as stored
+/// (U unit upper triangular packed by columns, `u[j*n + i]` = U[i, j] for i < j; D > 0) and
+/// the update count.
+fn rls_state<'py>(py: Python<'py>, r: &Rls) -> PyResult<Bound<'py, PyDict>> {
+    let d = new_state(py)?;
+    let (u, dd) = r.factors();
+    d.set_item("n_params", r.n_params())?;
+    d.set_item("forgetting", r.forgetting())?;
+    d.set_item("trace_max", r.trace_max())?;
+    d.set_item("theta", r.theta().to_vec())?;
+    d.set_item("u", u.to_vec())?;
+    d.set_item("d", dd.to_vec())?;
+    d.set_item("n_updates", r.n_updates())?;
+    Ok(d)
+}
+
+/// An estimator from [`rls_state`], validated (lengths, finiteness, D > 0, settings in range).
+fn rls_from_state(obj: &Bound<'_, PyAny>) -> PyResult<Rls> {
+    let d = state_dict(obj, "Rls")?;
+    let n = count_arg(&state_item(&d, "n_params")?, "n_params")?;
+    crate::limits::check("n_params", n, crate::limits::MAX_PARAMS, "MAX_PARAMS").py()?;
+    let forgetting = float_arg(&state_item(&d, "forgetting")?, "forgetting")?;
+    let trace_max = float_arg(&state_item(&d, "trace_max")?, "trace_max")?;
+    let theta = arr1(&state_item(&d, "theta")?, "theta", Some(n))?;
+    let u = arr1(&state_item(&d, "u")?, "u", Some(n * n))?;
+    let dd = arr1(&state_item(&d, "d")?, "d", Some(n))?;
+    let n_updates = count_arg(&state_item(&d, "n_updates")?, "n_updates")? as u64;
+    Rls::from_state(forgetting, trace_max, theta, u, dd, n_updates).py()
+}
+
+fn ring_state<'py>(py: Python<'py>, r: &RingState) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("head", r.head)?;
+    d.set_item("data", r.data.clone())?;
+    Ok(d)
+}
+
+fn ring_from_state(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<RingState> {
+    let d = obj.downcast::<PyDict>().map_err(|_| {
+        setting_type_err(format!(
+            "{name} is of type {}, expected a dict",
+            type_name(obj)
+        ))
+    })?;
+    Ok(RingState {
+        head: count_arg(&state_item(d, "head")?, &format!("{name} head"))?,
+        data: arr1(&state_item(d, "data")?, &format!("{name} data"), None)?,
+    })
+}
+
+fn solution_state<'py>(py: Python<'py>, s: &Solution) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("du", s.du.clone())?;
+    d.set_item("u", s.u.clone())?;
+    d.set_item("predicted", s.predicted.clone())?;
+    d.set_item("cost", s.cost)?;
+    d.set_item("status", s.status.name())?;
+    d.set_item("iterations", s.iterations)?;
+    Ok(d)
+}
+
+fn solution_from_state(obj: &Bound<'_, PyAny>) -> PyResult<Solution> {
+    let d = obj.downcast::<PyDict>().map_err(|_| {
+        setting_type_err(format!(
+            "solution is of type {}, expected a dict",
+            type_name(obj)
+        ))
+    })?;
+    Ok(Solution {
+        du: arr1(&state_item(d, "du")?, "solution du", None)?,
+        u: arr1(&state_item(d, "u")?, "solution u", None)?,
+        predicted: arr1(&state_item(d, "predicted")?, "solution predicted", None)?,
+        cost: float_arg(&state_item(d, "cost")?, "solution cost")?,
+        status: status_from_name(&str_arg(&state_item(d, "status")?, "solution status")?).py()?,
+        iterations: count_arg(&state_item(d, "iterations")?, "solution iterations")?,
+    })
+}
+
+fn controller_state<'py>(py: Python<'py>, c: &Controller) -> PyResult<Bound<'py, PyDict>> {
+    let d = new_state(py)?;
+    let s = c.settings();
+    d.set_item("structures", structures_state(py, c.system())?)?;
+    d.set_item("settings", nampc_settings_state(py, &s.nampc)?)?;
+    d.set_item("decimation", s.decimation)?;
+    d.set_item("forgetting", s.forgetting)?;
+    let p0 =
+        s.p0.iter()
+            .map(|p| match p {
+                InitialCovariance::Scalar(v) => Ok(PyFloat::new(py, *v).into_any()),
+                InitialCovariance::Matrix(m) => {
+                    let n = (m.len() as f64).sqrt().round() as usize;
+                    Ok(PyList::new(py, m.chunks(n.max(1)).map(|r| r.to_vec()))?.into_any())
+                }
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+    d.set_item("p0", p0)?;
+    d.set_item("trace_max", s.trace_max.clone())?;
+    let st = c.state();
+    d.set_item("counter", st.counter)?;
+    d.set_item("adapt", st.adapt)?;
+    d.set_item("held", st.held.clone())?;
+    d.set_item("y_ring", ring_state(py, &st.y_ring)?)?;
+    d.set_item("u_ring", ring_state(py, &st.u_ring)?)?;
+    d.set_item("e_ring", ring_state(py, &st.e_ring)?)?;
+    match &st.solution {
+        Some(sol) => d.set_item("solution", solution_state(py, sol)?)?,
+        None => d.set_item("solution", py.None())?,
+    }
+    let rls = st
+        .rls
+        .iter()
+        .map(|r| rls_state(py, r))
+        .collect::<PyResult<Vec<_>>>()?;
+    d.set_item("rls", rls)?;
+    Ok(d)
+}
+
+fn controller_from_state(obj: &Bound<'_, PyAny>) -> PyResult<Controller> {
+    let d = state_dict(obj, "NampcController")?;
+    let structs = structures_from_state(&state_item(&d, "structures")?)?;
+    let first = structs
+        .first()
+        .ok_or_else(|| setting_err("state structures is empty".into()))?;
+    let (no, ni) = (first.n_outputs(), first.n_inputs());
+    let sizes: Vec<usize> = structs.iter().map(Structure::n_params).collect();
+    let settings_obj = state_item(&d, "settings")?;
+    let settings_d = settings_obj
+        .downcast::<PyDict>()
+        .map_err(|_| setting_type_err("state settings is not a dict".into()))?;
+    let settings = ControllerSettings {
+        nampc: nampc_settings_from_state(settings_d, no, ni)?,
+        decimation: count_arg(&state_item(&d, "decimation")?, "decimation")?,
+        forgetting: float_arg(&state_item(&d, "forgetting")?, "forgetting")?,
+        p0: p0_list(Some(&state_item(&d, "p0")?), &sizes)?,
+        trace_max: trace_max_list(Some(&state_item(&d, "trace_max")?), sizes.len())?,
+        adapt: bool_arg(&state_item(&d, "adapt")?, "adapt")?,
+    };
+    let rls_obj = state_item(&d, "rls")?;
+    let rls = rls_obj
+        .try_iter()
+        .map_err(|_| setting_type_err("state rls is not a list".into()))?
+        .map(|item| rls_from_state(&item?))
+        .collect::<PyResult<Vec<Rls>>>()?;
+    let thetas: Vec<&[f64]> = rls.iter().map(|r| r.theta()).collect();
+    let mut ctrl = Controller::new(structs, &thetas, settings).py()?;
+    let solution = state_item(&d, "solution")?;
+    let state = ControllerState {
+        counter: {
+            let c = int_arg(&state_item(&d, "counter")?, "counter")?;
+            u64::try_from(c).map_err(|_| setting_err(format!("counter is {c}, expected >= 0")))?
+        },
+        adapt: bool_arg(&state_item(&d, "adapt")?, "adapt")?,
+        held: arr1(&state_item(&d, "held")?, "held", None)?,
+        y_ring: ring_from_state(&state_item(&d, "y_ring")?, "y history")?,
+        u_ring: ring_from_state(&state_item(&d, "u_ring")?, "u history")?,
+        e_ring: ring_from_state(&state_item(&d, "e_ring")?, "e history")?,
+        solution: if solution.is_none() {
+            None
+        } else {
+            Some(solution_from_state(&solution)?)
+        },
+        rls,
+    };
+    ctrl.restore_state(state).py()?;
+    Ok(ctrl)
 }
 
 // ---------------------------------------------------------------- module
