@@ -198,7 +198,12 @@ pub struct Nampc {
     g: Vec<f64>,
     x: Vec<f64>,
     du: Vec<f64>,
+    /// The moves of the last linearisation (the predictor's last run with derivatives).
+    du_lin: Vec<f64>,
     u_prev: Vec<f64>,
+    /// All terms linear: the predictions at the final moves follow from the last
+    /// linearisation exactly (no second run).
+    linear: bool,
 }
 
 impl Nampc {
@@ -236,7 +241,6 @@ impl Nampc {
         }
         let nlim = limits.len();
         Ok(Nampc {
-            system,
             settings,
             predictor,
             qp: QpSolver::new(nv),
@@ -247,7 +251,10 @@ impl Nampc {
             g: vec![0.0; nv],
             x: vec![0.0; nv],
             du: vec![0.0; nv],
+            du_lin: vec![0.0; nv],
             u_prev: vec![0.0; ni],
+            linear: system.is_linear(),
+            system,
         })
     }
 
@@ -383,6 +390,7 @@ impl Nampc {
                 4 => gauss_newton_sums::<4>(h, g, jac, yhat, reference, du, q),
                 6 => gauss_newton_sums::<6>(h, g, jac, yhat, reference, du, q),
                 8 => gauss_newton_sums::<8>(h, g, jac, yhat, reference, du, q),
+                10 => gauss_newton_sums::<10>(h, g, jac, yhat, reference, du, q),
                 _ => gauss_newton_sums::<0>(h, g, jac, yhat, reference, du, q),
             }
             for j in 0..ni {
@@ -420,14 +428,20 @@ impl Nampc {
                 break;
             }
             active = outcome.active;
+            self.du_lin.copy_from_slice(&self.du);
             self.du.copy_from_slice(&self.x);
         }
         if !failed {
             // Whatever the QP returned (an iterate cut off by its iteration limit, or a point
             // whose working-set rows drifted by rounding), the applied moves satisfy every box.
             self.make_feasible();
-            self.predictor.set_moves(&self.du);
-            self.predictor.run(&self.system, thetas, false);
+            if self.linear {
+                // affine in the moves: yhat(du) = yhat(du_lin) + J (du - du_lin)
+                self.predictor.shift_linear(&self.du_lin, &self.du);
+            } else {
+                self.predictor.set_moves(&self.du);
+                self.predictor.run(&self.system, thetas, false);
+            }
             failed = !self.predictor.predictions().iter().all(|v| v.is_finite());
         }
         if failed {

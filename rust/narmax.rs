@@ -685,17 +685,141 @@ pub struct System {
     /// y / dy / u get a direct form, everything else the general product.
     ops: Vec<TermOp>,
     max_factors: usize,
+    /// Per structure, its linear terms as dense lag blocks and the list of the others.
+    plans: Vec<Plan>,
+}
+
+/// The signal a dense block reads (from the predictor's channel-major buffers).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum BlockSignal {
+    Increment,
+    Output,
+    Input,
+    Error,
+}
+
+/// The single-factor, power-1 terms of one signal and channel of a structure as a dense lag
+/// window: coefficients `coef[off .. off + lags]` hold lags `lags, lags - 1, .., 1` (so they
+/// line up with the signal's samples oldest first), zero where the structure has no term.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Block {
+    signal: BlockSignal,
+    ch: usize,
+    lags: usize,
+    off: usize,
+}
+
+/// How the prediction loop evaluates one structure: `sum_blocks dot(coef, window)` plus the
+/// general terms (products, powers) one by one.
+#[derive(Clone, Debug, PartialEq, Default)]
+struct Plan {
+    blocks: Vec<Block>,
+    /// Per term of the structure: its slot in the dense coefficients, `None` for a general term.
+    slots: Vec<Option<usize>>,
+    /// Length of the structure's dense coefficient vector.
+    width: usize,
+    /// The general terms: (index into the structure's terms, first factor, end factor).
+    general: Vec<(usize, usize, usize)>,
+}
+
+impl Plan {
+    fn new(terms: &[Term], f_start: usize) -> Plan {
+        let signal = |f: &Factor| match f.kind {
+            SignalKind::OutputIncrement => BlockSignal::Increment,
+            SignalKind::Output => BlockSignal::Output,
+            SignalKind::Input => BlockSignal::Input,
+            SignalKind::Error => BlockSignal::Error,
+        };
+        let linear = |t: &Term| match t.factors.as_slice() {
+            [f] if f.power == 1 => Some(*f),
+            _ => None,
+        };
+        // blocks in the order of their first term, each as long as its largest lag
+        let mut blocks: Vec<Block> = Vec::new();
+        for f in terms.iter().filter_map(linear) {
+            match blocks
+                .iter_mut()
+                .find(|b| b.signal == signal(&f) && b.ch == f.channel)
+            {
+                Some(b) => b.lags = b.lags.max(f.lag),
+                None => blocks.push(Block {
+                    signal: signal(&f),
+                    ch: f.channel,
+                    lags: f.lag,
+                    off: 0,
+                }),
+            }
+        }
+        let mut width = 0;
+        for b in &mut blocks {
+            b.off = width;
+            width += b.lags;
+        }
+        let mut slots = Vec::with_capacity(terms.len());
+        let mut general = Vec::new();
+        let mut f0 = f_start;
+        for (k, t) in terms.iter().enumerate() {
+            let f1 = f0 + t.factors.len();
+            match linear(t) {
+                Some(f) => {
+                    let b = blocks
+                        .iter()
+                        .find(|b| b.signal == signal(&f) && b.ch == f.channel)
+                        .copied()
+                        .unwrap_or(Block {
+                            signal: signal(&f),
+                            ch: f.channel,
+                            lags: f.lag,
+                            off: 0,
+                        });
+                    slots.push(Some(b.off + b.lags - f.lag));
+                }
+                None => {
+                    slots.push(None);
+                    general.push((k, f0, f1));
+                }
+            }
+            f0 = f1;
+        }
+        Plan {
+            blocks,
+            slots,
+            width,
+            general,
+        }
+    }
+}
+
+/// `sum a_i b_i` in four interleaved partial sums (the compiler keeps them in vector lanes).
+#[inline(always)]
+fn dot4(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut s = [0.0f64; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        s[0] += x[0] * y[0];
+        s[1] += x[1] * y[1];
+        s[2] += x[2] * y[2];
+        s[3] += x[3] * y[3];
+    }
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    (s[0] + s[1]) + (s[2] + s[3]) + tail
 }
 
 /// A term compiled for the prediction loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum TermOp {
-    /// `y_ch(t - lag)`; `back = lag * n_outputs - ch` (the value's distance before row t).
-    Output { ch: usize, lag: usize, back: usize },
-    /// `y_ch(t - lag) - y_ch(t - lag - 1)`; `back` as for `Output`.
-    OutputIncrement { ch: usize, lag: usize, back: usize },
-    /// `u_ch(t - lag)`; `back = lag * n_inputs - ch`.
-    Input { ch: usize, lag: usize, back: usize },
+    /// `y_ch(t - lag)`.
+    Output { ch: usize, lag: usize },
+    /// `y_ch(t - lag) - y_ch(t - lag - 1)`.
+    OutputIncrement { ch: usize, lag: usize },
+    /// `u_ch(t - lag)`.
+    Input { ch: usize, lag: usize },
     /// The product of `factors[f0..f1]` (any powers, error factors, constants).
     General { f0: usize, f1: usize },
 }
@@ -750,17 +874,14 @@ impl System {
                         SignalKind::Output => TermOp::Output {
                             ch: f.channel,
                             lag: f.lag,
-                            back: f.lag * n_outputs - f.channel,
                         },
                         SignalKind::OutputIncrement => TermOp::OutputIncrement {
                             ch: f.channel,
                             lag: f.lag,
-                            back: f.lag * n_outputs - f.channel,
                         },
                         SignalKind::Input => TermOp::Input {
                             ch: f.channel,
                             lag: f.lag,
-                            back: f.lag * n_inputs - f.channel,
                         },
                         SignalKind::Error => TermOp::General {
                             f0,
@@ -775,6 +896,11 @@ impl System {
             }
             struct_terms.push((t0, term_ranges.len()));
         }
+        let plans = structures
+            .iter()
+            .zip(&struct_terms)
+            .map(|(s, &(t0, _))| Plan::new(&s.terms, term_ranges[t0].0))
+            .collect();
         Ok(System {
             structures,
             n_outputs,
@@ -785,7 +911,14 @@ impl System {
             struct_terms,
             ops,
             max_factors,
+            plans,
         })
+    }
+
+    /// Whether every term is a single signal sample (`y`, `dy`, `u` or `e` at a lag, power
+    /// 1): then the predictions are affine in the future inputs.
+    pub fn is_linear(&self) -> bool {
+        self.plans.iter().all(|p| p.general.is_empty())
     }
 
     pub fn structures(&self) -> &[Structure] {
@@ -961,14 +1094,39 @@ pub struct Predictor {
     du: Vec<f64>,
     vals: Vec<f64>,
     dscale: Vec<f64>,
-    /// Moves started by step r: `#{m : starts[m] <= r}`, `np` entries.
-    started: Vec<usize>,
-    /// Per-run derivative coefficients of the linear terms (see `linear_coefficients`).
-    ycoef: Vec<(usize, usize, f64)>,
-    ycoef_ranges: Vec<(usize, usize)>,
-    ucoef: Vec<(usize, usize, f64)>,
-    ucoef_ranges: Vec<(usize, usize)>,
+    /// Per-run derivative coefficients of the linear terms on the predicted output levels
+    /// (see `linear_coefficients`): `lvl[(s * no + ch) * lm + lag - 1]`, lags `1..=lm`.
+    lvl: Vec<f64>,
+    lm: usize,
+    /// Per structure (`yjac_ranges`), the outputs with a nonzero `lvl` coefficient as
+    /// `(lvl offset, first jcm row)`.
+    yjac: Vec<(usize, usize)>,
+    yjac_ranges: Vec<(usize, usize)>,
+    /// The rows of `dy` channel-major with `lm` zero rows in front (the history's derivatives):
+    /// row `ch * (lm + np) + lm + j` is `d yhat_ch(k+j+1) / d dU` (`nv` each).
+    jcm: Vec<f64>,
+    /// Prefix sums over the lags of the input coefficients, per structure and input:
+    /// `ucum[(s * ni + ch) * uw + n] = sum_{lag = 1..=n} c(ch, lag)` (`uw` entries each).
+    ucum: Vec<f64>,
+    uw: usize,
+    /// Per structure (`ujac_ranges`), the inputs it has terms of as `(ucum offset, first
+    /// column of the input's moves)`.
+    ujac: Vec<(usize, usize)>,
+    ujac_ranges: Vec<(usize, usize)>,
     dense: Vec<f64>,
+    /// Channel-major copies of the signals for the dense blocks, `rows + np` samples per
+    /// channel (time as in `ybuf` / `ubuf`): output levels, output increments, inputs, errors.
+    /// One buffer, `[y (no), dy (no), u (ni), e (no)] x (rows + np)`.
+    cm: Vec<f64>,
+    /// Per structure (`seg_ranges`), its blocks as `(coefficient offset, lags, start)`: at
+    /// step j the block's window is `cm[start + j .. start + j + lags]`.
+    segs: Vec<(usize, usize, usize)>,
+    seg_ranges: Vec<(usize, usize)>,
+    /// The dense block coefficients of every structure for the thetas of the run.
+    coef: Vec<f64>,
+    coef_ranges: Vec<(usize, usize)>,
+    /// Scratch of `shift_linear` (`nv`).
+    delta: Vec<f64>,
 }
 
 impl Predictor {
@@ -1022,9 +1180,23 @@ impl Predictor {
                 }
             }
         }
-        let started = (0..np)
-            .map(|r| starts.iter().filter(|&&sm| sm <= r).count())
-            .collect();
+        // the block windows in the channel-major buffer (see `cm`)
+        let tl = rows + np;
+        let mut segs = Vec::new();
+        let mut seg_ranges = Vec::with_capacity(no);
+        for plan in &system.plans {
+            let s0 = segs.len();
+            for b in &plan.blocks {
+                let (first, tau) = match b.signal {
+                    BlockSignal::Output => (0, rows),
+                    BlockSignal::Increment => (no, rows),
+                    BlockSignal::Input => (2 * no, rows + 1),
+                    BlockSignal::Error => (2 * no + ni, rows),
+                };
+                segs.push((b.off, b.lags, (first + b.ch) * tl + tau - b.lags));
+            }
+            seg_ranges.push((s0, segs.len()));
+        }
         Ok(Predictor {
             rows,
             np,
@@ -1040,12 +1212,22 @@ impl Predictor {
             du,
             vals: vec![0.0; system.max_factors.max(1)],
             dscale: vec![0.0; system.max_factors.max(1)],
-            started,
-            ycoef: Vec::new(),
-            ycoef_ranges: Vec::new(),
-            ucoef: Vec::new(),
-            ucoef_ranges: Vec::new(),
-            dense: Vec::new(),
+            lvl: vec![0.0; no * no * (system.max_lag + 1)],
+            lm: system.max_lag + 1,
+            yjac: Vec::with_capacity(no * no),
+            yjac_ranges: Vec::with_capacity(no),
+            jcm: vec![0.0; no * (system.max_lag + 1 + np) * nv],
+            ucum: vec![0.0; no * ni * (system.max_lag + 2)],
+            uw: system.max_lag + 2,
+            ujac: Vec::with_capacity(no * ni),
+            ujac_ranges: Vec::with_capacity(no),
+            dense: vec![0.0; (no + ni) * (system.max_lag + 2)],
+            cm: vec![0.0; (rows + np) * (3 * no + ni)],
+            segs,
+            seg_ranges,
+            coef: vec![0.0; system.plans.iter().map(|p| p.width).sum()],
+            coef_ranges: Vec::with_capacity(no),
+            delta: vec![0.0; nv],
         })
     }
 
@@ -1143,8 +1325,9 @@ impl Predictor {
     /// Run the recursion (thetas unchecked: one per structure, right lengths). With
     /// `jacobian`, also propagate the derivatives with respect to the moves.
     pub fn run<T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T], jacobian: bool) {
-        // the derivative rows are `nv` long: common sizes get a copy with `nv` a constant
-        // (fully unrolled row updates), everything else the general one
+        // the derivative rows are `nv` long: common sizes (nv = 2, 3, 4, 6, 8, 10, e.g. 2 inputs
+        // x 1-5 moves) get a copy with `nv` a constant (fully unrolled row updates), everything
+        // else the general one
         if !(jacobian && self.nv > 0) {
             return self.run_n::<0, T>(sys, thetas, false);
         }
@@ -1154,6 +1337,7 @@ impl Predictor {
             4 => self.run_jacobian::<4, T>(sys, thetas),
             6 => self.run_jacobian::<6, T>(sys, thetas),
             8 => self.run_jacobian::<8, T>(sys, thetas),
+            10 => self.run_jacobian::<10, T>(sys, thetas),
             _ => self.run_jacobian::<0, T>(sys, thetas),
         }
     }
@@ -1192,6 +1376,9 @@ impl Predictor {
         if jac {
             self.linear_coefficients(sys, thetas);
         }
+        self.block_coefficients(sys, thetas);
+        self.load_channel_major();
+        let tl = l + self.np;
         for j in 0..self.np {
             let tau_y = l + j;
             let tau_u = l + j + 1;
@@ -1202,22 +1389,30 @@ impl Predictor {
             }
             for (s, (&(t0, t1), theta)) in sys.struct_terms.iter().zip(thetas).enumerate() {
                 let theta = &theta.as_ref()[..t1 - t0];
+                let plan = &sys.plans[s];
                 let out_grad = &mut dy_row[s * nv..(s + 1) * nv];
                 if jac {
-                    // the linear terms and the increment base, merged per (signal, lag)
-                    let (c0, c1) = self.ycoef_ranges[s];
-                    for &(ch, lag, c) in &self.ycoef[c0..c1] {
-                        if j >= lag {
-                            axpy(out_grad, c, &dy_prev[((j - lag) * no + ch) * nv..][..nv]);
-                        }
+                    // the linear terms and the increment base, merged per (output, lag): a
+                    // dense product of the coefficients with the derivative rows of the
+                    // `lm` steps before j (zero rows before the horizon), newest first
+                    let lm = self.lm;
+                    let (a0, a1) = self.yjac_ranges[s];
+                    for &(w0, r0) in &self.yjac[a0..a1] {
+                        let w = &self.lvl[w0..w0 + lm];
+                        let rows = &self.jcm[(r0 + j) * nv..(r0 + j + lm) * nv];
+                        lag_product::<NV>(out_grad, w, rows);
                     }
-                    // d u_ch(k+r) / d dU is 1 at the moves of input ch started by step r
-                    let (c0, c1) = self.ucoef_ranges[s];
-                    for &(ch, lag, c) in &self.ucoef[c0..c1] {
-                        if j + 1 >= lag {
-                            let n = self.started[j + 1 - lag];
-                            for g in &mut out_grad[ch * nc..ch * nc + n] {
-                                *g += c;
+                    // d u_ch(k+r) / d dU is 1 at the moves of input ch started by step r, so
+                    // move m of input ch collects the input coefficients of the lags
+                    // 1 ..= j + 1 - start_m: one prefix sum
+                    let uw = self.uw;
+                    let (b0, b1) = self.ujac_ranges[s];
+                    for &(c0, col) in &self.ujac[b0..b1] {
+                        let cum = &self.ucum[c0..c0 + uw];
+                        let g = &mut out_grad[col..col + nc];
+                        for (gm, &sm) in g.iter_mut().zip(&self.starts) {
+                            if sm <= j {
+                                *gm += cum[(j + 1 - sm).min(uw - 1)];
                             }
                         }
                     }
@@ -1226,52 +1421,130 @@ impl Predictor {
                     Target::Level => 0.0,
                     Target::Increment => self.ybuf[(tau_y - 1) * no + s],
                 };
+                // the linear terms: one dense dot product per (signal, channel) block over
+                // its window of samples before row tau_y (outputs) / tau_u (inputs)
+                let (k0, k1) = self.coef_ranges[s];
+                let coef = &self.coef[k0..k1];
                 let mut acc = 0.0;
-                // the rows a factor may read (lag >= 1): y before row tau_y, u before row tau_u
-                let (y_past, u_past) = (&self.ybuf[..tau_y * no], &self.ubuf[..tau_u * ni]);
-                for (&op, &th) in sys.ops[t0..t1].iter().zip(theta) {
-                    match op {
-                        TermOp::Output { back, .. } => {
-                            acc += th * y_past[y_past.len() - back];
-                        }
-                        TermOp::OutputIncrement { back, .. } => {
-                            let i = y_past.len() - back;
-                            acc += th * (y_past[i] - y_past[i - no]);
-                        }
-                        TermOp::Input { back, .. } => {
-                            acc += th * u_past[u_past.len() - back];
-                        }
-                        TermOp::General { f0, f1 } => {
-                            let factors = &sys.factors[f0..f1];
-                            acc += general_term(
-                                factors,
-                                th,
-                                (j, tau_y, tau_u),
-                                (no, ni, nv),
-                                (&self.ybuf, &self.ubuf, &self.ebuf),
-                                (&mut self.vals, &mut self.dscale),
-                                jac.then_some((&self.du[..], &*dy_prev, &mut *out_grad)),
-                            );
-                        }
-                    }
+                let (g0, g1) = self.seg_ranges[s];
+                for &(off, lags, start) in &self.segs[g0..g1] {
+                    acc += dot4(
+                        &coef[off..off + lags],
+                        &self.cm[start + j..start + j + lags],
+                    );
                 }
-                self.ybuf[tau_y * no + s] = base + acc;
+                for &(k, f0, f1) in &plan.general {
+                    acc += general_term(
+                        &sys.factors[f0..f1],
+                        theta[k],
+                        (j, tau_y, tau_u),
+                        (no, ni, nv),
+                        (&self.ybuf, &self.ubuf, &self.ebuf),
+                        (&mut self.vals, &mut self.dscale),
+                        jac.then_some((&self.du[..], &*dy_prev, &mut *out_grad)),
+                    );
+                }
+                if jac {
+                    let row = s * (self.lm + self.np) + self.lm + j;
+                    self.jcm[row * nv..(row + 1) * nv].copy_from_slice(out_grad);
+                }
+                let v = base + acc;
+                self.ybuf[tau_y * no + s] = v;
+                self.cm[s * tl + tau_y] = v;
+                self.cm[(no + s) * tl + tau_y] = v - self.ybuf[(tau_y - 1) * no + s];
             }
         }
     }
 
+    /// The dense block coefficients of every structure for `thetas` (see [`Block`]).
+    fn block_coefficients<T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T]) {
+        self.coef.fill(0.0);
+        self.coef_ranges.clear();
+        let mut k0 = 0;
+        for (plan, theta) in sys.plans.iter().zip(thetas) {
+            let coef = &mut self.coef[k0..k0 + plan.width];
+            for (slot, &th) in plan.slots.iter().zip(theta.as_ref()) {
+                if let Some(i) = *slot {
+                    coef[i] += th;
+                }
+            }
+            self.coef_ranges.push((k0, k0 + plan.width));
+            k0 += plan.width;
+        }
+    }
+
+    /// Copy the history and the future inputs into the channel-major buffers (the predicted
+    /// rows are written by the run itself; the future errors are zero).
+    fn load_channel_major(&mut self) {
+        let (l, no, ni) = (self.rows, self.no, self.ni);
+        let tl = l + self.np;
+        let (y, rest) = self.cm.split_at_mut(no * tl);
+        let (dy, rest) = rest.split_at_mut(no * tl);
+        let (u, e) = rest.split_at_mut(ni * tl);
+        for ch in 0..no {
+            let (y, dy, e) = (
+                &mut y[ch * tl..(ch + 1) * tl],
+                &mut dy[ch * tl..(ch + 1) * tl],
+                &mut e[ch * tl..(ch + 1) * tl],
+            );
+            for t in 0..l {
+                y[t] = self.ybuf[t * no + ch];
+                e[t] = self.ebuf[t * no + ch];
+            }
+            dy[0] = 0.0;
+            for t in 1..l {
+                dy[t] = y[t] - y[t - 1];
+            }
+            e[l..].fill(0.0);
+        }
+        for ch in 0..ni {
+            for (t, v) in u[ch * tl..(ch + 1) * tl].iter_mut().enumerate() {
+                *v = self.ubuf[t * ni + ch];
+            }
+        }
+    }
+
+    /// For a system of linear terms only ([`System::is_linear`]), whose predictions are affine
+    /// in the moves: move the predictions of the last run with derivatives, made at the moves
+    /// `from`, to the moves `to` along its Jacobian (exact up to rounding), and set the future
+    /// inputs to `to`. Replaces a second run at `to`.
+    pub fn shift_linear(&mut self, from: &[f64], to: &[f64]) {
+        for ((d, a), b) in self.delta.iter_mut().zip(from).zip(to) {
+            *d = b - a;
+        }
+        match self.nv {
+            6 => self.shift_rows::<6>(),
+            10 => self.shift_rows::<10>(),
+            _ => self.shift_rows::<0>(),
+        }
+        self.set_moves(to);
+    }
+
+    /// `yhat += J delta` row by row (`NV`: the row length when constant, 0: any).
+    fn shift_rows<const NV: usize>(&mut self) {
+        let nv = if NV == 0 { self.nv } else { NV };
+        let off = self.rows * self.no;
+        let delta = &self.delta[..nv];
+        for (y, row) in self.ybuf[off..].iter_mut().zip(self.dy.chunks_exact(nv)) {
+            let mut acc = 0.0;
+            for (a, b) in row.iter().zip(delta) {
+                acc += a * b;
+            }
+            *y += acc;
+        }
+    }
+
     /// The derivative coefficients of the linear terms (and the increment base) for `thetas`:
-    /// per structure, `(channel, lag, coefficient)` on the predicted `d y / d dU` rows and on
-    /// the future inputs, equal (channel, lag) pairs merged.
+    /// per structure and output the dense coefficients over the lags on the predicted
+    /// `d y / d dU` rows (equal (output, lag) pairs merged), and the prefix sums of the input
+    /// coefficients over the lags.
     fn linear_coefficients<T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T]) {
         let (no, ni) = (self.no, self.ni);
         let w = sys.max_lag + 2;
-        self.dense.clear();
-        self.dense.resize((no + ni) * w, 0.0);
-        self.ycoef.clear();
-        self.ucoef.clear();
-        self.ycoef_ranges.clear();
-        self.ucoef_ranges.clear();
+        self.yjac.clear();
+        self.yjac_ranges.clear();
+        self.ujac.clear();
+        self.ujac_ranges.clear();
         for (s, (&(t0, t1), theta)) in sys.struct_terms.iter().zip(thetas).enumerate() {
             self.dense.fill(0.0);
             let (dy, du) = self.dense.split_at_mut(no * w);
@@ -1289,26 +1562,34 @@ impl Predictor {
                     TermOp::General { .. } => {}
                 }
             }
-            let y0 = self.ycoef.len();
+            let (lm, np) = (self.lm, self.np);
+            let a0 = self.yjac.len();
             for ch in 0..no {
-                for lag in 1..w {
-                    let c = dy[ch * w + lag];
-                    if c != 0.0 {
-                        self.ycoef.push((ch, lag, c));
-                    }
+                let w0 = (s * no + ch) * lm;
+                let lvl = &mut self.lvl[w0..w0 + lm];
+                lvl.copy_from_slice(&dy[ch * w + 1..ch * w + 1 + lm]);
+                if lvl.iter().any(|&c| c != 0.0) {
+                    self.yjac.push((w0, ch * (lm + np)));
                 }
             }
-            self.ycoef_ranges.push((y0, self.ycoef.len()));
-            let u0 = self.ucoef.len();
+            self.yjac_ranges.push((a0, self.yjac.len()));
+            let b0 = self.ujac.len();
             for ch in 0..ni {
+                let cum = &mut self.ucum[(s * ni + ch) * w..][..w];
+                let mut acc = 0.0;
+                let mut any = false;
+                cum[0] = 0.0;
                 for lag in 1..w {
                     let c = du[ch * w + lag];
-                    if c != 0.0 {
-                        self.ucoef.push((ch, lag, c));
-                    }
+                    any |= c != 0.0;
+                    acc += c;
+                    cum[lag] = acc;
+                }
+                if any {
+                    self.ujac.push(((s * ni + ch) * w, ch * self.nc));
                 }
             }
-            self.ucoef_ranges.push((u0, self.ucoef.len()));
+            self.ujac_ranges.push((b0, self.ujac.len()));
         }
     }
 }
@@ -1414,6 +1695,30 @@ fn factor_grad(
             SignalKind::Error => {}
         }
     }
+}
+
+/// `g += sum_i w[i] * row_i` over the rows of `rows` (`w.len()` rows of `g.len()` values) taken
+/// newest (last) first, i.e. `w[0]` weighs the last row. `NV` is the row length when it is a
+/// constant (0: any): the sum then lives in a fixed-size array the compiler keeps in registers.
+#[inline(always)]
+fn lag_product<const NV: usize>(g: &mut [f64], w: &[f64], rows: &[f64]) {
+    if NV == 0 {
+        let nv = g.len();
+        for (r, &c) in rows.rchunks_exact(nv).zip(w) {
+            for (gi, v) in g.iter_mut().zip(r) {
+                *gi += c * v;
+            }
+        }
+        return;
+    }
+    let mut acc = [0.0f64; NV];
+    acc.copy_from_slice(&g[..NV]);
+    for (r, &c) in rows.rchunks_exact(NV).zip(w) {
+        for (a, v) in acc.iter_mut().zip(r) {
+            *a += c * v;
+        }
+    }
+    g[..NV].copy_from_slice(&acc);
 }
 
 #[inline]
