@@ -573,6 +573,16 @@ class FlexibleArm:
         for j in range(n):
             rcols.append(np.eye(N)[2 + n + j])
         self._R = np.column_stack(rcols)
+        # The step's form of the same maps: one matrix gives the mass matrix (row-major) and
+        # the right-hand side at once, [vec B; rhs] = G @ [S, coef, -(Kq + Dq'), 1], so an
+        # evaluation costs two small products (L @ x and G @ ...) instead of four.
+        NN, nc = N * N, self._R.shape[1]
+        G = np.zeros((NN + N, 6 + nc + N + 1))
+        G[:NN, :6] = self._Smap
+        G[:NN, -1] = self._B0flat
+        G[NN:, 6 : 6 + nc] = self._R
+        G[NN:, 6 + nc : 6 + nc + N] = np.eye(N)
+        self._G = G
         self._lapack_posv = lapack.dposv
 
     # ------------------------------------------------------------------ core evaluation
@@ -633,8 +643,73 @@ class FlexibleArm:
         N = self._N
         return (self._B0flat + self._Smap @ np.array(S)).reshape(N, N)
 
+    def _deriv_into(self, x: np.ndarray, tau1: float, tau2: float, out: np.ndarray) -> None:
+        """State derivative ``[q', q'']`` of ``x`` written into ``out`` (the step's form).
+
+        The same equations as :meth:`_deriv` (the reference form, kept for the tests) with the
+        mass matrix and the right-hand side from one product with ``G`` and the solve in
+        place; results agree to rounding (~1e-15).
+        """
+        n, N = self._n, self._N
+        lin = (self._L @ x).tolist()
+        xs = x.tolist()
+        w1e, W, psi, om1, gam, b, nu, eta, psid = lin[:9]
+        y1 = lin[9 : 9 + n]
+        y2 = lin[9 + n : 9 + 2 * n]
+        Q1 = Q2 = Q1d = Q2d = 0.0
+        for j in range(n):
+            Q1 += xs[2 + j] * y1[j]
+            Q2 += xs[2 + n + j] * y2[j]
+            Q1d += xs[N + 2 + j] * y1[j]
+            Q2d += xs[N + 2 + n + j] * y2[j]
+        Q1d *= 2.0
+        Q2d *= 2.0
+        m_r, s2 = self._consts
+        cp, sp = math.cos(psi), math.sin(psi)
+        a = W * cp + s2 * sp
+        c12 = s2 * cp - W * sp
+        d12 = s2 * sp + W * cp
+        Sd00 = Q1d + 2.0 * m_r * w1e * eta
+        Sd01 = eta * a + w1e * (nu * cp + c12 * psid)
+        Sd12 = -d12 * psid - nu * sp
+        Sd23 = -sp * psid
+        Sd03 = eta * sp + w1e * cp * psid
+        og = om1 * gam
+        bg = b * gam
+        om2 = om1 * om1
+        gm2 = gam * gam
+        # [S (6), coef (9 + 2n), -(Kq + Dq') (N), 1] as in _terms / _mass
+        v = self._G @ np.array(
+            [
+                Q1 + m_r * w1e * w1e, Q2, w1e * a, c12, cp, w1e * sp,
+                tau1, tau2,
+                Sd00 * om1 + Sd01 * gam + Sd03 * nu,
+                Sd01 * om1 + Q2d * gam + Sd12 * b,
+                Sd12 * gam + Sd23 * nu,
+                Sd03 * om1 + Sd23 * b,
+                m_r * w1e * om1 * om1 + a * og + sp * om1 * nu,
+                w1e * cp * og - sp * bg,
+                w1e * c12 * og - d12 * bg - sp * b * nu + w1e * cp * om1 * nu,
+                *[om2 * v for v in y1],
+                *[gm2 * v for v in y2],
+                *lin[self._n_lin :],
+                1.0,
+            ]
+        )  # fmt: skip
+        NN = N * N
+        # B is exactly symmetric, so its transpose is the Fortran-ordered B LAPACK wants
+        # positional (lower=0, overwrite_a=1, overwrite_b=1): keywords cost more to parse
+        _, qdd, info = self._lapack_posv(v[:NN].reshape(N, N).T, v[NN:], 0, 1, 1)
+        if info != 0:
+            raise NonFiniteError(
+                f"plant integration diverged (mass matrix lost positive definiteness, LAPACK "
+                f"dposv info={info}); is the step above max_stable_step()?"
+            )
+        out[:N] = x[N:]
+        out[N:] = qdd
+
     def _deriv(self, x: np.ndarray, tau1: float, tau2: float) -> np.ndarray:
-        """State derivative ``[q', q'']`` (RK4 right-hand side)."""
+        """State derivative ``[q', q'']`` (RK4 right-hand side; the reference form)."""
         S, rhs = self._terms(x, tau1, tau2)
         B = self._mass(S)
         _, qdd, info = self._lapack_posv(B, rhs)
@@ -1047,19 +1122,43 @@ class FlexibleArm:
             substeps = integer(substeps, "substeps", 1)
         if substeps < 1:
             raise SettingError(f"substeps must be >= 1, got {substeps}")
-        h = dt / substeps
+        x = self._rk4(self._x, t1, t2, dt / substeps, substeps)
+        if not math.isfinite(x @ x):
+            raise NonFiniteError("the plant state became non-finite (step too large?)")
+        self._x = x
+        self._t += dt
+        return x
+
+    def _rk4(self, x: np.ndarray, t1: float, t2: float, h: float, substeps: int) -> np.ndarray:
+        """``substeps`` RK4 steps of ``h`` from ``x`` (a new array; ``x`` is not modified).
+
+        The four stage derivatives go into the rows of one buffer and are combined by one
+        product with the RK4 weights.
+        """
+        f = self._deriv_into
+        k = np.empty((4, 2 * self._N))
+        k1, k2, k3, k4 = k
+        w = np.array([h / 6.0, h / 3.0, h / 3.0, h / 6.0])
+        half = 0.5 * h
+        for _ in range(substeps):
+            f(x, t1, t2, k1)
+            f(x + half * k1, t1, t2, k2)
+            f(x + half * k2, t1, t2, k3)
+            f(x + h * k3, t1, t2, k4)
+            x = x + w @ k
+        return x
+
+    def _rk4_reference(
+        self, x: np.ndarray, t1: float, t2: float, h: float, substeps: int
+    ) -> np.ndarray:
+        """:meth:`_rk4` written plainly on :meth:`_deriv` (the reference for the tests)."""
         f = self._deriv
-        x = self._x
         for _ in range(substeps):
             k1 = f(x, t1, t2)
             k2 = f(x + (0.5 * h) * k1, t1, t2)
             k3 = f(x + (0.5 * h) * k2, t1, t2)
             k4 = f(x + h * k3, t1, t2)
             x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-        if not math.isfinite(x @ x):
-            raise NonFiniteError("the plant state became non-finite (step too large?)")
-        self._x = x
-        self._t += dt
         return x
 
     def simulate(
