@@ -26,8 +26,10 @@ def test_study_model_is_the_identified_one(fixture: dict) -> None:
     model = identify_model(payload_hint=DEFAULT_PAYLOAD)
     assert entry["structures"] == [list(s) for s in model.structures], "regenerate the fixture"
     assert entry["targets"] == list(model.targets)
+    # the least-squares fit amplifies round-off of the simulated record (~1e-15) to ~1e-8
+    # relative; a different model is off by far more
     for got, want in zip(entry["thetas"], model.thetas):
-        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9)
     assert all(len(t) == 28 for t in entry["thetas"])
 
 
