@@ -1,6 +1,7 @@
 """Timing of the assumed-modes plant (not a test).
 
-Measures one ``FlexibleArm.step`` at 1 ms (RK4, 4 dynamics evaluations) and an 8 s run
+Measures one ``FlexibleArm.step`` at 1 ms (RK4, 4 dynamics evaluations), the plain reference
+form of the same step (``FlexibleArm._rk4_reference``) in the same run, and an 8 s run
 (8000 steps) of the paper's quintic reference under a simple joint PD, each as the median of
 several repetitions.  Run with ``python benches/plant_bench.py [--repeat 7] [--modes 2]``.
 """
@@ -71,10 +72,20 @@ def main() -> None:
         for t in timeit.repeat(lambda: arm.step(tau, DT, sub), number=number, repeat=args.repeat)
     ]
     x = arm.state
+    out = np.empty_like(x)
     per_eval = [
         t / number * 1e6
         for t in timeit.repeat(
-            lambda: arm._deriv(x, 0.01, 0.002), number=number, repeat=args.repeat
+            lambda: arm._deriv_into(x, 0.01, 0.002, out), number=number, repeat=args.repeat
+        )
+    ]
+    # the plain reference form of the same RK4 step, in the same run
+    h = DT / sub
+    per_ref = [
+        t / number * 1e6
+        for t in timeit.repeat(
+            lambda: arm._rk4_reference(x, 0.01, 0.002, h, sub), number=number,
+            repeat=args.repeat,
         )
     ]
     print(
@@ -84,6 +95,11 @@ def main() -> None:
     print(
         f"one dynamics eval:     median {statistics.median(per_eval):7.1f} us "
         f"(min {min(per_eval):.1f})"
+    )
+    print(
+        f"reference RK4 step:    median {statistics.median(per_ref):7.1f} us "
+        f"(min {min(per_ref):.1f}); step path "
+        f"{statistics.median(per_ref) / statistics.median(per_step):.2f}x faster"
     )
 
     t = np.arange(round(DURATION / DT) + 1) * DT
