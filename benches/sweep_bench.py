@@ -7,8 +7,12 @@ payload).  Three ways to run them, each timed from the job list to the last row:
 * ``loop``: the plain in-process loop a user would write (identify each model once, then
   build the controller, run the scenario and take the metrics, job after job; no storage);
 * ``1 worker`` / ``2 workers``: :func:`tlfm_rs.sweep.run_sweep` on an already started
-  LocalCluster of that many single-threaded worker processes (identification tasks, job tasks,
-  one Parquet row per job, compaction).  The cluster's start-up is timed separately.
+  :func:`tlfm_rs.engine.local_cluster` of that many single-threaded worker processes
+  (identification tasks, job tasks, one Parquet row per job, compaction).  The cluster's
+  start-up is timed separately.
+
+Run it with one BLAS thread (``OMP_NUM_THREADS=1``, as the engine's workers have) so that the
+loop and the workers do the same work.
 
 Reported: runs per second of each (median of ``--repeats`` repetitions), the 2-worker /
 1-worker throughput ratio, and the engine's per-job overhead ``(T_1worker - T_loop) / 40`` as a
@@ -16,7 +20,7 @@ fraction of the loop's mean job time.  Timings are noisy on a shared machine: qu
 
 Run::
 
-    PYTHONPATH=$PWD/python nice python benches/sweep_bench.py --repeats 3
+    OMP_NUM_THREADS=1 PYTHONPATH=$PWD/python nice python benches/sweep_bench.py --repeats 3
 """
 
 from __future__ import annotations
@@ -79,7 +83,8 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     args = parser.parse_args()
 
-    from distributed import Client, LocalCluster
+    from distributed import Client
+    from tlfm_rs.engine import local_cluster
 
     jobs = _jobs()
     n = len(jobs)
@@ -89,8 +94,7 @@ def main() -> None:
         times["loop"].append(run_loop(jobs))
         for label, workers in (("1 worker", 1), ("2 workers", 2)):
             t0 = time.perf_counter()
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=":0")
+            cluster = local_cluster(workers)
             client = Client(cluster)
             client.wait_for_workers(workers)
             startup[label].append(time.perf_counter() - t0)

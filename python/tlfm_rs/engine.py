@@ -32,7 +32,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Callable
 
-__all__ = ["Task", "TaskError", "execute", "model_key", "stable_hash"]
+__all__ = ["Task", "TaskError", "execute", "local_cluster", "model_key", "stable_hash"]
 
 
 def stable_hash(obj: Any, length: int = 16) -> str:
@@ -150,15 +150,23 @@ def _worker_env() -> dict[str, str]:
     return env
 
 
+def local_cluster(workers: int | None = None) -> Any:
+    """The engine's default cluster: a :class:`distributed.LocalCluster` of ``workers``
+    single-threaded worker processes (default: the cores) on 127.0.0.1, one BLAS thread each."""
+    from distributed import LocalCluster
+
+    n = (os.cpu_count() or 1) if workers is None else int(workers)
+    return LocalCluster(n_workers=max(n, 1), threads_per_worker=1, processes=True,
+                        host="127.0.0.1", dashboard_address=":0", env=_worker_env())
+
+
 def _make_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
     """(client, cluster-or-None) for an address or a new LocalCluster."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler:
         return Client(scheduler), None
-    n = (os.cpu_count() or 1) if workers is None else int(workers)
-    cluster = LocalCluster(n_workers=max(n, 1), threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=":0", env=_worker_env())
+    cluster = local_cluster(workers)
     return Client(cluster), cluster
 
 
