@@ -247,7 +247,9 @@ class SweepJob:
         ``controller``, ``options`` (factory options), ``payload``, ``payload_switch``
         (``[t_s, kg]`` or None), ``model_payload`` (kg), ``noise``, ``sensors`` (a
         :data:`SENSOR_MODELS` name), ``seed``, ``target``,
-        ``td``, ``duration``, ``dt`` and ``version`` (the package version).
+        ``td``, ``duration``, ``dt``, ``version`` (the package version) and, for a
+        controller with its own identification settings
+        (:func:`tlfm_rs.controllers.model_options`), ``identification``.
     key : str
         ``"job-"`` + stable hash of ``spec``.
     """
@@ -296,6 +298,7 @@ def job_spec(
 ) -> SweepJob:
     """One job from its settings (``model_payload=None``: the job's ``payload``)."""
     from tlfm_rs import __version__
+    from tlfm_rs.controllers import model_options
 
     spec = {
         "controller": str(controller),
@@ -312,6 +315,10 @@ def job_spec(
         "dt": float(dt),
         "version": str(__version__),
     }
+    identification = model_options(controller)
+    if identification:  # the controller's model settings are part of what the job runs
+        spec["identification"] = json.loads(json.dumps(identification, sort_keys=True,
+                                                       default=str))
     return SweepJob(spec=spec, key="job-" + stable_hash(spec))
 
 
