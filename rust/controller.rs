@@ -2,9 +2,26 @@
 //! `decimation` ticks (RLS on every model, then the NAMPC step), torque held in between.
 
 use crate::error::{check_finite, check_len, CoreError, Result};
-use crate::nampc::{Nampc, NampcSettings, Solution};
+use crate::nampc::{Nampc, NampcSettings, Solution, Status};
 use crate::narmax::{Structure, System, Target};
 use crate::rls::{check_forgetting, InitialCovariance, Rls, RlsCandidate};
+
+/// A measurement with `|y_i|` above this is not physical (tip angles, rad): always an outlier.
+pub const MAX_MEASUREMENT: f64 = 1e6;
+/// A sample is an outlier when its a-priori error exceeds this multiple of the running error
+/// scale of its model.
+pub const OUTLIER_FACTOR: f64 = 1e4;
+/// Floor of the running error scale (output units): errors below `OUTLIER_FACTOR` times this are
+/// never outliers, however well the model has fitted so far.
+pub const ERROR_SCALE_FLOOR: f64 = 1e-6;
+/// Accepted model steps before the error-scale test is active (non-physical values are
+/// rejected from the first step).
+pub const OUTLIER_WARMUP: u32 = 10;
+/// After this many consecutive rejections by the error-scale test the scale restarts (warm-up
+/// again), so a genuine jump of the output is eventually accepted.
+pub const OUTLIER_RUN: u32 = 10;
+/// Weight of a new squared error in the running mean square.
+const SCALE_WEIGHT: f64 = 0.05;
 
 /// Settings beyond the NAMPC step's.
 #[derive(Clone, Debug, PartialEq)]
@@ -87,6 +104,19 @@ pub struct Controller {
     lin_e: Vec<f64>,
     phi: Vec<Vec<f64>>,
     eps: Vec<f64>,
+    /// The sample pushed into the history (the measurement, or the prediction for an outlier).
+    y_used: Vec<f64>,
+    /// Running mean square of the accepted a-priori errors, per model; accepted-step counts and
+    /// current runs of rejections; and the next values of these (committed with the tick).
+    err_ms: Vec<f64>,
+    err_n: Vec<u32>,
+    err_run: Vec<u32>,
+    next_ms: Vec<f64>,
+    next_n: Vec<u32>,
+    next_run: Vec<u32>,
+    rejected: Vec<bool>,
+    next_rejected: Vec<bool>,
+    n_outliers: u64,
     /// Output buffer of `prediction_errors` (not state).
     pred: Vec<f64>,
     held: Vec<f64>,
@@ -160,6 +190,16 @@ impl Controller {
             lin_e: vec![0.0; rows * no],
             phi,
             eps: vec![0.0; no],
+            y_used: vec![0.0; no],
+            err_ms: vec![0.0; no],
+            err_n: vec![0; no],
+            err_run: vec![0; no],
+            next_ms: vec![0.0; no],
+            next_n: vec![0; no],
+            next_run: vec![0; no],
+            rejected: vec![false; no],
+            next_rejected: vec![false; no],
+            n_outliers: 0,
             pred: vec![0.0; no],
             held: vec![0.0; ni],
             counter: 0,
@@ -194,6 +234,14 @@ impl Controller {
     pub fn last_solution(&self) -> Option<&Solution> {
         self.has_solution.then_some(&self.solution)
     }
+    /// Per output: was the last model step's measurement rejected as an outlier?
+    pub fn rejected(&self) -> &[bool] {
+        &self.rejected
+    }
+    /// Measurements rejected as outliers so far (per output and model step).
+    pub fn n_outliers(&self) -> u64 {
+        self.n_outliers
+    }
     /// History rows kept (the system's max_lag, at least 1).
     pub fn history_rows(&self) -> usize {
         self.rows
@@ -218,6 +266,7 @@ impl Controller {
         self.held.copy_from_slice(u0);
         self.counter = 0;
         self.has_solution = false;
+        self.rejected.fill(false);
         Ok(())
     }
 
@@ -319,23 +368,57 @@ impl Controller {
         for (i, s) in self.nampc.system().structures().iter().enumerate() {
             let phi = &mut self.phi[i];
             s.regressor(&self.lin_y, &self.lin_u, &self.lin_e, l, phi)?;
-            let target = match s.target() {
-                Target::Level => y[i],
-                Target::Increment => y[i] - y_prev[i],
+            let base = match s.target() {
+                Target::Level => 0.0,
+                Target::Increment => y_prev[i],
             };
+            let target = y[i] - base;
+            // the one-step prediction of y_i and the a-priori error
+            let fit = self.rls[i]
+                .predict(phi)
+                .map_err(|e| prefix(e, &format!("model {i}: ")))?;
+            let eps = target - fit;
+            // outlier test (docs/core-spec.md, "Controller tick"): non-physical, or an error
+            // far beyond the running scale of this model's accepted errors
+            let scale = self.err_ms[i].sqrt().max(ERROR_SCALE_FLOOR);
+            let nonphysical = y[i].abs() > MAX_MEASUREMENT || !eps.is_finite();
+            let absurd = self.err_n[i] >= OUTLIER_WARMUP && eps.abs() > OUTLIER_FACTOR * scale;
+            let outlier = nonphysical || absurd;
+            self.next_rejected[i] = outlier;
+            (self.next_ms[i], self.next_n[i], self.next_run[i]) =
+                (self.err_ms[i], self.err_n[i], 0);
+            if outlier {
+                // the model's prediction stands in for the measurement (the last sample if the
+                // prediction is not physical either); no error term, no update
+                let y_hat = base + fit;
+                self.y_used[i] = if y_hat.abs() <= MAX_MEASUREMENT {
+                    y_hat
+                } else {
+                    y_prev[i]
+                };
+                self.eps[i] = 0.0;
+                if absurd {
+                    self.next_run[i] = self.err_run[i] + 1;
+                    if self.next_run[i] >= OUTLIER_RUN {
+                        // a lasting jump, not a glitch: restart the scale
+                        (self.next_ms[i], self.next_n[i], self.next_run[i]) = (0.0, 0, 0);
+                    }
+                }
+                self.rls[i].prepare_hold(&mut self.cands[i]);
+                continue;
+            }
+            self.y_used[i] = y[i];
+            self.next_ms[i] = if self.err_n[i] == 0 {
+                eps * eps
+            } else {
+                (1.0 - SCALE_WEIGHT) * self.err_ms[i] + SCALE_WEIGHT * eps * eps
+            };
+            self.next_n[i] = self.err_n[i].saturating_add(1);
             self.eps[i] = if self.settings.adapt {
                 self.rls[i]
                     .prepare(phi, target, &mut self.cands[i])
                     .map_err(|e| prefix(e, &format!("model {i}: ")))?
             } else {
-                let eps = self.rls[i]
-                    .error(phi, target)
-                    .map_err(|e| prefix(e, &format!("model {i}: ")))?;
-                if !eps.is_finite() {
-                    return Err(CoreError::NonFinite(format!(
-                        "model {i}: a-priori error is not finite"
-                    )));
-                }
                 eps
             };
         }
@@ -344,7 +427,7 @@ impl Controller {
             let (yb, ub, eb) = self.nampc.history_mut();
             if l > 0 {
                 self.y_ring.copy_into(yb, 1);
-                yb[(l - 1) * no..l * no].copy_from_slice(y);
+                yb[(l - 1) * no..l * no].copy_from_slice(&self.y_used);
                 self.e_ring.copy_into(eb, 1);
                 eb[(l - 1) * no..l * no].copy_from_slice(&self.eps);
                 ub[..l * ni].copy_from_slice(&self.lin_u);
@@ -362,7 +445,15 @@ impl Controller {
                 .solve_loaded(&self.rls, reference, &mut self.solution);
         }
         self.has_solution = true;
-        self.y_ring.push(y);
+        self.rejected.copy_from_slice(&self.next_rejected);
+        if self.rejected.iter().any(|&r| r) {
+            self.solution.status = Status::Outlier;
+            self.n_outliers += self.rejected.iter().filter(|&&r| r).count() as u64;
+        }
+        self.err_ms.copy_from_slice(&self.next_ms);
+        self.err_n.copy_from_slice(&self.next_n);
+        self.err_run.copy_from_slice(&self.next_run);
+        self.y_ring.push(&self.y_used);
         self.e_ring.push(&self.eps);
         self.u_ring.push(&self.solution.u);
         self.held.copy_from_slice(&self.solution.u);
@@ -484,20 +575,32 @@ mod tests {
         let b = d.tick(&[0.02, 0.01], &r).unwrap().to_vec();
         assert_eq!(a, b);
 
-        // finite measurements whose RLS update overflows are rejected atomically
+        // non-physical measurements are outliers: not fed to RLS, the loop goes on
         let mut c = default_controller(1);
         c.tick(&[1e300, -1e300], &r).unwrap();
-        let th: Vec<Vec<f64>> = c.rls().iter().map(|r| r.theta().to_vec()).collect();
-        let counter = c.counter();
-        let held = c.held_input().to_vec();
-        assert!(matches!(
-            c.tick(&[-1e300, 1e300], &r),
-            Err(CoreError::NonFinite(_))
-        ));
-        assert_eq!(c.counter(), counter);
-        assert_eq!(c.held_input(), &held[..]);
-        for i in 0..2 {
-            assert_eq!(c.rls()[i].theta(), &th[i][..]);
+        assert_eq!(c.last_solution().unwrap().status, Status::Outlier);
+        assert_eq!(c.rejected(), &[true, true]);
+        assert_eq!(c.rls()[0].n_updates(), 0);
+        // absurd estimates: every tick gives a finite input or is refused atomically
+        let mut c = default_controller(1);
+        c.set_thetas(&[vec![1e300; 8], vec![1e300; 8]], None)
+            .unwrap();
+        for k in 0..20 {
+            let before = c.clone();
+            let v = 10f64.powi(k % 6);
+            match c.tick(&[v, -v], &r) {
+                Ok(held) => assert!(held.iter().all(|h| h.is_finite())),
+                Err(e) => {
+                    assert!(matches!(e, CoreError::NonFinite(_)), "{e}");
+                    assert_eq!(c.counter(), before.counter());
+                    assert_eq!(c.held_input(), before.held_input());
+                    assert_eq!(c.rejected(), before.rejected());
+                    for i in 0..2 {
+                        assert_eq!(c.rls()[i], before.rls()[i]);
+                    }
+                    break;
+                }
+            }
         }
     }
 
@@ -537,6 +640,63 @@ mod tests {
             c.prediction_errors(&[0.0]),
             Err(CoreError::Shape(_))
         ));
+    }
+
+    #[test]
+    fn an_absurd_measurement_is_rejected_and_the_loop_recovers() {
+        let m = 1;
+        let np = 30;
+        let target = [0.3, -0.2];
+        let reference: Vec<f64> = (0..np).flat_map(|_| target).collect();
+        let run = |glitch: Option<(usize, (usize, f64))>| {
+            let mut c = default_controller(m);
+            let (mut y, mut dy, mut u) = ([0.0; 2], [[0.0; 2]; 2], [[0.0; 2]; 2]);
+            let mut statuses = Vec::new();
+            for k in 0..300 {
+                let mut meas = y;
+                if let Some((at, (ch, v))) = glitch {
+                    if k == at {
+                        meas[ch] = v;
+                    }
+                }
+                let held = c.tick(&meas, &reference).unwrap().to_vec();
+                assert!(held.iter().all(|v| v.is_finite() && v.abs() <= 1.0 + 1e-12));
+                statuses.push(c.last_solution().unwrap().status);
+                u[1] = u[0];
+                u[0] = [held[0], held[1]];
+                plant_step(&mut y, &mut dy, &u);
+            }
+            (c, y, statuses)
+        };
+        let (clean, y_clean, _) = run(None);
+        assert_eq!(clean.n_outliers(), 0);
+        for glitch in [(0, 1e200), (1, -1e7), (0, 50.0)] {
+            let (c, y, statuses) = run(Some((100, glitch)));
+            assert_eq!(statuses[100], Status::Outlier, "{glitch:?}");
+            assert_eq!(c.n_outliers(), 1, "{glitch:?}");
+            assert!(statuses[101..].iter().all(|s| *s != Status::Outlier));
+            // recovered without reset: tracks as well as the clean run
+            for i in 0..2 {
+                assert!((y[i] - target[i]).abs() < 0.02, "{glitch:?}: {y:?}");
+                assert!((y[i] - y_clean[i]).abs() < 0.02);
+            }
+            assert!(c.rls()[0].theta().iter().all(|v| v.abs() < 10.0));
+        }
+    }
+
+    #[test]
+    fn a_lasting_jump_is_accepted_after_a_run_of_rejections() {
+        let mut c = default_controller(1);
+        let r = vec![0.0; 60];
+        for _ in 0..30 {
+            c.tick(&[0.0, 0.0], &r).unwrap();
+        }
+        let mut rejected = 0;
+        for _ in 0..30 {
+            c.tick(&[5.0, 0.0], &r).unwrap();
+            rejected += usize::from(c.rejected()[0]);
+        }
+        assert_eq!(rejected as u32, OUTLIER_RUN);
     }
 
     #[test]

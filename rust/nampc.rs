@@ -134,6 +134,9 @@ pub enum Status {
     Constrained,
     IterationLimit,
     Fallback,
+    /// Set by the controller tick: a measurement was rejected as an outlier (not fed to RLS or
+    /// the error terms; the model's prediction stood in for it). Overrides the step's status.
+    Outlier,
 }
 
 impl Status {
@@ -143,6 +146,7 @@ impl Status {
             Status::Constrained => "constrained",
             Status::IterationLimit => "iteration_limit",
             Status::Fallback => "fallback",
+            Status::Outlier => "outlier",
         }
     }
 }

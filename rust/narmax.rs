@@ -502,7 +502,7 @@ impl Structure {
                 rows,
             );
         }
-        Ok(())
+        check_overflow("regressor result", out)
     }
 
     /// The regression target at time t: `y_o(t)` or `y_o(t) - y_o(t-1)`.
@@ -554,6 +554,8 @@ impl Structure {
             };
             target[r] = self.target_value(y[t * self.n_outputs + o], prev);
         }
+        check_overflow("regressor_matrix result", &phi)?;
+        check_overflow("regressor_matrix target", &target)?;
         Ok((phi, target))
     }
 }
@@ -599,6 +601,17 @@ fn check_history(
     check_finite("u_hist", u)?;
     check_finite("e_hist", e)?;
     Ok(())
+}
+
+/// `Err(NonFinite)` if a result computed from finite inputs overflowed.
+fn check_overflow(what: &str, values: &[f64]) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(CoreError::NonFinite(format!(
+            "the {what} overflows ({} at flat index {i}) for these finite inputs",
+            values[i]
+        ))),
+    }
 }
 
 /// `n_outputs`, `n_inputs` in `1..=MAX_CHANNELS`.
@@ -981,6 +994,7 @@ impl System {
         p.load_history(y, u, e);
         p.set_future_inputs(u_future);
         p.run(self, thetas, false);
+        check_overflow("predict result", p.predictions())?;
         Ok(p.predictions().to_vec())
     }
 
@@ -1006,6 +1020,8 @@ impl System {
         p.load_history(y, u, e);
         p.set_moves(du);
         p.run(self, thetas, true);
+        check_overflow("predict result", p.predictions())?;
+        check_overflow("predict_moves Jacobian", p.jacobian())?;
         Ok((p.predictions().to_vec(), p.jacobian().to_vec()))
     }
 }

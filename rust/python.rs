@@ -1603,7 +1603,7 @@ impl PySolution {
     fn cost(&self) -> f64 {
         self.inner.cost
     }
-    /// ``"optimal"``, ``"constrained"`` (a limit active), ``"iteration_limit"`` or ``"fallback"`` (no usable step: moves 0, input held) (str).
+    /// ``"optimal"``, ``"constrained"`` (a limit active), ``"iteration_limit"``, ``"fallback"`` (no usable step: moves 0, input held) or, from a controller tick, ``"outlier"`` (the measurement was rejected as an outlier; the model's prediction stood in for it) (str).
     #[getter]
     fn status(&self) -> &'static str {
         self.inner.status.name()
@@ -2303,6 +2303,11 @@ impl PyController {
     #[getter]
     fn counter(&self, py: Python<'_>) -> PyResult<u64> {
         Ok(self.lock(py)?.ctrl.counter())
+    }
+    /// Measurements rejected as outliers so far, counted per output and model step (int).
+    #[getter]
+    fn n_outliers(&self, py: Python<'_>) -> PyResult<u64> {
+        Ok(self.lock(py)?.ctrl.n_outliers())
     }
     /// Ticks per model step (int).
     #[getter]

@@ -50,6 +50,8 @@ pub struct RlsCandidate {
     /// Bierman's unnormalised gain `P phi` (the gain is `b / (lam + phi^T P phi)`).
     b: Vec<f64>,
     eps: f64,
+    /// Set by [`Rls::prepare_hold`]: the commit leaves the state unchanged.
+    hold: bool,
 }
 
 impl RlsCandidate {
@@ -61,6 +63,7 @@ impl RlsCandidate {
             f: vec![0.0; n],
             b: vec![0.0; n],
             eps: 0.0,
+            hold: false,
         }
     }
     pub fn theta(&self) -> &[f64] {
@@ -289,7 +292,7 @@ impl Rls {
         let v = dot(phi, &self.theta);
         if !v.is_finite() {
             return Err(CoreError::NonFinite(format!(
-                "prediction phi^T theta overflows ({v}) for this finite phi"
+                "predict: phi^T theta overflows ({v}) for this finite phi"
             )));
         }
         Ok(v)
@@ -371,11 +374,26 @@ impl Rls {
             )));
         }
         cand.eps = eps;
+        cand.hold = false;
         Ok(eps)
+    }
+
+    /// A candidate that keeps the current estimate (its `theta` is the current one; committing
+    /// it changes nothing): for a sample that must not update the model.
+    pub fn prepare_hold(&self, cand: &mut RlsCandidate) {
+        if cand.theta.len() != self.n || cand.u.len() != self.n * self.n {
+            *cand = RlsCandidate::new(self.n);
+        }
+        cand.theta.copy_from_slice(&self.theta);
+        cand.eps = 0.0;
+        cand.hold = true;
     }
 
     /// Apply a candidate computed by [`Rls::prepare`] on this state.
     pub fn commit(&mut self, cand: &mut RlsCandidate) {
+        if cand.hold {
+            return;
+        }
         std::mem::swap(&mut self.theta, &mut cand.theta);
         std::mem::swap(&mut self.u, &mut cand.u);
         std::mem::swap(&mut self.d, &mut cand.d);
@@ -504,16 +522,18 @@ fn bierman_body(
         f[j] = phi[j] + dot_lanes(&u[j * n..j * n + j], &phi[..j]);
     }
     let mut alpha = lam;
+    let mut inv_alpha = 1.0 / lam;
     let mut trace = 0.0;
     let mut sq_all = 0.0;
     for j in 0..n {
         let fj = f[j];
         let vj = d[j] * fj;
         let alpha_new = alpha + vj * fj;
+        let inv_new = 1.0 / alpha_new;
         // alpha_new >= alpha > 0: d_j shrinks by alpha / alpha_new in (0, 1]
-        let dj = d[j] * (alpha / alpha_new);
+        let dj = d[j] * (alpha * inv_new);
         d_new[j] = dj;
-        let mu = -fj / alpha;
+        let mu = -fj * inv_alpha;
         let sq = update_column(
             &u[j * n..j * n + j],
             &mut u_new[j * n..j * n + j],
@@ -525,6 +545,7 @@ fn bierman_body(
         sq_all += sq;
         trace += dj * (1.0 + sq);
         alpha = alpha_new;
+        inv_alpha = inv_new;
     }
     // a non-finite U entry makes its squared sum inf or NaN
     (sq_all.is_finite(), alpha, trace)

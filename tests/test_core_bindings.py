@@ -302,12 +302,13 @@ def test_rejected_tick_leaves_state_unchanged():
     with pytest.raises((TypeError, ValueError)):
         c.tick(None, ref)
     _assert_same(_state(c), before)
-    # an RLS update that would overflow is rejected as a whole
-    c.tick(np.array([1e300, -1e300]), ref)
-    before = _state(c)
-    with pytest.raises(NonFiniteError):
-        c.tick(np.array([-1e300, 1e300]), ref)
-    _assert_same(_state(c), before)
+    # a non-physical measurement is an outlier: not fed to RLS, the tick goes on
+    thetas = [t.copy() for t in c.thetas]
+    u = c.tick(np.array([1e300, -1e300]), ref)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
+    assert c.last_solution.status == "outlier"
+    for a, b in zip(c.thetas, thetas):
+        assert np.array_equal(a, b)
 
 
 def test_controller_reset_set_thetas_and_settings():

@@ -201,7 +201,7 @@ class NampcSolution:
     def cost(self) -> float: ...
     @property
     def status(self) -> str:
-        """'optimal', 'constrained', 'iteration_limit' or 'fallback'."""
+        """'optimal', 'constrained', 'iteration_limit', 'fallback' or 'outlier' (controller)."""
     @property
     def iterations(self) -> int: ...
 
@@ -306,6 +306,9 @@ class NampcController:
     def last_solution(self) -> NampcSolution | None: ...
     @property
     def counter(self) -> int: ...
+    @property
+    def n_outliers(self) -> int:
+        """Measurements rejected as outliers so far (per output and model step)."""
     @property
     def decimation(self) -> int: ...
     @property

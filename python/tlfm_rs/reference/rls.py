@@ -219,16 +219,17 @@ class Rls:
             f = u.T @ phi
             v = d * f
             b = np.zeros(n)
-            alpha = lam
+            alpha, inv_alpha = lam, 1.0 / lam
             for j in range(n):
                 alpha_new = alpha + v[j] * f[j]
-                d[j] = d[j] * (alpha / alpha_new)
-                mu = -f[j] / alpha
+                inv_new = 1.0 / alpha_new
+                d[j] = d[j] * (alpha * inv_new)
+                mu = -f[j] * inv_alpha
                 old = u[:j, j].copy()
                 u[:j, j] = old + b[:j] * mu
                 b[:j] = b[:j] + old * v[j]
                 b[j] = v[j]
-                alpha = alpha_new
+                alpha, inv_alpha = alpha_new, inv_new
             trace = float(np.sum(d * np.sum(u * u, axis=0))) / lam
             scale = self._trace_max / trace if trace > self._trace_max else 1.0
             d = d * (scale / lam)
