@@ -120,6 +120,16 @@ impl Factor {
     }
 }
 
+/// Order of the signal kinds in canonical terms.
+fn kind_rank(k: SignalKind) -> u8 {
+    match k {
+        SignalKind::Output => 0,
+        SignalKind::OutputIncrement => 1,
+        SignalKind::Input => 2,
+        SignalKind::Error => 3,
+    }
+}
+
 /// A decimal number as names write it: digits only, no leading zero. Numbers too long for a
 /// `u128` saturate at `u128::MAX` (every limit check then rejects them by value).
 fn parse_uint(s: &str) -> Option<u128> {
@@ -178,6 +188,34 @@ impl Term {
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(Term { factors })
+    }
+
+    /// The canonical form: factors sorted by (kind y, dy, u, e; channel; lag) and equal signals
+    /// merged into one power (`y1[k-1]*y1[k-1]` is `y1[k-1]^2`), so equal products compare
+    /// equal. `Err(Setting)` if a merged power exceeds `MAX_POWER`.
+    pub fn canonical(&self) -> Result<Term> {
+        let mut f = self.factors.clone();
+        f.sort_by_key(|x| (kind_rank(x.kind), x.channel, x.lag));
+        let mut out: Vec<Factor> = Vec::with_capacity(f.len());
+        for x in f {
+            match out.last_mut() {
+                Some(last)
+                    if last.kind == x.kind && last.channel == x.channel && last.lag == x.lag =>
+                {
+                    let p = last.power.saturating_add(x.power);
+                    if p > MAX_POWER {
+                        return Err(CoreError::Setting(format!(
+                            "term {self}: the power of {} is {p}, above the limit MAX_POWER = \
+                             {MAX_POWER}",
+                            Factor { power: 1, ..x }
+                        )));
+                    }
+                    last.power = p;
+                }
+                _ => out.push(x),
+            }
+        }
+        Ok(Term { factors: out })
     }
 
     /// Largest reach of any factor (0 for the constant).
@@ -293,6 +331,7 @@ impl Structure {
                 }
             }
         }
+        let terms = canonical_terms(&terms, None)?;
         let mut max_lag = terms.iter().map(Term::reach).max().unwrap_or(0);
         if target == Target::Increment {
             max_lag = max_lag.max(1);
@@ -320,6 +359,9 @@ impl Structure {
             .iter()
             .map(|n| Term::parse(n.as_ref()))
             .collect::<Result<Vec<_>>>()?;
+        // duplicates named as the caller wrote them
+        let originals: Vec<&str> = names.iter().map(|n| n.as_ref()).collect();
+        canonical_terms(&terms, Some(&originals))?;
         Structure::new(terms, output, n_outputs, n_inputs, target)
     }
 
@@ -376,6 +418,83 @@ impl Structure {
             terms.push(Term::new(vec![f(SignalKind::Error, output, c, 1)]));
         }
         Structure::new(terms, output, n_outputs, n_inputs, Target::Level)
+    }
+
+    /// The full polynomial basis of SysIdentPy's `Polynomial` for lags `ny` (every output) and
+    /// `nu` (every input) up to `degree`: the constant and every product of at most `degree`
+    /// lagged signals, ordered as `itertools.combinations_with_replacement` over
+    /// `[1, y1[k-1], .., y1[k-ny], y2[k-1], .., u1[k-1], .., u1[k-nu], u2[k-1], ..]` taken `degree`
+    /// at a time (docs/core-spec.md).
+    #[allow(clippy::too_many_arguments)]
+    pub fn polynomial(
+        output: usize,
+        ny: usize,
+        nu: usize,
+        degree: usize,
+        n_outputs: usize,
+        n_inputs: usize,
+        target: Target,
+    ) -> Result<Structure> {
+        check_preset_sizes(&[("ny", ny), ("nu", nu)], n_outputs, n_inputs)?;
+        if degree == 0 {
+            return Err(CoreError::Setting("degree is 0, expected >= 1".into()));
+        }
+        limits::check("degree", degree, crate::limits::MAX_DEGREE, "MAX_DEGREE")?;
+        let nv = limits::add(
+            "polynomial variables",
+            limits::elements("polynomial variables", &[ny, n_outputs])?,
+            limits::elements("polynomial variables", &[nu, n_inputs])?,
+        )?;
+        // C(nv + degree, degree) terms, checked before anything is built
+        let mut count: usize = 1;
+        for k in 1..=degree {
+            count = count
+                .checked_mul(nv + k)
+                .map(|c| c / k)
+                .filter(|&c| c <= MAX_PARAMS)
+                .ok_or_else(|| {
+                    CoreError::Setting(format!(
+                        "the polynomial basis of {nv} lagged signals up to degree {degree} has \
+                         more terms than the limit MAX_PARAMS = {MAX_PARAMS}"
+                    ))
+                })?;
+        }
+        let fac = |kind, channel, lag| Factor {
+            kind,
+            channel,
+            lag,
+            power: 1,
+        };
+        let mut vars = Vec::with_capacity(nv);
+        for o in 0..n_outputs {
+            for a in 1..=ny {
+                vars.push(fac(SignalKind::Output, o, a));
+            }
+        }
+        for j in 0..n_inputs {
+            for b in 1..=nu {
+                vars.push(fac(SignalKind::Input, j, b));
+            }
+        }
+        let mut terms = Vec::with_capacity(count);
+        let mut idx = vec![0usize; degree]; // 0 = the constant, v + 1 = vars[v]
+        loop {
+            let factors = idx
+                .iter()
+                .filter(|&&i| i > 0)
+                .map(|&i| vars[i - 1])
+                .collect();
+            terms.push(Term::new(factors).canonical()?);
+            // the next combination with replacement (non-decreasing indices)
+            match idx.iter().rposition(|&i| i < nv) {
+                None => break,
+                Some(p) => {
+                    let v = idx[p] + 1;
+                    idx[p..].fill(v);
+                }
+            }
+        }
+        Structure::new(terms, output, n_outputs, n_inputs, target)
     }
 
     /// The increment form (docs/model.md), term order as in docs/core-spec.md.
@@ -601,6 +720,32 @@ fn check_history(
     check_finite("u_hist", u)?;
     check_finite("e_hist", e)?;
     Ok(())
+}
+
+/// The canonical forms of `terms`; `Err(Setting)` naming both terms (as `names` spells them,
+/// else canonically) if two are the same product.
+fn canonical_terms(terms: &[Term], names: Option<&[&str]>) -> Result<Vec<Term>> {
+    let mut seen: std::collections::HashMap<Term, usize> =
+        std::collections::HashMap::with_capacity(terms.len());
+    let mut out = Vec::with_capacity(terms.len());
+    for (i, t) in terms.iter().enumerate() {
+        let c = t.canonical()?;
+        if let Some(&j) = seen.get(&c) {
+            let name = |k: usize| match names {
+                Some(n) => n[k].to_string(),
+                None => terms[k].to_string(),
+            };
+            return Err(CoreError::Setting(format!(
+                "terms[{j}] {:?} and terms[{i}] {:?} are the same term {c} (duplicate terms \
+                 make the regressor rank-deficient)",
+                name(j),
+                name(i)
+            )));
+        }
+        seen.insert(c.clone(), i);
+        out.push(c);
+    }
+    Ok(out)
 }
 
 /// `Err(NonFinite)` if a result computed from finite inputs overflowed.
@@ -1829,6 +1974,58 @@ mod tests {
         ));
         // block lengths whose sum wraps around are not a short horizon
         assert!(move_starts(&[usize::MAX, 2], 10).is_err());
+    }
+
+    #[test]
+    fn canonical_terms_and_duplicates() {
+        let a = Structure::from_names(&["u1[k-1]*y1[k-1]"], 0, 1, 1, Target::Level).unwrap();
+        let b = Structure::from_names(&["y1[k-1]*u1[k-1]"], 0, 1, 1, Target::Level).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.term_names(), ["y1[k-1]*u1[k-1]"]);
+        let c = Structure::from_names(&["y1[k-1]*y1[k-1]"], 0, 1, 1, Target::Level).unwrap();
+        assert_eq!(c.term_names(), ["y1[k-1]^2"]);
+        for names in [
+            &["y1[k-1]", "y1[k-1]"][..],
+            &["y1[k-1]^2", "y1[k-1]*y1[k-1]"],
+            &["1", "1"],
+            &["u1[k-1]*y1[k-1]", "u1[k-2]", "y1[k-1]*u1[k-1]"],
+        ] {
+            match Structure::from_names(names, 0, 1, 1, Target::Level) {
+                Err(CoreError::Setting(m)) => {
+                    assert!(m.contains(&format!("{:?}", names[0])), "{m}");
+                    assert!(m.contains(&format!("{:?}", names[names.len() - 1])), "{m}");
+                }
+                other => panic!("{names:?}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn polynomial_basis() {
+        let s = Structure::polynomial(0, 2, 1, 2, 1, 1, Target::Level).unwrap();
+        assert_eq!(
+            s.term_names(),
+            [
+                "1",
+                "y1[k-1]",
+                "y1[k-2]",
+                "u1[k-1]",
+                "y1[k-1]^2",
+                "y1[k-1]*y1[k-2]",
+                "y1[k-1]*u1[k-1]",
+                "y1[k-2]^2",
+                "y1[k-2]*u1[k-1]",
+                "u1[k-1]^2"
+            ]
+        );
+        let s = Structure::polynomial(0, 3, 2, 3, 1, 1, Target::Level).unwrap();
+        assert_eq!(s.n_params(), 56); // C(5 + 3, 3)
+        assert!(matches!(
+            Structure::polynomial(0, 30, 30, 3, 1, 1, Target::Level),
+            Err(CoreError::Setting(_))
+        ));
+        assert!(Structure::polynomial(0, 2, 2, 0, 1, 1, Target::Level).is_err());
+        assert!(Structure::polynomial(0, 2, 2, 17, 1, 1, Target::Level).is_err());
     }
 
     #[test]

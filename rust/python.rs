@@ -704,6 +704,58 @@ impl PyStructure {
         })
     }
 
+    /// The full polynomial basis (as SysIdentPy's ``Polynomial``): the constant and every
+    /// product of at most ``degree`` lagged outputs ``y[k-1..ny]`` and inputs ``u[k-1..nu]``.
+    ///
+    /// Parameters
+    /// ----------
+    /// output : int
+    ///     The predicted output, 0-based.
+    /// ny, nu : int
+    ///     Lags of every output and of every input.
+    /// degree : int
+    ///     Largest number of lagged signals in one term (>= 1).
+    /// n_outputs, n_inputs : int, default 1
+    ///     Channels of the system.
+    /// target : str, default "level"
+    ///     ``"level"`` or ``"increment"``.
+    ///
+    /// Returns
+    /// -------
+    /// NarmaxStructure
+    ///     Terms ordered as ``itertools.combinations_with_replacement`` over
+    ///     ``[1, y1[k-1], .., y1[k-ny], .., u1[k-1], .., u1[k-nu], ..]`` taken ``degree`` at a time.
+    #[staticmethod]
+    #[pyo3(signature = (output, *, ny, nu, degree, n_outputs = None, n_inputs = None, target = None), text_signature = "(output, *, ny, nu, degree, n_outputs=1, n_inputs=1, target='level')")]
+    #[allow(clippy::too_many_arguments)]
+    fn polynomial(
+        output: &Bound<'_, PyAny>,
+        ny: &Bound<'_, PyAny>,
+        nu: &Bound<'_, PyAny>,
+        degree: &Bound<'_, PyAny>,
+        n_outputs: Option<&Bound<'_, PyAny>>,
+        n_inputs: Option<&Bound<'_, PyAny>>,
+        target: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        guard(|| {
+            let target = match target {
+                Some(t) if !t.is_none() => Target::parse(&str_arg(t, "target")?).py()?,
+                _ => Target::Level,
+            };
+            let inner = Structure::polynomial(
+                count_arg(output, "output")?,
+                count_arg(ny, "ny")?,
+                count_arg(nu, "nu")?,
+                count_arg(degree, "degree")?,
+                count_or(n_outputs, "n_outputs", 1)?,
+                count_or(n_inputs, "n_inputs", 1)?,
+                target,
+            )
+            .py()?;
+            Ok(PyStructure { inner })
+        })
+    }
+
     /// The increment form: target ``y(t) - y(t-1)``, regressors in output increments.
     ///
     /// Parameters

@@ -45,6 +45,18 @@ class NarmaxStructure:
     ) -> NarmaxStructure:
         """The paper's eq. (25) structure (level target)."""
     @staticmethod
+    def polynomial(
+        output: int,
+        *,
+        ny: int,
+        nu: int,
+        degree: int,
+        n_outputs: int = 1,
+        n_inputs: int = 1,
+        target: str = "level",
+    ) -> NarmaxStructure:
+        """The full polynomial basis up to ``degree`` (as SysIdentPy's ``Polynomial``)."""
+    @staticmethod
     def increment(
         output: int,
         *,

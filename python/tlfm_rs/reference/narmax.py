@@ -80,6 +80,38 @@ def term_name(term: Term) -> str:
     return "*".join(f.name for f in term) if term else "1"
 
 
+_KIND_RANK = {"y": 0, "dy": 1, "u": 2, "e": 3}
+
+
+def canonical_term(term: Term) -> Term:
+    """Factors sorted by (kind y, dy, u, e; channel; lag), equal signals merged into one power."""
+    merged: list[Factor] = []
+    for f in sorted(term, key=lambda f: (_KIND_RANK[f.kind], f.channel, f.lag)):
+        last = merged[-1] if merged else None
+        if last is not None and (last.kind, last.channel, last.lag) == (f.kind, f.channel, f.lag):
+            merged[-1] = Factor(f.kind, f.channel, f.lag, last.power + f.power)
+        else:
+            merged.append(f)
+    return tuple(merged)
+
+
+def canonical_terms(terms: Sequence[Term], names: Sequence[str]) -> list[Term]:
+    """Canonical forms of ``terms``; a SettingError naming both if two are the same product."""
+    seen: dict[Term, int] = {}
+    out = []
+    for i, t in enumerate(terms):
+        c = canonical_term(t)
+        if c in seen:
+            j = seen[c]
+            raise SettingError(
+                f"terms[{j}] {names[j]!r} and terms[{i}] {names[i]!r} are the same term "
+                f"{term_name(c)}"
+            )
+        seen[c] = i
+        out.append(c)
+    return out
+
+
 def parse_term(text: str, n_outputs: int, n_inputs: int) -> Term:
     """Parse a canonical term name (whitespace ignored) into its factors.
 
@@ -181,6 +213,7 @@ class NarmaxStructure:
         parsed = [parse_term(t, n_outputs, n_inputs) for t in terms]
         if not parsed:
             raise SettingError("terms must hold at least one term")
+        parsed = canonical_terms(parsed, list(terms))
         self._terms: list[Term] = parsed
         self._output = output
         self._n_outputs = n_outputs
