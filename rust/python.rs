@@ -11,7 +11,7 @@ use pyo3::sync::GILOnceCell;
 use pyo3::types::{PyBool, PyComplex, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
 use std::sync::{Mutex, MutexGuard, TryLockError};
 
-use crate::controller::state::{status_from_name, ControllerState, RingState};
+use crate::controller::state::{status_from_name, ControllerState, OutlierState, RingState};
 use crate::controller::{Controller, ControllerSettings};
 use crate::error::CoreError;
 use crate::nampc::{Nampc, NampcSettings, Solution};
@@ -2685,7 +2685,35 @@ fn controller_state<'py>(py: Python<'py>, c: &Controller) -> PyResult<Bound<'py,
         .map(|r| rls_state(py, r))
         .collect::<PyResult<Vec<_>>>()?;
     d.set_item("rls", rls)?;
+    let o = PyDict::new(py);
+    o.set_item("err_ms", st.outliers.err_ms.clone())?;
+    o.set_item("err_n", st.outliers.err_n.clone())?;
+    o.set_item("err_run", st.outliers.err_run.clone())?;
+    o.set_item("rejected", st.outliers.rejected.clone())?;
+    o.set_item("n_outliers", st.outliers.n_outliers)?;
+    d.set_item("outliers", o)?;
     Ok(d)
+}
+
+/// The outlier statistics of a controller state (see `controller_state`).
+fn outliers_from_state(obj: &Bound<'_, PyAny>) -> PyResult<OutlierState> {
+    let d = obj
+        .downcast::<PyDict>()
+        .map_err(|_| setting_type_err("state outliers is not a dict".into()))?;
+    let counts = |name: &str| -> PyResult<Vec<u32>> {
+        state_item(d, name)?
+            .extract::<Vec<u32>>()
+            .map_err(|_| setting_err(format!("state outliers {name} is not a list of counts")))
+    };
+    Ok(OutlierState {
+        err_ms: arr1(&state_item(d, "err_ms")?, "err_ms", None)?,
+        err_n: counts("err_n")?,
+        err_run: counts("err_run")?,
+        rejected: state_item(d, "rejected")?
+            .extract::<Vec<bool>>()
+            .map_err(|_| setting_err("state outliers rejected is not a list of bools".into()))?,
+        n_outliers: count_arg(&state_item(d, "n_outliers")?, "n_outliers")? as u64,
+    })
 }
 
 fn controller_from_state(obj: &Bound<'_, PyAny>) -> PyResult<Controller> {
@@ -2733,6 +2761,7 @@ fn controller_from_state(obj: &Bound<'_, PyAny>) -> PyResult<Controller> {
             Some(solution_from_state(&solution)?)
         },
         rls,
+        outliers: outliers_from_state(&state_item(&d, "outliers")?)?,
     };
     ctrl.restore_state(state).py()?;
     Ok(ctrl)

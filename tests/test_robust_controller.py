@@ -134,3 +134,19 @@ def test_a_glitch_is_detected_against_the_running_error_scale():
     assert c.last_solution.status == "outlier"
     c.tick(np.array([1e-4, 0.0]), ref)
     assert c.last_solution.status != "outlier"
+
+
+def test_outlier_statistics_survive_pickle():
+    import pickle
+
+    ref = np.zeros((30, 2))
+    c = _controller(decimation=1)
+    for k in range(30):
+        c.tick(np.array([1e-4 * np.sin(0.1 * k), 0.0]), ref)
+    c.tick(np.array([1e200, 0.0]), ref)
+    twin = pickle.loads(pickle.dumps(c))
+    assert twin.n_outliers == c.n_outliers == 1
+    assert twin.last_solution.status == "outlier"
+    for y in ([50.0, 0.0], [1e-4, 0.0], [2e-4, 0.0]):
+        assert np.array_equal(c.tick(np.array(y), ref), twin.tick(np.array(y), ref))
+        assert c.last_solution.status == twin.last_solution.status

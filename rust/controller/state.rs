@@ -27,6 +27,19 @@ pub struct ControllerState {
     pub solution: Option<Solution>,
     /// One estimator per output.
     pub rls: Vec<Rls>,
+    /// The outlier test's running statistics (docs/core-spec.md, "Controller tick").
+    pub outliers: OutlierState,
+}
+
+/// Per output: mean square of the accepted a-priori errors, accepted steps, current run of
+/// rejections, last rejection flag; and the total count of rejected samples.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct OutlierState {
+    pub err_ms: Vec<f64>,
+    pub err_n: Vec<u32>,
+    pub err_run: Vec<u32>,
+    pub rejected: Vec<bool>,
+    pub n_outliers: u64,
 }
 
 impl Ring {
@@ -70,6 +83,13 @@ impl Controller {
             e_ring: self.e_ring.state(),
             solution: self.has_solution.then(|| self.solution.clone()),
             rls: self.rls.clone(),
+            outliers: OutlierState {
+                err_ms: self.err_ms.clone(),
+                err_n: self.err_n.clone(),
+                err_run: self.err_run.clone(),
+                rejected: self.rejected.clone(),
+                n_outliers: self.n_outliers,
+            },
         }
     }
 
@@ -124,6 +144,29 @@ impl Controller {
                 )));
             }
         }
+        let no = self.err_ms.len();
+        let o = &s.outliers;
+        if o.err_ms.len() != no || o.err_n.len() != no || o.err_run.len() != no {
+            return Err(CoreError::Shape(format!(
+                "outlier statistics need {no} values per field (one per output)"
+            )));
+        }
+        if o.rejected.len() != no {
+            return Err(CoreError::Shape(format!(
+                "outlier flags have {} values, expected {no}",
+                o.rejected.len()
+            )));
+        }
+        if o.err_ms.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(CoreError::Setting(
+                "outlier error mean squares must be finite and >= 0".into(),
+            ));
+        }
+        self.err_ms.clone_from(&o.err_ms);
+        self.err_n.clone_from(&o.err_n);
+        self.err_run.clone_from(&o.err_run);
+        self.rejected.clone_from(&o.rejected);
+        self.n_outliers = o.n_outliers;
         self.counter = s.counter;
         self.settings.adapt = s.adapt;
         self.held = s.held;
@@ -152,12 +195,13 @@ pub fn status_from_name(name: &str) -> Result<Status> {
         Status::Constrained,
         Status::IterationLimit,
         Status::Fallback,
+        Status::Outlier,
     ]
     .into_iter()
     .find(|s| s.name() == name)
     .ok_or_else(|| {
         CoreError::Setting(format!(
-            "solution status is {name:?}, expected optimal, constrained, iteration_limit or fallback"
+            "solution status is {name:?}, expected optimal, constrained, iteration_limit, fallback or outlier"
         ))
     })
 }
