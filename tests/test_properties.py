@@ -78,9 +78,17 @@ def term_names(draw, n_outputs=N_OUT, n_inputs=N_IN):
     return "*".join(factors) if factors else "1"
 
 
+def _canonical(name, n_outputs, n_inputs):
+    """Equal products are one term (structures reject duplicates)."""
+    from tlfm_rs.reference.narmax import canonical_term, parse_term, term_name
+
+    return term_name(canonical_term(parse_term(name, n_outputs, n_inputs)))
+
+
 @st.composite
 def structure_specs(draw, output, n_outputs=N_OUT, n_inputs=N_IN, max_terms=7):
-    terms = draw(st.lists(term_names(n_outputs, n_inputs), min_size=1, max_size=max_terms, unique=True))
+    terms = draw(st.lists(term_names(n_outputs, n_inputs), min_size=1, max_size=max_terms,
+                          unique_by=lambda t: _canonical(t, n_outputs, n_inputs)))  # fmt: skip
     target = draw(st.sampled_from(["increment", "level"]))
     return {"terms": terms, "output": output, "n_outputs": n_outputs, "n_inputs": n_inputs,
             "target": target}  # fmt: skip
