@@ -14,6 +14,12 @@ from tlfm_rs.cli import main
 from tlfm_rs.errors import SettingError
 
 METRIC_KEYS = {
+    "max_cartesian_error_mm",
+    "rms_cartesian_error_mm",
+    "max_link2_error_mm",
+    "torque_at_limit_fraction",
+    "settled",
+    "growth_ratio",
     "max_tip_deflection_mm",
     "max_tracking_error_mm",
     "max_tracking_error_mrad",
@@ -129,7 +135,8 @@ def test_compare_pd_writes_json(tmp_path, capsys):
     table = capsys.readouterr().out
     assert "pd" in table and "e2 max mm" in table
     data = json.loads(out.read_text())
-    assert set(data) == {"scenario", "results"}
+    assert set(data) == {"scenario", "results", "worst", "per_seed"}
+    assert data["results"] == data["worst"] == data["per_seed"]["0"]  # one seed
     assert set(data["results"]) == {"pd"}
     assert set(data["results"]["pd"]) == METRIC_KEYS
     sc = data["scenario"]
@@ -148,7 +155,7 @@ def test_compare_with_switch_noise_and_plots(tmp_path, capsys):
     assert rc == 0
     sc = json.loads(out.read_text())["scenario"]
     assert sc["payload_switch"] == [0.1, 0.457]
-    assert sc["noise"] == 1e-4 and sc["seed"] == 7 and sc["td"] == 0.2
+    assert sc["noise"] == 1e-4 and sc["seeds"] == [7] and sc["td"] == 0.2
     pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))
     assert "compare_error.png" in pngs and "compare_pd.png" in pngs
 
@@ -224,7 +231,7 @@ def _fake(name: str, scale: float, **scenario):
     ref = np.column_stack([np.sin(t), np.cos(t)])
     tip = ref - scale * 1e-3 * np.column_stack([np.sin(5 * t), np.cos(3 * t)])
     return ScenarioResult(
-        t=t, tip_angle=tip, reference=ref, torque=scale * np.ones((101, 2)),
+        t=t, tip_angle=tip, reference=ref, torque=0.1 * scale * np.ones((101, 2)),
         tip_deflection=scale * 1e-4 * np.column_stack([np.zeros(101), np.sin(9 * t)]),
         controller=name, scenario={"payload": 0.157, "payload_switch": None, **scenario},
         step_time_ns=np.full(101, 1000),
@@ -244,7 +251,7 @@ def test_report_states_whether_the_paper_claim_holds(tmp_path):
     assert "holds in this run" in text
     assert "does **not** fully hold" in text
     assert "NAMPC < STC < NAC" in text and "NAC < STC < NAMPC" in text
-    paper = PAPER_RESULTS["simulation"][0.157]["stc"]["max_tracking_error_mm"]
+    paper = PAPER_RESULTS["simulation"][0.157]["stc"]["max_link2_error_mm"]
     assert f"({paper:.3g})" in text
     assert "figures" not in text or "fig/p_deflection.png" in text
     data = json.loads((tmp_path / "results.json").read_text())
@@ -256,7 +263,7 @@ def test_paper_results_constant_matches_design_numbers():
     from tlfm_rs.report import PAPER_RESULTS
 
     sim = PAPER_RESULTS["simulation"]
-    assert [sim[0.457][n]["max_tracking_error_mm"] for n in ("nampc", "stc", "nac")] == [
+    assert [sim[0.457][n]["max_link2_error_mm"] for n in ("nampc", "stc", "nac")] == [
         0.2, 0.7, 1.63]
     assert sim[0.457]["nac"]["max_torque_nm"] == [1.26, 1.75]
     assert PAPER_RESULTS["experiment"][0.157]["nac"]["max_tip_deflection_mm"] == 0.38

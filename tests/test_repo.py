@@ -78,5 +78,5 @@ def test_published_results_table_matches_the_report_constant() -> None:
     text = (ROOT / "docs" / "model.md").read_text(encoding="utf-8")
     sim = PAPER_RESULTS["simulation"]
     for kg in (0.157, 0.457):
-        row = " / ".join(f"{sim[kg][c]['max_tracking_error_mm']:g}" for c in ("nampc", "stc", "nac"))
+        row = " / ".join(f"{sim[kg][c]['max_link2_error_mm']:g}" for c in ("nampc", "stc", "nac"))
         assert row in text, (kg, row)

@@ -81,7 +81,8 @@ def test_study_jobs_paper_first_then_extras():
     paper = [j for j in jobs if j.scenario in PAPER_SCENARIOS]
     assert len(paper) == 9  # 3 scenarios x 3 controllers, each at its default settings
     assert all(j.model_payload is None for j in paper)
-    assert all(not j.label and not j.options for j in jobs)
+    assert all(not j.options for j in jobs)
+    assert all(not j.label or "@seed" in j.label for j in jobs)
     assert all(j.kwargs == {**PAPER_SCENARIOS[j.scenario], "duration": 8.0} for j in paper)
     assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 9
 
@@ -96,15 +97,18 @@ def test_study_jobs_paper_first_then_extras():
     assert all(j.kwargs["payload"] == 0.457 and j.model_payload == 0.157 for j in mismatch)
     for payload in (0.157, 0.457):
         noisy = by_key[f"realistic_sensors_{payload}"]
-        assert [j.row for j in noisy] == ["nampc", "stc", "nac"]
-        assert all(j.kwargs["sensors"] == Sensors.realistic(seed=0)
+        assert sorted({j.kwargs["sensors"].seed for j in noisy}) == [0, 1, 2]
+        assert [j.row for j in noisy if j.kwargs["sensors"].seed == 0] == [
+            "nampc@seed0", "stc@seed0", "nac@seed0"]
+        assert all(j.kwargs["sensors"] == Sensors.realistic(seed=j.kwargs["sensors"].seed)
                    and j.kwargs["payload"] == payload for j in noisy)
 
 
 def test_study_jobs_variants_need_their_controller_and_switches_scale():
     jobs = study_jobs(("stc", "pd"), duration=2.0)
     assert not any(j.row.startswith("nampc") for j in jobs)
-    assert len(jobs) == 2 * (len(PAPER_SCENARIOS) + len(EXTRA_SCENARIOS))
+    n_runs = sum(len(spec.seeds) for spec in EXTRA_SCENARIOS.values())
+    assert len(jobs) == 2 * (len(PAPER_SCENARIOS) + n_runs)
     switches = {j.scenario: j.kwargs["payload_switch"] for j in jobs
                 if j.kwargs.get("payload_switch") is not None}
     assert switches["switch_0.157_to_0.457"] == pytest.approx((1.0, 0.457))  # half way
@@ -173,7 +177,7 @@ def _fake(name: str, scale: float, *, stable: bool = True, **scenario: Any) -> S
     if not stable:
         tip[50:] += 1.0  # |e| > 0.5 rad: unstable by the metrics' definition
     return ScenarioResult(
-        t=t, tip_angle=tip, reference=ref, torque=scale * np.ones((101, 2)),
+        t=t, tip_angle=tip, reference=ref, torque=0.1 * scale * np.ones((101, 2)),
         tip_deflection=scale * 1e-4 * np.column_stack([np.zeros(101), np.sin(9 * t)]),
         controller=name, scenario={"payload": 0.157, "payload_switch": None, **scenario},
         step_time_ns=np.full(101, 1000),
@@ -237,7 +241,7 @@ def test_report_heading_names_a_mismatch_outside_the_extra_specs(tmp_path):
 def test_claim_needs_a_stable_nampc():
     m = {"nampc": _fake("nampc", 1.0, stable=False).metrics(),
          "stc": _fake("stc", 2.0).metrics(), "nac": _fake("nac", 3.0).metrics()}
-    m["nampc"]["max_tracking_error_mm"] = 0.0  # even with the lowest error it is not a win
+    m["nampc"]["max_link2_error_mm"] = 0.0  # even with the lowest error it is not a win
     m["nampc"]["rms_tracking_error_mrad"] = [0.0, 0.0]
     lines = "\n".join(_ranking_lines(m))
     assert "NAMPC (unstable) < STC < NAC" in lines

@@ -17,6 +17,12 @@ from tlfm_rs.scenario import (
 )
 
 METRIC_KEYS = {
+    "max_cartesian_error_mm",
+    "rms_cartesian_error_mm",
+    "max_link2_error_mm",
+    "torque_at_limit_fraction",
+    "settled",
+    "growth_ratio",
     "max_tip_deflection_mm",
     "max_tracking_error_mm",
     "max_tracking_error_mrad",
@@ -136,10 +142,15 @@ def test_runner_calls_controller_with_preview_and_records():
     assert ctrl.reset_args[1] == pytest.approx(1e-3)
     assert [c[0] for c in ctrl.calls] == list(range(n))
     # reference[i] = r at tick k+1+i; held at the final value beyond the end
-    full = paper_reference(np.arange(n + 3) * 1e-3, td=0.05)
+    # every controller is offered the same 0.5 s window, whatever its own preview (3 here)
+    from tlfm_rs.scenario import REFERENCE_PREVIEW_S
+
+    p = round(REFERENCE_PREVIEW_S / 1e-3)
+    assert ctrl.preview < p and all(c[2].shape == (p, 2) for c in ctrl.calls)
+    full = paper_reference(np.arange(n + p) * 1e-3, td=0.05)
     _k, _, window = ctrl.calls[10]
-    np.testing.assert_allclose(window, full[11:14])
-    np.testing.assert_allclose(ctrl.calls[-1][2], np.repeat(full[n - 1 : n], 3, axis=0))
+    np.testing.assert_allclose(window, full[11 : 11 + p])
+    np.testing.assert_allclose(ctrl.calls[-1][2], np.repeat(full[n - 1 : n], p, axis=0))
     np.testing.assert_allclose(res.reference, full[:n])
     np.testing.assert_allclose(res.torque, np.tile([0.01, -0.002], (n, 1)))
     assert res.step_time_ns.shape == (n,) and np.all(res.step_time_ns >= 0)
@@ -306,13 +317,15 @@ def test_metrics_exact_values():
     m = hand_result().metrics()
     assert set(m) == METRIC_KEYS
     assert m["max_tip_deflection_mm"] == pytest.approx(2.0)
-    assert m["max_tracking_error_mm"] == pytest.approx(0.25 * 0.02 * 1e3)
+    assert m["max_tracking_error_mm"] == pytest.approx([0.3 * 0.03 * 1e3, 0.25 * 0.02 * 1e3])
+    assert m["max_link2_error_mm"] == pytest.approx(0.25 * 0.02 * 1e3)
     assert m["max_tracking_error_mrad"] == pytest.approx([30.0, 20.0])
     e = np.array([[0.0, 0.0], [0.01, -0.02], [-0.03, 0.01], [0.0, 0.004], [0.002, -0.001]])
     assert m["rms_tracking_error_mrad"] == pytest.approx(list(np.sqrt(np.mean(e**2, 0)) * 1e3))
     assert m["final_tracking_error_mrad"] == pytest.approx([2.0, 1.0])
     assert m["max_torque_nm"] == pytest.approx([0.7, 0.9])
-    assert m["deflection_settling_s"] == pytest.approx(2.0)  # 0.2 mm > 0.1 mm at t = 2
+    # 0.2 mm > 0.1 mm at t = 2, the last sample: the run never settles
+    assert m["deflection_settling_s"] is None and m["settled"] is False
     assert m["controller_step_us"]["median"] == pytest.approx(3.0)
     assert m["controller_step_us"]["p99"] == pytest.approx(np.percentile([1, 2, 3, 4, 100], 99))
     assert m["stable"] is True
@@ -321,7 +334,8 @@ def test_metrics_exact_values():
 def test_settling_time_and_stability_flags():
     r = hand_result()
     r.tip_deflection[4, 1] = 0.05e-3
-    assert r.metrics()["deflection_settling_s"] == pytest.approx(1.0)
+    assert r.metrics()["deflection_settling_s"] == pytest.approx(1.0)  # 1 s in band of 2 s
+    assert r.metrics()["settled"] is True
     r.tip_deflection[:, 1] = 0.0
     assert r.metrics()["deflection_settling_s"] == 0.0
     r.tip_angle[2, 0] = 0.6  # |e| above 0.5 rad
@@ -425,3 +439,125 @@ def test_pd_on_real_plant_paper_scenario_with_switch():
     m = res.metrics()
     assert m["stable"] is True
     assert max(m["final_tracking_error_mrad"]) < 5.0
+
+
+# ---- the honest metrics: definitions against hand computations -----------------------------
+
+
+def _long_result(n: int = 2001, dt: float = 0.005, **scenario) -> ScenarioResult:
+    """A 10 s hand-made record with a smooth reference and small errors."""
+    t = np.arange(n) * dt
+    ref = np.column_stack([0.5 * np.tanh(t), 0.3 * np.tanh(t)])
+    tip = ref - 1e-3 * np.column_stack([np.exp(-t), 0.5 * np.exp(-2 * t)])
+    defl = np.zeros((n, 2))
+    defl[:, 1] = 1e-4 * np.exp(-t) * np.sin(20 * t)
+    return ScenarioResult(
+        t=t, tip_angle=tip, reference=ref, torque=0.1 * np.ones((n, 2)), tip_deflection=defl,
+        controller="hand", link_lengths=np.array([0.2, 0.25]),
+        scenario={"td": 4.0, "torque_limit": [2.0, 2.0], **scenario},
+    )
+
+
+def test_cartesian_error_against_hand_forward_kinematics():
+    r = _long_result()
+    l1, l2 = 0.2, 0.25
+    # a true end point with a deflection: rigid kinematics of the tip angles plus an offset
+    rig = np.column_stack([
+        l1 * np.cos(r.tip_angle[:, 0]) + l2 * np.cos(r.tip_angle.sum(1)),
+        l1 * np.sin(r.tip_angle[:, 0]) + l2 * np.sin(r.tip_angle.sum(1)),
+    ])
+    r.tip_position = rig + np.column_stack([np.full(r.t.size, 3e-4), np.zeros(r.t.size)])
+    ref_p = np.column_stack([
+        l1 * np.cos(r.reference[:, 0]) + l2 * np.cos(r.reference.sum(1)),
+        l1 * np.sin(r.reference[:, 0]) + l2 * np.sin(r.reference.sum(1)),
+    ])
+    dist = np.hypot(*(r.tip_position - ref_p).T)
+    m = r.metrics()
+    assert m["max_cartesian_error_mm"] == pytest.approx(dist.max() * 1e3, rel=1e-12)
+    assert m["rms_cartesian_error_mm"] == pytest.approx(np.sqrt(np.mean(dist**2)) * 1e3,
+                                                        rel=1e-12)
+    # without a recorded end point the rigid kinematics of the true tip angles stand in
+    r.tip_position = None
+    dist0 = np.hypot(*(rig - ref_p).T)
+    assert r.metrics()["max_cartesian_error_mm"] == pytest.approx(dist0.max() * 1e3, rel=1e-12)
+    assert m["max_tracking_error_mm"] == pytest.approx([l1 * 1e-3 * 1e3, l2 * 0.5e-3 * 1e3])
+
+
+def test_cartesian_error_of_a_real_run_counts_the_deflection():
+    from tlfm_rs.params import PlantParams
+    from tlfm_rs.plant import FlexibleArm
+
+    res = run_scenario(PdController(), duration=0.5)
+    assert res.tip_position is not None and np.all(np.isfinite(res.tip_position))
+    arm = FlexibleArm(PlantParams.quanser_2dsfl())
+    arm.reset()
+    np.testing.assert_allclose(res.tip_position[0], arm.tip_position(), atol=1e-15)
+    m = res.metrics()
+    assert m["max_cartesian_error_mm"] == pytest.approx(res.cartesian_error.max() * 1e3)
+    # saved and loaded with the run
+    npz, _ = res.save(pytest.importorskip("pathlib").Path(
+        __import__("tempfile").mkdtemp()) / "run")
+    back = ScenarioResult.load(npz)
+    np.testing.assert_array_equal(back.tip_position, res.tip_position)
+
+
+def test_stable_false_when_torque_sits_at_its_limit():
+    r = _long_result()
+    n = r.t.size
+    r.torque[: int(0.01 * n), 0] = 2.0  # exactly 1 %: allowed
+    assert r.metrics()["stable"] is True
+    r.torque[: int(0.01 * n) + 2, 0] = -2.0  # above 1 %
+    m = r.metrics()
+    assert m["torque_at_limit_fraction"] == pytest.approx((int(0.01 * n) + 2) / n)
+    assert m["stable"] is False
+    # a lower limit recorded with the scenario counts
+    r = _long_result(torque_limit=[0.1, 2.0])
+    assert r.metrics()["stable"] is False
+
+
+def test_stable_false_when_an_oscillation_grows_whatever_its_amplitude():
+    for amp in (1e-9, 1e-3):
+        r = _long_result()
+        t = r.t
+        # a 9.6 Hz deflection growing by 30 % per 2.5 s (the last two quarters of 10 s)
+        r.tip_deflection[:, 1] = amp * np.exp(t * math.log(1.3) / 2.5) * np.sin(2 * np.pi * 9.6 * t)
+        m = r.metrics()
+        before = (t >= 5.0) & (t < 7.5)
+        last = t >= 7.5
+        d2 = r.tip_deflection[:, 1]
+        ratio = np.sqrt(np.mean(d2[last] ** 2)) / np.sqrt(np.mean(d2[before] ** 2))
+        assert ratio == pytest.approx(1.3, rel=0.02)
+        assert m["growth_ratio"] == pytest.approx(ratio, rel=1e-12)
+        assert m["stable"] is False
+        # the same oscillation growing by 10 % only: stable
+        r.tip_deflection[:, 1] = amp * np.exp(t * math.log(1.1) / 2.5) * np.sin(2 * np.pi * 9.6 * t)
+        assert r.metrics()["stable"] is True
+    # a growing tracking error counts too
+    r = _long_result()
+    r.tip_angle[:, 0] = r.reference[:, 0] - 1e-6 * np.exp(r.t / 4.0) * np.cos(30 * r.t)
+    assert r.metrics()["stable"] is False
+
+
+def test_growth_windows_follow_the_move_end():
+    from tlfm_rs.scenario import growth_ratio
+
+    t = np.arange(1001) * 0.01  # 10 s
+    x = np.where(t < 8.0, 1.0, 2.0)[:, None]  # steps up at 8 s
+    # move ends at 4 s < T/2: windows [5, 7.5) and [7.5, 10]
+    expect = np.sqrt(np.mean(x[t >= 7.5] ** 2)) / np.sqrt(np.mean(x[(t >= 5) & (t < 7.5)] ** 2))
+    assert growth_ratio(t, x, move_end=4.0) == pytest.approx(expect)
+    # move ends at 7 s: windows [7, 8.5) and [8.5, 10]
+    expect = np.sqrt(np.mean(x[t >= 8.5] ** 2)) / np.sqrt(np.mean(x[(t >= 7) & (t < 8.5)] ** 2))
+    assert growth_ratio(t, x, move_end=7.0) == pytest.approx(expect)
+    assert math.isnan(growth_ratio(t, x, move_end=9.9))  # too little after the move
+
+
+@pytest.mark.parametrize("duration, stable", [(30.0, False)])
+def test_shipped_pd_old_gains_judged_unstable_over_30_s(duration, stable):
+    """The former PD defaults (kp 6/0.6, kd 0.5/0.04, 5 ms rate filter) grow a 9.5 Hz mode."""
+    old = PdController(kp=(6.0, 0.6), kd=(0.5, 0.04), rate_filter_s=0.005)
+    m = run_scenario(old, duration=duration).metrics()
+    assert m["stable"] is stable
+    assert m["growth_ratio"] > 1.2
+    # the finite, |e| < 0.5 rad test alone passed it
+    assert max(m["max_tracking_error_mrad"]) < 500 and m["torque_at_limit_fraction"] == 0.0

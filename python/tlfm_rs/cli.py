@@ -1,8 +1,13 @@
 """The ``tlfm-rs`` command.
 
 ``tlfm-rs compare``
-    Run controllers on one scenario, print a table of metrics, optionally write JSON
-    ``{"scenario": {...}, "results": {name: metrics}}`` and comparison plots.
+    Run controllers on one scenario (at one or several seeds), print a table of metrics,
+    optionally write JSON ``{"scenario": {...}, "results": {name: median metrics}, "worst":
+    {name: worst metrics}, "per_seed": {seed: {name: metrics}}}`` and comparison plots (first
+    seed).  With one seed, median and worst are that run's metrics.
+``tlfm-rs tune CONTROLLER``
+    Tune one controller on the tuning scenarios (:mod:`tlfm_rs.tuning`): Optuna TPE, one line
+    of progress per trial, a resumable study file, the result written to the presets.
 ``tlfm-rs sweep``
     A robustness sweep over a grid of scenarios on Dask, resumable Parquet results, robustness
     maps and ``summary.md``; see :mod:`tlfm_rs.sweep`.
@@ -130,6 +135,13 @@ def _switch(text: str) -> tuple[float, float]:
     return t_s, _payload(kg_text)
 
 
+def _seeds(text: str) -> list[int]:
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError("expected a comma-separated list of seeds, e.g. 0,1,2")
+    return list(dict.fromkeys(_count(p) for p in parts))
+
+
 def _names(text: str) -> list[str]:
     names = [n.strip().lower() for n in text.split(",")]
     if not any(names):
@@ -192,13 +204,34 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--sensors", choices=["ideal", "realistic"], default=None,
                       help="a sensor preset (tlfm_rs.Sensors.ideal / .realistic) instead of "
                       "--noise/--quantization/--bias")
-    cmp_.add_argument("--seed", type=_count, default=0, metavar="N", help="noise seed (default 0)")
+    seeds = cmp_.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=_count, default=None, metavar="N",
+                       help="seed of the noise and the identification record (default 0)")
+    seeds.add_argument("--seeds", type=_seeds, default=None, metavar="N,N,...",
+                       help="run every controller once per seed and report the median and "
+                       "the worst of each metric (e.g. 0,1,2)")
     cmp_.add_argument("--json", type=str, default=None, metavar="PATH",
                       help="write scenario and metrics as JSON")
     cmp_.add_argument("--plot", type=str, default=None, metavar="DIR",
                       help="write comparison figures (PNG) to DIR")
     cmp_.add_argument("--jobs", type=_jobs, default=2, metavar="N",
                       help="worker processes, >= 1 (default 2; 1 runs in this process)")
+
+    tun = sub.add_parser("tune", help="tune a controller on the tuning scenarios (Optuna TPE)")
+    tun.add_argument("controller", type=str.lower, metavar="CONTROLLER",
+                     help="controller with a search space (pd, pdff, stc, nac, nampc)")
+    tun.add_argument("--trials", type=_count, default=60, metavar="N",
+                     help="trial budget of the study (default 60; trials already in the "
+                     "study file count)")
+    tun.add_argument("--out", type=Path, default=None, metavar="FILE",
+                     help="presets file to update (default: the package's tuned.json)")
+    tun.add_argument("--study", type=Path, default=None, metavar="FILE",
+                     help="study journal, for interrupting and resuming (default "
+                     "tune-CONTROLLER.journal)")
+    tun.add_argument("--duration", type=_positive, default=6.0, metavar="S",
+                     help="length of each tuning run, s (default 6: the 3 s move and 3 s at "
+                     "rest)")
+    tun.add_argument("--note", type=str, default="", help="text stored with the provenance")
 
     pap = sub.add_parser("paper", help="the paper study: report, figures and data")
     pap.add_argument("--out", type=str, default="out/paper", metavar="DIR",
@@ -285,21 +318,24 @@ def _table(results: dict[str, dict[str, Any]]) -> str:
     def pair(v: Sequence[float], digits: int = 3) -> str:
         return "/".join(f"{x:.{digits}g}" for x in v)
 
-    header = ["controller", "stable", "e2 max mm", "e max mrad", "e rms mrad", "e final mrad",
-              "d2 max mm", "tau max Nm", "settle s", "step us med/p99"]
+    header = ["controller", "stable", "e2 max mm", "cart max/rms mm", "e max mm",
+              "e rms mrad", "e final mrad", "d2 max mm", "tau max Nm", "settle s",
+              "step us med/p99"]
     rows = [header]
     for name, m in results.items():
         step = m["controller_step_us"]
         rows.append([
             name,
             "yes" if m["stable"] else "NO",
-            f"{m['max_tracking_error_mm']:.3g}",
-            pair(m["max_tracking_error_mrad"]),
+            f"{m['max_link2_error_mm']:.3g}",
+            f"{m['max_cartesian_error_mm']:.3g}/{m['rms_cartesian_error_mm']:.3g}",
+            pair(m["max_tracking_error_mm"]),
             pair(m["rms_tracking_error_mrad"]),
             pair(m["final_tracking_error_mrad"]),
             f"{m['max_tip_deflection_mm']:.3g}",
             pair(m["max_torque_nm"]),
-            f"{m['deflection_settling_s']:.3g}",
+            ("not settled" if m["deflection_settling_s"] is None
+             else f"{m['deflection_settling_s']:.3g}"),
             f"{step['median']:.3g}/{step['p99']:.3g}",
         ])
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
@@ -370,7 +406,15 @@ def _header(kwargs: dict[str, Any], names: Sequence[str], model_payload: float |
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from tlfm_rs.report import Job, Progress, comparison_figures, json_ready, run_jobs
+    from tlfm_rs.report import (
+        SEED_TAG,
+        Job,
+        Progress,
+        aggregate_metrics,
+        comparison_figures,
+        json_ready,
+        run_jobs,
+    )
     from tlfm_rs.scenario import run_scenario  # noqa: F401 - import errors surface early
 
     _check_controllers(args.controllers)
@@ -382,30 +426,47 @@ def _compare(args: argparse.Namespace) -> int:
         "td": args.td,
         "duration": args.duration,
         "payload_switch": args.payload_switch,
-        "sensors": _sensors(args),
     }
+    seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
+    sensors = {seed: _sensors(args, seed) for seed in seeds}
+    kwargs["sensors"] = sensors[seeds[0]]
     _validate_scenario(kwargs)
-    print(_header(kwargs, args.controllers, args.model_payload), flush=True)
-    jobs = [Job("compare", name, kwargs, model_payload=args.model_payload)
-            for name in args.controllers]
+    print(_header(kwargs, args.controllers, args.model_payload)
+          + (f"; seeds {','.join(str(s) for s in seeds)}" if len(seeds) > 1 else ""), flush=True)
+    jobs = [Job("compare", name, {**kwargs, "sensors": sensors[seed]},
+                model_payload=args.model_payload, label=f"{name}{SEED_TAG}{seed}")
+            for seed in seeds for name in args.controllers]
     progress = Progress(len(jobs), enabled=len(jobs) > 1 and sys.stderr.isatty())
     runs = run_jobs(jobs, workers=args.jobs, progress=progress)["compare"]
-    metrics = {name: res.metrics() for name, res in runs.items()}
-    print(_table(metrics))
-    scenario = dict(next(iter(runs.values())).scenario)
-    scenario["controllers"] = list(runs)
+    per_seed = {seed: {name: runs[f"{name}{SEED_TAG}{seed}"].metrics()
+                       for name in args.controllers} for seed in seeds}
+    median: dict[str, dict[str, Any]] = {}
+    worst: dict[str, dict[str, Any]] = {}
+    for name in args.controllers:
+        median[name], worst[name] = aggregate_metrics([per_seed[s][name] for s in seeds])
+    if len(seeds) == 1:
+        print(_table(median))
+    else:
+        print(f"median over seeds {','.join(str(s) for s in seeds)}")
+        print(_table(median))
+        print(f"\nworst over seeds {','.join(str(s) for s in seeds)}")
+        print(_table(worst))
+    first = {name: runs[f"{name}{SEED_TAG}{seeds[0]}"] for name in args.controllers}
+    scenario = dict(next(iter(first.values())).scenario)
+    scenario["controllers"] = list(first)
+    scenario.pop("seed", None)
+    scenario["seeds"] = list(seeds)
     written: list[Path] = []
     if json_path is not None:
-        json_path.write_text(
-            json.dumps(json_ready({"scenario": scenario, "results": metrics}), indent=2,
-                       allow_nan=False) + "\n",
-            encoding="utf-8",
-        )
+        doc = {"scenario": scenario, "results": median, "worst": worst,
+               "per_seed": {str(s): per_seed[s] for s in seeds}}
+        json_path.write_text(json.dumps(json_ready(doc), indent=2, allow_nan=False) + "\n",
+                             encoding="utf-8")
         written.append(json_path)
     if plot_dir is not None:
-        figs = comparison_figures(runs, plot_dir, "compare", title=_title(scenario))
+        figs = comparison_figures(first, plot_dir, "compare", title=_title(scenario))
         written += list(figs.values())
-        for name, res in runs.items():
+        for name, res in first.items():
             res.plot(path=plot_dir / f"compare_{name}.png")
             written.append(plot_dir / f"compare_{name}.png")
     for path in written:
@@ -413,8 +474,9 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sensors(args: argparse.Namespace) -> Any:
-    """The :class:`tlfm_rs.Sensors` of the command line (the model is identified through them)."""
+def _sensors(args: argparse.Namespace, seed: int) -> Any:
+    """The :class:`tlfm_rs.Sensors` of the command line at ``seed`` (the model is identified
+    through them)."""
     from tlfm_rs.sensors import Sensors
 
     if args.sensors is not None:
@@ -422,9 +484,9 @@ def _sensors(args: argparse.Namespace) -> Any:
             raise UsageError("tlfm-rs: error: --sensors replaces --noise, --quantization and "
                              "--bias: give one or the others")
         preset = Sensors.realistic if args.sensors == "realistic" else Sensors.ideal
-        return preset(seed=args.seed)
+        return preset(seed=seed)
     return Sensors(noise=args.noise, quantization=args.quantization, bias=tuple(args.bias),
-                   seed=args.seed)
+                   seed=seed)
 
 
 def _validate_scenario(kwargs: dict[str, Any]) -> None:
@@ -458,6 +520,20 @@ def _title(scenario: dict[str, Any]) -> str:
         if not meter.is_ideal:
             text += f", {meter.label()}"
     return text
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from tlfm_rs.tuning import search_space, tune
+
+    search_space(args.controller)  # SettingError (exit 2) for a controller without one
+    if args.trials < 1:
+        raise UsageError("tlfm-rs: error: --trials must be at least 1")
+    entry = tune(args.controller, trials=args.trials, storage=args.study, out=args.out,
+                 duration=args.duration, note=args.note)
+    print(f"{args.controller}: best J = {entry['objective_mm']:.4g} mm "
+          f"({entry['provenance']['completed_trials']} trials); options "
+          f"{json.dumps(entry['options'])}")
+    return 0
 
 
 def _paper(args: argparse.Namespace) -> int:
@@ -550,6 +626,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _compare(args)
         if args.command == "sweep":
             return _sweep(args)
+        if args.command == "tune":
+            return _tune(args)
         return _paper(args)
     except UsageError as exc:
         print(str(exc), file=sys.stderr)

@@ -17,6 +17,7 @@ tests little; these make the adaptation do work.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -33,13 +34,20 @@ from tlfm_rs.scenario import ScenarioResult, _scenario_label, paper_reference, r
 from tlfm_rs.sensors import Sensors, resolve
 
 __all__ = [
+    "CLAIM_METRICS",
+    "DEFAULT_CONTROLLERS",
     "EXTRA_SCENARIOS",
     "PAPER_FIGURES",
     "PAPER_RESULTS",
     "PAPER_SCENARIOS",
+    "SEED_TAG",
+    "TIE_FACTOR",
     "ExtraScenario",
     "Job",
     "Progress",
+    "aggregate_metrics",
+    "claim_check_lines",
+    "claim_verdict",
     "comparison_figures",
     "deflection_floor",
     "json_ready",
@@ -52,37 +60,37 @@ __all__ = [
 #: Values the paper publishes (Pradhan & Subudhi 2014, Section V-C/D simulation, Section VI
 #: experiment; tabulated in ``docs/model.md``, "Published results").  Keys: ``"simulation"`` /
 #: ``"experiment"`` → payload (kg) → controller → metric, with the metric names of
-#: :meth:`ScenarioResult.metrics`: ``max_tip_deflection_mm`` (link 2), ``max_tracking_error_mm``
+#: :meth:`ScenarioResult.metrics`: ``max_tip_deflection_mm`` (link 2), ``max_link2_error_mm``
 #: (link 2 tip) and ``max_torque_nm`` ([joint 1, joint 2]; the experiment section gives no torques).
 PAPER_RESULTS: dict[str, dict[float, dict[str, dict[str, Any]]]] = {
     "simulation": {
         0.157: {
-            "nampc": {"max_tip_deflection_mm": 0.01, "max_tracking_error_mm": 0.08,
+            "nampc": {"max_tip_deflection_mm": 0.01, "max_link2_error_mm": 0.08,
                       "max_torque_nm": [0.32, 0.32]},
-            "stc": {"max_tip_deflection_mm": 0.09, "max_tracking_error_mm": 0.21,
+            "stc": {"max_tip_deflection_mm": 0.09, "max_link2_error_mm": 0.21,
                     "max_torque_nm": [0.86, 0.9]},
-            "nac": {"max_tip_deflection_mm": 0.12, "max_tracking_error_mm": 0.6,
+            "nac": {"max_tip_deflection_mm": 0.12, "max_link2_error_mm": 0.6,
                     "max_torque_nm": [1.03, 1.29]},
         },
         0.457: {
-            "nampc": {"max_tip_deflection_mm": 0.01, "max_tracking_error_mm": 0.2,
+            "nampc": {"max_tip_deflection_mm": 0.01, "max_link2_error_mm": 0.2,
                       "max_torque_nm": [0.4, 0.46]},
-            "stc": {"max_tip_deflection_mm": 0.08, "max_tracking_error_mm": 0.7,
+            "stc": {"max_tip_deflection_mm": 0.08, "max_link2_error_mm": 0.7,
                     "max_torque_nm": [1.05, 1.6]},
-            "nac": {"max_tip_deflection_mm": 0.16, "max_tracking_error_mm": 1.63,
+            "nac": {"max_tip_deflection_mm": 0.16, "max_link2_error_mm": 1.63,
                     "max_torque_nm": [1.26, 1.75]},
         },
     },
     "experiment": {
         0.157: {
-            "nampc": {"max_tip_deflection_mm": 0.13, "max_tracking_error_mm": 0.11},
-            "stc": {"max_tip_deflection_mm": 0.32, "max_tracking_error_mm": 0.25},
-            "nac": {"max_tip_deflection_mm": 0.38, "max_tracking_error_mm": 0.66},
+            "nampc": {"max_tip_deflection_mm": 0.13, "max_link2_error_mm": 0.11},
+            "stc": {"max_tip_deflection_mm": 0.32, "max_link2_error_mm": 0.25},
+            "nac": {"max_tip_deflection_mm": 0.38, "max_link2_error_mm": 0.66},
         },
         0.457: {
-            "nampc": {"max_tip_deflection_mm": 0.3, "max_tracking_error_mm": 0.27},
-            "stc": {"max_tip_deflection_mm": 0.45, "max_tracking_error_mm": 1.0},
-            "nac": {"max_tip_deflection_mm": 0.55, "max_tracking_error_mm": 1.95},
+            "nampc": {"max_tip_deflection_mm": 0.3, "max_link2_error_mm": 0.27},
+            "stc": {"max_tip_deflection_mm": 0.45, "max_link2_error_mm": 1.0},
+            "nac": {"max_tip_deflection_mm": 0.55, "max_link2_error_mm": 1.95},
         },
     },
 }
@@ -100,6 +108,10 @@ PAPER_SCENARIOS: dict[str, dict[str, Any]] = {
     "payload_0.457": {"payload": 0.457},
     "switch_0.157_to_0.457": {"payload": 0.157, "payload_switch": (4.0, 0.457)},
 }
+
+#: The controllers of ``tlfm-rs compare`` and ``tlfm-rs paper`` by default: the paper's three
+#: and the two practitioner's baselines (joint PD, PD + rigid inverse-dynamics feedforward).
+DEFAULT_CONTROLLERS: tuple[str, ...] = ("nampc", "stc", "nac", "pd", "pdff")
 
 #: Length of the paper's runs, s; shorter studies scale switch times by ``duration / 8``.
 PAPER_DURATION = 8.0
@@ -126,6 +138,9 @@ class ExtraScenario:
     variants : dict
         Extra rows: row label -> ``(display name, controller name, factory options)``; a row
         is added when its controller is among the requested ones.
+    seeds : tuple of int
+        Seeds to run (the noise and the identification record); with more than one, the
+        report gives the median and the worst of each metric over them.
     """
 
     title: str
@@ -134,6 +149,7 @@ class ExtraScenario:
     kwargs: dict[str, Any]
     model_payload: float | None = None
     variants: dict[str, tuple[str, str, dict[str, Any]]] = field(default_factory=dict)
+    seeds: tuple[int, ...] = (0,)
 
 
 #: Scenarios beyond the paper, run after :data:`PAPER_SCENARIOS` by ``tlfm-rs paper``.
@@ -166,11 +182,12 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
         description=(
             "The measured tip angles come from the realistic sensor preset "
             "(`Sensors.realistic()`: quantised in steps of 2π/2^14 = 0.383 mrad, plus 0.05 mrad "
-            "of white noise, seed 0); the identification experiment measures through the same "
-            "sensors, so every model is identified from a noisy, quantised record. Every "
+            "of white noise; seeds 0, 1, 2, with the median and the worst of each metric); the "
+            "identification experiment measures through the same sensors, so every model is identified from a noisy, quantised record. Every "
             "controller runs at its default settings; the metrics use the true angles."
         ),
         kwargs={"payload": 0.157, "sensors": Sensors.realistic(seed=0)},
+        seeds=(0, 1, 2),
     ),
     "realistic_sensors_0.457": ExtraScenario(
         title="Realistic sensors at 0.457 kg",
@@ -180,6 +197,7 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
             "sensors)."
         ),
         kwargs={"payload": 0.457, "sensors": Sensors.realistic(seed=0)},
+        seeds=(0, 1, 2),
     ),
 }
 
@@ -187,7 +205,7 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
 #: several settings of a controller (row label -> (display name, controller, factory options)).
 COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {}
 
-_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "nampc_calm": "C4",
+_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "pdff": "C6", "nampc_calm": "C4",
            "nampc_balanced": "C5"}
 
 
@@ -600,7 +618,7 @@ def _paper_value(payload: float, name: str, key: str, source: str = "simulation"
 
 def _sort_error(m: dict[str, Any]) -> float:
     """Sort key: link-2 max tracking error, non-finite values last."""
-    v = float(m["max_tracking_error_mm"])
+    v = float(m["max_link2_error_mm"])
     return v if math.isfinite(v) else math.inf
 
 
@@ -608,7 +626,7 @@ def _claim(m: dict[str, dict[str, Any]], challenger: str) -> tuple[bool, bool, b
     """(lower link-2 max error, lower RMS error on both links, no more peak torque) vs STC, NAC."""
     others = ("stc", "nac")
     c = m[challenger]
-    err = all(c["max_tracking_error_mm"] < m[o]["max_tracking_error_mm"] for o in others)
+    err = all(c["max_link2_error_mm"] < m[o]["max_link2_error_mm"] for o in others)
     rms = all(a < b for o in others
               for a, b in zip(c["rms_tracking_error_mrad"], m[o]["rms_tracking_error_mrad"]))
     tq = all(max(c["max_torque_nm"]) <= max(m[o]["max_torque_nm"]) for o in others)
@@ -697,6 +715,182 @@ def _is_paper_like(sc: dict[str, Any]) -> bool:
             and (model_payload is None or float(model_payload) == float(sc.get("payload", 0.157))))
 
 
+#: The claim check's metrics: key -> (label, value of a metrics dict).
+CLAIM_METRICS: dict[str, tuple[str, Any]] = {
+    "link2": ("link-2 arc error (max, mm)", lambda m: m["max_link2_error_mm"]),
+    "cartesian": ("Cartesian error (RMS, mm)", lambda m: m["rms_cartesian_error_mm"]),
+    "link1": ("link-1 error (max, mm)", lambda m: m["max_tracking_error_mm"][0]),
+    "torque": ("peak torque (N m)", lambda m: max(m["max_torque_nm"])),
+    "deflection": ("peak link-2 deflection (mm)", lambda m: m["max_tip_deflection_mm"]),
+}
+
+#: NAMPC ties another controller on a metric when their values are within this factor.
+TIE_FACTOR = 1.1
+
+
+def claim_verdict(nampc: float, other: float) -> str:
+    """``"wins"``, ``"ties"`` or ``"loses"``: NAMPC's value against another's (lower is better).
+
+    Ties are within a factor :data:`TIE_FACTOR` either way; a non-finite value loses.
+    """
+    a, b = float(nampc), float(other)
+    if not math.isfinite(a):
+        return "loses" if math.isfinite(b) else "ties"
+    if not math.isfinite(b):
+        return "wins"
+    if a * TIE_FACTOR < b:
+        return "wins"
+    if b * TIE_FACTOR < a:
+        return "loses"
+    return "ties"
+
+
+def claim_check_lines(
+    all_metrics: dict[str, dict[str, dict[str, Any]]], *, titles: dict[str, str] | None = None,
+) -> list[str]:
+    """The paper's claim checked per metric and scenario: where NAMPC wins, ties and loses.
+
+    For every scenario with an ``nampc`` row and every metric of :data:`CLAIM_METRICS`, NAMPC
+    (the median row when the scenario ran several seeds) against each other controller's row
+    (``@worst`` rows and NAMPC's own variants excluded): a win is a value lower by more than
+    :data:`TIE_FACTOR`, a loss higher by more, a tie in between.  An unstable run of the
+    opponent counts as a win, an unstable NAMPC as a loss.
+    """
+    lines = ["# Claim check: NAMPC against every other controller", "",
+             ("The paper claims NAMPC tracks better than STC and NAC with less deflection and "
+              "no more torque. Per scenario and metric, NAMPC against each other controller: "
+              f"**win** = NAMPC lower by more than a factor {TIE_FACTOR}, **loss** = higher by "
+              "more, tie in between (an unstable run loses). Noise scenarios compare the "
+              "median over their seeds. Every controller runs at its tuned preset; no "
+              "controller was tuned on any scenario of this report (docs/tuning.md)."), "",
+             "| scenario | " + " | ".join(v[0] for v in CLAIM_METRICS.values()) + " |",
+             "|---|" + "---|" * len(CLAIM_METRICS)]
+    totals = {k: {"wins": 0, "ties": 0, "loses": 0} for k in CLAIM_METRICS}
+    any_row = False
+    for key, metrics in all_metrics.items():
+        if "nampc" not in metrics:
+            continue
+        others = [n for n in metrics if n != "nampc" and not n.endswith("@worst")
+                  and not n.startswith("nampc")]
+        if not others:
+            continue
+        any_row = True
+        me = metrics["nampc"]
+        cells = []
+        for mkey, (_, value) in CLAIM_METRICS.items():
+            groups: dict[str, list[str]] = {"wins": [], "ties": [], "loses": []}
+            for o in others:
+                a = value(me) if me["stable"] else math.inf
+                b = value(metrics[o]) if metrics[o]["stable"] else math.inf
+                verdict = claim_verdict(a, b)
+                groups[verdict].append(o.upper())
+                totals[mkey][verdict] += 1
+            cells.append("; ".join(f"{v} vs {', '.join(names)}" for v, names in groups.items()
+                                   if names))
+        lines.append(f"| {(titles or {}).get(key, key)} | " + " | ".join(cells) + " |")
+    if not any_row:
+        return []
+    lines += ["", "Over all scenarios and opponents: " + "; ".join(
+        f"{CLAIM_METRICS[k][0]}: {t['wins']} wins, {t['ties']} ties, {t['loses']} losses"
+        for k, t in totals.items()) + ".", ""]
+    return lines
+
+
+def _titles(runs: dict[str, dict[str, ScenarioResult]],
+            extras: dict[str, ExtraScenario]) -> dict[str, str]:
+    out = {}
+    for key, per in runs.items():
+        spec = extras.get(key)
+        out[key] = spec.short if spec is not None else _heading(next(iter(per.values())).scenario)
+    return out
+
+
+#: Row-label suffix of a run at one of several seeds: ``"<row>@seed<N>"``.
+SEED_TAG = "@seed"
+
+
+def aggregate_metrics(runs: Sequence[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Median and worst of each metric over several runs (e.g. seeds) of one controller.
+
+    Parameters
+    ----------
+    runs : sequence of dict
+        :meth:`ScenarioResult.metrics` of each run.
+
+    Returns
+    -------
+    (median, worst) : (dict, dict)
+        Same keys as the inputs.  Numbers and per-link lists: the median and the largest value
+        (element-wise; NaN ignored unless every value is NaN); ``stable`` and ``settled``: the
+        share of runs holding (median dict: True when every run holds; the worst dict as well);
+        ``deflection_settling_s``: None in both when any run did not settle.
+    """
+    if not runs:
+        raise ValueError("aggregate_metrics needs at least one run")
+    median: dict[str, Any] = {}
+    worst: dict[str, Any] = {}
+    for key, first in runs[0].items():
+        vals = [r[key] for r in runs]
+        if isinstance(first, bool):
+            median[key] = worst[key] = all(bool(v) for v in vals)
+        elif key == "deflection_settling_s":
+            if any(v is None for v in vals):
+                median[key] = worst[key] = None
+            else:
+                median[key] = float(np.median(vals))
+                worst[key] = float(max(vals))
+        elif isinstance(first, dict):
+            med, wst = aggregate_metrics([dict(v) for v in vals])
+            median[key], worst[key] = med, wst
+        else:
+            arr = np.asarray([np.nan if v is None else v for v in vals], dtype=float)
+            with np.errstate(all="ignore"):
+                if np.all(np.isnan(arr)):
+                    med_v = wst_v = np.full(arr.shape[1:], np.nan)
+                else:
+                    import warnings
+
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", RuntimeWarning)
+                        med_v = np.nanmedian(arr, axis=0)
+                        wst_v = np.nanmax(arr, axis=0)
+            if arr.ndim == 1:
+                median[key], worst[key] = float(med_v), float(wst_v)
+            else:
+                median[key] = [float(v) for v in med_v]
+                worst[key] = [float(v) for v in wst_v]
+    return median, worst
+
+
+def _seeded_metrics(
+    per_ctrl: dict[str, ScenarioResult],
+) -> tuple[dict[str, dict[str, Any]], dict[str, tuple[str, str]], list[int]]:
+    """Metrics per row, with rows ``"<row>@seed<N>"`` folded into median and worst rows.
+
+    Returns the metrics (``"<row>"`` holds the median, ``"<row>@worst"`` the worst), the display
+    hints ``{label: (row, "median of N seeds" | "worst of N seeds")}`` and the seeds.
+    """
+    metrics: dict[str, dict[str, Any]] = {}
+    groups: dict[str, list[dict[str, Any]]] = {}
+    seeds: list[int] = []
+    for name, res in per_ctrl.items():
+        base, tag, seed = name.partition(SEED_TAG)
+        if tag:
+            groups.setdefault(base, []).append(res.metrics())
+            if int(seed) not in seeds:
+                seeds.append(int(seed))
+        else:
+            metrics[name] = res.metrics()
+    display: dict[str, tuple[str, str]] = {}
+    for base, runs in groups.items():
+        med, wst = aggregate_metrics(runs)
+        metrics[base] = med
+        metrics[base + "@worst"] = wst
+        display[base] = (base, f"median of {len(runs)} seeds")
+        display[base + "@worst"] = (base, f"worst of {len(runs)} seeds")
+    return metrics, display, sorted(seeds)
+
+
 def write_report(
     out_dir: str | Path,
     runs: dict[str, dict[str, ScenarioResult]],
@@ -744,6 +938,11 @@ def write_report(
         "gives one. Tracking error is "
         "e = reference − tip angle; metric definitions are in `docs/study.md`."),
         "",
+        ("Every controller runs at its tuned preset: the same tuning procedure and budget for "
+         "each (Optuna TPE, 60 trials), on tuning scenarios disjoint from this report (0.25 kg, "
+         "target (0.6, 0.3) rad in 3 s, with noise, with a mid-move switch to 0.35 kg; "
+         "`docs/tuning.md`). No controller was tuned on a scenario it is evaluated on here."),
+        "",
     ]
     if extras:
         lines += [("The paper's three scenarios come first; the scenarios under \"Beyond the "
@@ -757,7 +956,7 @@ def write_report(
     for key in ordered:
         per_ctrl = runs[key]
         spec = extras.get(key)
-        metrics = {name: res.metrics() for name, res in per_ctrl.items()}
+        metrics, seed_display, seeds = _seeded_metrics(per_ctrl)
         all_metrics[key] = metrics
         first = next(iter(per_ctrl.values()))
         sc = first.scenario
@@ -765,6 +964,9 @@ def write_report(
         switch = sc.get("payload_switch")
         paper_payload = payload if spec is None and _is_paper_like(sc) else None
         display = {k: v[0] for k, v in _variants(spec).items() if k in metrics}
+        base_names = dict(display)
+        for k, (base, kind) in seed_display.items():
+            display[k] = f"{base_names.get(base, base.upper())} ({kind})"
         if spec is not None and not beyond_started:
             beyond_started = True
             lines += ["# Beyond the paper", "",
@@ -788,11 +990,18 @@ def write_report(
                       f"reference{' with the heavier payload throughout' if switch else ''}): "
                       f"{floor:.3g} mm. Peak deflections below it are not reachable on this arm."),
                       ""]
+        if seeds:
+            lines += [(f"Seeds {', '.join(str(v) for v in seeds)}: each controller runs once "
+                       "per seed (noise and identification record); the rows give the median "
+                       "and the worst of each metric over the seeds (worst = largest error, "
+                       "deflection, torque and settling time; stable and settled only if every "
+                       "seed is)."), ""]
         lines += [
-            ("| controller | stable | link-2 max deflection (mm) | link-2 max error (mm) | "
-            "max error l1 / l2 (mrad) | RMS error l1 / l2 (mrad) | final error l1 / l2 (mrad) "
-            "| peak torque j1 / j2 (N m) | deflection settling (s) | step median / p99 (µs) |"),
-            "|---|---|---|---|---|---|---|---|---|---|",
+            ("| controller | stable | link-2 max error (mm) | Cartesian max / RMS (mm) | "
+            "max error l1 / l2 (mm) | RMS error l1 / l2 (mrad) | final error l1 / l2 (mrad) "
+            "| link-2 max deflection (mm) | peak torque j1 / j2 (N m) | deflection settling (s) "
+            "| step median / p99 (µs) |"),
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, m in metrics.items():
             def ours_paper(metric: str, ours: Any, _name: str = name,
@@ -801,14 +1010,16 @@ def write_report(
                 return _fmt(ours) if pv is None else f"{_fmt(ours)} ({_fmt(pv)})"
 
             step = m["controller_step_us"]
+            settle = m["deflection_settling_s"]
             lines.append(
                 f"| {display.get(name, name.upper())} | {_fmt(m['stable'])} "
-                f"| {ours_paper('max_tip_deflection_mm', m['max_tip_deflection_mm'])} "
-                f"| {ours_paper('max_tracking_error_mm', m['max_tracking_error_mm'])} "
-                f"| {_fmt(m['max_tracking_error_mrad'])} | {_fmt(m['rms_tracking_error_mrad'])} "
+                f"| {ours_paper('max_link2_error_mm', m['max_link2_error_mm'])} "
+                f"| {_fmt(m['max_cartesian_error_mm'])} / {_fmt(m['rms_cartesian_error_mm'])} "
+                f"| {_fmt(m['max_tracking_error_mm'])} | {_fmt(m['rms_tracking_error_mrad'])} "
                 f"| {_fmt(m['final_tracking_error_mrad'])} "
+                f"| {ours_paper('max_tip_deflection_mm', m['max_tip_deflection_mm'])} "
                 f"| {ours_paper('max_torque_nm', m['max_torque_nm'])} "
-                f"| {_fmt(m['deflection_settling_s'])} "
+                f"| {'not settled' if settle is None else _fmt(settle)} "
                 f"| {_fmt(step['median'])} / {_fmt(step['p99'])} |"
             )
         lines.append("")
@@ -817,14 +1028,16 @@ def write_report(
             if exp:
                 lines += ["Paper's experiment at this payload (deflection / error, mm): "
                           + "; ".join(f"{n.upper()} {_fmt(v['max_tip_deflection_mm'])} / "
-                                      f"{_fmt(v['max_tracking_error_mm'])}"
+                                      f"{_fmt(v['max_link2_error_mm'])}"
                                       for n, v in exp.items()) + ".", ""]
-        lines += _ranking_lines(metrics, challengers=list(display), display=display)
+        lines += _ranking_lines(metrics, display=display,
+                                challengers=[k for k in display if not k.endswith("@worst")])
         lines.append("")
         for fkey, path in (figures or {}).get(key, {}).items():
             rel = os.path.relpath(path, out)
             lines.append(f"![{key} {fkey}]({rel})")
         lines.append("")
+    lines += claim_check_lines(all_metrics, titles=_titles(runs, extras))
     lines += [
         "## Reading the numbers",
         "",
@@ -864,7 +1077,7 @@ def _variants(spec: ExtraScenario | None) -> dict[str, tuple[str, str, dict[str,
 
 
 def study_jobs(
-    controllers: Iterable[str] = ("nampc", "stc", "nac"),
+    controllers: Iterable[str] = DEFAULT_CONTROLLERS,
     *,
     duration: float = PAPER_DURATION,
     extra: bool = True,
@@ -893,18 +1106,27 @@ def study_jobs(
                  for label, (_, ctrl, opts) in COMMON_VARIANTS.items() if ctrl in names]
     if extra:
         for key, spec in EXTRA_SCENARIOS.items():
-            kw = _scaled_switch(spec.kwargs, duration)
-            jobs += [Job(key, name, kw, model_payload=spec.model_payload) for name in names]
-            jobs += [Job(key, ctrl, kw, options=dict(opts), model_payload=spec.model_payload,
-                         label=label)
-                     for label, (_, ctrl, opts) in _variants(spec).items() if ctrl in names]
+            base_kw = _scaled_switch(spec.kwargs, duration)
+            many = len(spec.seeds) > 1
+            for seed in spec.seeds:
+                if base_kw.get("sensors") is not None:
+                    kw = {**base_kw, "sensors": dataclasses.replace(base_kw["sensors"], seed=seed)}
+                else:
+                    kw = {**base_kw, "seed": seed}
+                tag = f"{SEED_TAG}{seed}" if many else ""
+                jobs += [Job(key, name, kw, model_payload=spec.model_payload,
+                             label=name + tag if tag else "")
+                         for name in names]
+                jobs += [Job(key, ctrl, kw, options=dict(opts), model_payload=spec.model_payload,
+                             label=label + tag)
+                         for label, (_, ctrl, opts) in _variants(spec).items() if ctrl in names]
     return jobs
 
 
 def run_paper(
     out_dir: str | Path = "out/paper",
     *,
-    controllers: Iterable[str] = ("nampc", "stc", "nac"),
+    controllers: Iterable[str] = DEFAULT_CONTROLLERS,
     workers: int = 2,
     scheduler: str | None = None,
     progress: bool = True,
@@ -966,7 +1188,12 @@ def run_paper(
             numbers = None
             title = spec.short
         labels = {k: v[0] for k, v in _variants(spec).items()}
-        figures[key] = comparison_figures(per_ctrl, out / "figures", key, title=title,
+        first_seed = f"{SEED_TAG}{spec.seeds[0]}" if spec is not None else ""
+        shown = {name.partition(SEED_TAG)[0]: res for name, res in per_ctrl.items()
+                 if SEED_TAG not in name or name.endswith(first_seed)}
+        if first_seed and len(spec.seeds) > 1:  # type: ignore[union-attr]
+            title += f", seed {spec.seeds[0]}"  # type: ignore[union-attr]
+        figures[key] = comparison_figures(shown, out / "figures", key, title=title,
                                           figure_numbers=numbers, labels=labels)
         if save_runs:
             for name, res in per_ctrl.items():

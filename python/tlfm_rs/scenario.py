@@ -31,12 +31,15 @@ __all__ = [
     "DIVERGENCE_DEFLECTION",
     "DIVERGENCE_RAD",
     "MAX_DURATION_S",
+    "REFERENCE_PREVIEW_S",
     "STABLE_ERROR_RAD",
     "TORQUE_LIMIT_NM",
     "Controller",
     "Plant",
     "ScenarioResult",
+    "growth_ratio",
     "paper_reference",
+    "rigid_tip_position",
     "run_scenario",
 ]
 
@@ -59,8 +62,97 @@ DIVERGENCE_DEFLECTION = 0.2
 #: Longest run :func:`run_scenario` accepts, s: 600 000 ticks at 1 ms, about 50 MB of records.
 MAX_DURATION_S = 600.0
 
+#: The reference window (s) the runner offers every controller at every tick: the longest
+#: horizon any controller's tuning range allows (NAMPC and NAC up to 50 model periods of 10 ms),
+#: so no controller sees more of the future than another may use.
+REFERENCE_PREVIEW_S = 0.5
+
 #: Deflection settling threshold, as a fraction of the peak link-2 tip deflection.
 SETTLING_FRACTION = 0.05
+
+#: A run has *settled* when its link-2 deflection stays inside the settling band for at least
+#: this long (s) before the end of the run (or for the last 10 % of a shorter run).
+SETTLING_HOLD_S = 0.5
+
+#: A run is unstable when a torque sits at its limit for more than this share of the samples.
+SATURATION_FRACTION = 0.01
+
+#: A run is unstable when, after the move, the RMS of the link-2 deflection or of a tracking
+#: error over the last quarter of the run exceeds the RMS over the quarter before it by more
+#: than this fraction (a growing oscillation, whatever its amplitude).
+GROWTH_LIMIT = 0.2
+
+#: Fewest samples per window for the growth test (shorter post-move records are not judged).
+GROWTH_MIN_SAMPLES = 20
+
+
+def rigid_tip_position(angles: np.ndarray, link_lengths: Sequence[float]) -> np.ndarray:
+    """End-point position (m) of a rigid two-link arm at tip angles ``angles`` (rad).
+
+    Parameters
+    ----------
+    angles : (N, 2) array_like
+        Relative angles ``(θ1, θ2)`` in rad (link 2's angle relative to link 1).
+    link_lengths : (2,) sequence of float
+        ``l1, l2`` in m.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(N, 2)``: ``[l1 cos θ1 + l2 cos(θ1 + θ2), l1 sin θ1 + l2 sin(θ1 + θ2)]``.
+    """
+    a = np.atleast_2d(np.asarray(angles, dtype=float))
+    l1, l2 = (float(v) for v in np.asarray(link_lengths, dtype=float))
+    g = a[:, 0] + a[:, 1]
+    return np.column_stack([l1 * np.cos(a[:, 0]) + l2 * np.cos(g),
+                            l1 * np.sin(a[:, 0]) + l2 * np.sin(g)])
+
+
+def growth_ratio(t: np.ndarray, signals: np.ndarray, *, move_end: float) -> float:
+    """Largest RMS ratio "last window / window before" over the columns of ``signals``.
+
+    The windows are the last two quarters of the run when the move ends before half of it,
+    otherwise the two halves of the record after the move: with ``T = t[-1]`` and
+    ``s = max(T/2, move_end)``, ``[s, (s+T)/2)`` and ``[(s+T)/2, T]``.
+
+    Parameters
+    ----------
+    t : (N,) ndarray
+        Sample times, s.
+    signals : (N, m) ndarray
+        The signals judged (any units; each column on its own).
+    move_end : float
+        End of the reference move, s.
+
+    Returns
+    -------
+    float
+        ``max_j rms(last_j) / rms(before_j)``; ``inf`` when a column grows from exactly zero;
+        NaN when a window holds fewer than :data:`GROWTH_MIN_SAMPLES` samples or a value is
+        non-finite.  Columns that are zero in both windows count as ratio 0.
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(signals, dtype=float).reshape(t.size, -1)
+    if t.size == 0:
+        return float("nan")
+    end = float(t[-1])
+    start = max(0.5 * end, float(move_end))
+    mid = 0.5 * (start + end)
+    before = (t >= start) & (t < mid)
+    last = t >= mid
+    if before.sum() < GROWTH_MIN_SAMPLES or last.sum() < GROWTH_MIN_SAMPLES:
+        return float("nan")
+    if not (np.all(np.isfinite(x[before])) and np.all(np.isfinite(x[last]))):
+        return float("nan")
+    rms_b = np.sqrt(np.mean(x[before] ** 2, axis=0))
+    rms_l = np.sqrt(np.mean(x[last] ** 2, axis=0))
+    ratios = []
+    for b, a in zip(rms_b, rms_l):
+        if b > 0:
+            ratios.append(a / b)
+        else:
+            ratios.append(math.inf if a > 0 else 0.0)
+    return float(max(ratios))
 
 
 # --------------------------------------------------------------------------------------------
@@ -121,13 +213,15 @@ class Controller(Protocol):
     name : str
         Short label used in tables, plots and JSON (e.g. ``"nampc"``).
     preview : int
-        Number of future reference samples the controller wants at every tick (``≥ 0``).
+        Number of future reference samples the controller needs at every tick (``≥ 0``).
 
     Notes
     -----
     Tick ``k`` is time ``k·dt``.  At tick ``k`` the runner calls ``step(k, y, reference)`` with
     the measured tip angles ``y`` (rad, shape ``(2,)``, noisy if the scenario says so) and
-    ``reference[i] = r(k + 1 + i)``, ``i = 0 … preview−1`` (rad, shape ``(preview, 2)``;
+    ``reference[i] = r(k + 1 + i)``, ``i = 0 … P−1`` (rad, shape ``(P, 2)``), where
+    ``P = max(preview, round(REFERENCE_PREVIEW_S / dt))``: every controller is offered the
+    same window of the reference (:data:`REFERENCE_PREVIEW_S`), and more if it asks for more;
     beyond the end of the run the preview continues the analytic reference, so a short run
     sees the same preview as the same window of a long one).  The returned torques
     (N m, shape ``(2,)``) are held over ``[k·dt, (k+1)·dt)``; the runner clips them to its
@@ -196,6 +290,9 @@ class ScenarioResult:
     stopped_at : float or None
         For a run the runner stopped because it diverged: the time (s) of the last valid
         sample; every row after it is NaN.  None for a complete run.
+    tip_position : (N, 2) ndarray or None
+        True Cartesian end-point position in m (deflections included), when the plant
+        reports it (``FlexibleArm.tip_position``).
     """
 
     t: np.ndarray
@@ -209,6 +306,7 @@ class ScenarioResult:
     link_lengths: np.ndarray = field(default_factory=lambda: np.array([0.202, 0.202]))
     step_time_ns: np.ndarray | None = None
     stopped_at: float | None = None
+    tip_position: np.ndarray | None = None
 
     # ---- derived signals ------------------------------------------------------------------
 
@@ -217,47 +315,97 @@ class ScenarioResult:
         """``e = reference − tip_angle`` in rad, shape (N, 2)."""
         return self.reference - self.tip_angle
 
+    def reference_position(self) -> np.ndarray:
+        """Rigid forward kinematics of the reference tip angles, m, shape (N, 2).
+
+        ``p_r = [l1 cos r1 + l2 cos(r1 + r2), l1 sin r1 + l2 sin(r1 + r2)]``: where the end
+        effector is when both links are straight and at their reference tip angles.
+        """
+        return rigid_tip_position(self.reference, self.link_lengths)
+
+    @property
+    def cartesian_error(self) -> np.ndarray:
+        """Distance between the true end point and :meth:`reference_position`, m, shape (N,).
+
+        The true end point is ``tip_position`` (deflections included) when the plant reported
+        it, otherwise the rigid forward kinematics of the true tip angles.
+        """
+        tip = self.tip_position
+        if tip is None:
+            tip = rigid_tip_position(self.tip_angle, self.link_lengths)
+        return np.linalg.norm(tip - self.reference_position(), axis=1)
+
     def metrics(self) -> dict[str, Any]:
-        """Scalar summary of the run (plain Python types, JSON-ready).
+        """Scalar summary of the run (plain Python types, JSON-ready; NaN for "no value").
 
         Returns
         -------
         dict
+            ``max_cartesian_error_mm`` and ``rms_cartesian_error_mm`` (float: max and RMS of
+            :attr:`cartesian_error`, mm),
+            ``max_tracking_error_mm`` ([link 1, link 2], ``l_i·max|e_i|``, mm),
+            ``max_link2_error_mm`` (float, the link-2 tip arc ``l2·max|e2|``, mm: the paper's
+            metric),
             ``max_tip_deflection_mm`` (float, link 2, max |d2|),
-            ``max_tracking_error_mm`` (float, link 2, ``l2·max|e2|``),
             ``max_tracking_error_mrad`` ([link 1, link 2]),
             ``rms_tracking_error_mrad`` ([link 1, link 2], over the whole run),
             ``final_tracking_error_mrad`` ([link 1, link 2], |e| at the last sample),
             ``max_torque_nm`` ([joint 1, joint 2], max |τ|),
-            ``deflection_settling_s`` (float, last sample time at which |d2| exceeds 5 % of
-            its peak; 0.0 if the deflection is identically zero),
+            ``torque_at_limit_fraction`` (float, share of the samples with a torque at its
+            limit),
+            ``deflection_settling_s`` (float or None: time of the last sample at which |d2|
+            exceeds 5 % of its peak, 0.0 if the deflection is identically zero; None when the
+            run never settles),
+            ``settled`` (bool: the deflection stays inside the 5 % band for the last
+            :data:`SETTLING_HOLD_S` s of the run, or the last 10 % of it if shorter),
+            ``growth_ratio`` (float or None: the largest RMS ratio of the growth test, see
+            :func:`growth_ratio`; None when the record after the move is too short to judge),
             ``controller_step_us`` ({``median``, ``p99``} wall time of ``controller.step``),
-            ``stable`` (bool: every sample finite and every |e| < 0.5 rad).
+            ``stable`` (bool: see Notes).
 
         Notes
         -----
+        ``stable`` is False when any of these holds (``docs/study.md``):
+
+        - a sample is non-finite or the run stopped early, or an ``|e_i|`` reaches
+          :data:`STABLE_ERROR_RAD`;
+        - a torque sits at its limit (``scenario["torque_limit"]``, default
+          :data:`TORQUE_LIMIT_NM`) for more than :data:`SATURATION_FRACTION` of the samples;
+        - an oscillation grows: after the move (``scenario["td"]``; a result without it is not
+          judged on growth), the RMS of the link-2
+          deflection or of either tracking error over the last quarter of the run exceeds the
+          RMS over the quarter before it by more than :data:`GROWTH_LIMIT` (20 %), whatever
+          the amplitude (:func:`growth_ratio`).
+
         On a run stopped early (``stopped_at`` set) the extrema, RMS and final values are taken
-        over the samples recorded before the stop, and ``stable`` is False.
+        over the samples recorded before the stop.
         """
         n_valid = self._n_valid()
         sl = slice(0, max(n_valid, 1))
         e = self.tracking_error[sl]
         d2 = np.abs(self.tip_deflection[sl, 1])
         tau = self.torque[sl]
-        l2 = float(self.link_lengths[1])
+        lengths = np.asarray(self.link_lengths, dtype=float)
         abs_e = np.abs(e)
+        t_valid = self.t[sl]
 
         def _max(x: np.ndarray, axis: int | None = None) -> Any:
             with np.errstate(all="ignore"):
                 return np.nanmax(x, axis=axis) if np.any(np.isfinite(x)) else np.nan
 
         peak = _max(d2)
-        settling = 0.0
+        settling: float | None = 0.0
+        settled = True
         if np.isfinite(peak) and peak > 0:
             above = np.flatnonzero(d2 > SETTLING_FRACTION * peak)
-            settling = float(self.t[above[-1]]) if above.size else 0.0
+            settling = float(t_valid[above[-1]]) if above.size else 0.0
+            t_end = float(t_valid[-1])
+            hold = min(SETTLING_HOLD_S, 0.1 * t_end)
+            settled = bool(self.stopped_at is None and t_end - settling >= hold - 1e-12)
         elif not np.isfinite(peak):
-            settling = float("nan")
+            settled = False
+        if not settled:
+            settling = None
 
         if self.step_time_ns is not None and n_valid > 0:
             us = np.asarray(self.step_time_ns[:n_valid], dtype=float) / 1e3
@@ -271,18 +419,40 @@ class ScenarioResult:
             and np.all(np.isfinite(self.torque))
             and np.all(np.isfinite(self.tip_deflection))
         )
+        limit = np.asarray(self.scenario.get("torque_limit", TORQUE_LIMIT_NM), dtype=float)
         with np.errstate(invalid="ignore"):
-            stable = bool(finite and np.all(np.abs(self.tracking_error) < STABLE_ERROR_RAD))
+            at_limit = np.any(np.abs(tau) >= limit * (1.0 - 1e-9), axis=1)
+        sat_fraction = float(np.mean(at_limit)) if at_limit.size else 0.0
+        td = self.scenario.get("td")
+        growth = float("nan") if td is None else growth_ratio(
+            t_valid, np.column_stack([self.tip_deflection[sl, 1], e]), move_end=float(td)
+        )
+        with np.errstate(invalid="ignore"):
+            stable = bool(
+                finite
+                and np.all(np.abs(self.tracking_error) < STABLE_ERROR_RAD)
+                and sat_fraction <= SATURATION_FRACTION
+                and not (growth > 1.0 + GROWTH_LIMIT)
+            )
         with np.errstate(all="ignore"):
             rms = np.sqrt(np.nanmean(e**2, axis=0))
+            cart = self.cartesian_error[sl]
+            cart_rms = float(np.sqrt(np.nanmean(cart**2)))
+        per_link = [float(v * 1e3) for v in lengths * _max(abs_e, axis=0)]
         return {
+            "max_cartesian_error_mm": float(_max(cart) * 1e3),
+            "rms_cartesian_error_mm": cart_rms * 1e3,
+            "max_tracking_error_mm": per_link,
+            "max_link2_error_mm": per_link[1],
             "max_tip_deflection_mm": float(peak * 1e3),
-            "max_tracking_error_mm": float(l2 * _max(abs_e[:, 1]) * 1e3),
             "max_tracking_error_mrad": [float(v * 1e3) for v in _max(abs_e, axis=0)],
             "rms_tracking_error_mrad": [float(v * 1e3) for v in rms],
             "final_tracking_error_mrad": [float(v * 1e3) for v in abs_e[-1]],
             "max_torque_nm": [float(v) for v in _max(np.abs(tau), axis=0)],
+            "torque_at_limit_fraction": sat_fraction,
             "deflection_settling_s": settling,
+            "settled": settled,
+            "growth_ratio": None if math.isnan(growth) else float(growth),
             "controller_step_us": step_us,
             "stable": stable,
         }
@@ -403,6 +573,9 @@ class ScenarioResult:
             tip_deflection=self.tip_deflection,
             joint_angle=joint,
             has_joint_angle=np.array(self.joint_angle is not None),
+            tip_position=(self.tip_position if self.tip_position is not None
+                          else np.full((n, 2), np.nan)),
+            has_tip_position=np.array(self.tip_position is not None),
             link_lengths=np.asarray(self.link_lengths, dtype=float),
             step_time_ns=steps,
             stopped_at=np.array(np.nan if self.stopped_at is None else self.stopped_at),
@@ -442,6 +615,8 @@ class ScenarioResult:
                 link_lengths=z["link_lengths"],
                 step_time_ns=z["step_time_ns"],
                 stopped_at=None if math.isnan(stopped) else stopped,
+                tip_position=(z["tip_position"] if "has_tip_position" in z.files
+                              and bool(z["has_tip_position"]) else None),
             )
 
 
@@ -700,6 +875,7 @@ def run_scenario(
     n_ticks = round(duration / dt)
     n = n_ticks + 1
     t = np.arange(n) * dt
+    preview = max(preview, round(REFERENCE_PREVIEW_S / dt))  # the same window for everyone
     # The reference is analytic: the preview past the run's last tick continues it, so a run
     # shorter than the move is not told to stop where the run happens to end.
     ref_all = paper_reference(np.arange(n + preview) * dt, target=target_arr, td=td)
@@ -708,6 +884,8 @@ def run_scenario(
     tau_rec = np.full((n, 2), np.nan)
     joint0 = _joint_angles(arm)
     joint = np.full((n, 2), np.nan) if joint0 is not None else None
+    pos_fn = getattr(arm, "tip_position", None)
+    pos = np.full((n, 2), np.nan) if callable(pos_fn) else None
     step_ns = np.zeros(n, dtype=np.int64)
     rng = meter.generator("run")
     switch_tick = None if switch is None else math.ceil(switch[0] / dt - 1e-9)
@@ -737,6 +915,8 @@ def run_scenario(
         defl[k] = d
         if joint is not None:
             joint[k] = _joint_angles(arm)
+        if pos is not None:
+            pos[k] = pos_fn()  # type: ignore[misc]
         window = ref_all[k + 1 : k + 1 + preview]
         t0 = perf()
         u = controller.step(k, y_meas, window)
@@ -782,6 +962,8 @@ def run_scenario(
         tau_rec[k_stop:] = np.nan
         if joint is not None:
             joint[k_stop:] = np.nan
+        if pos is not None:
+            pos[k_stop:] = np.nan
         step_ns[k_stop:] = 0
         stopped_at = float(t[k_stop - 1]) if k_stop > 0 else 0.0
     return ScenarioResult(
@@ -796,4 +978,5 @@ def run_scenario(
         link_lengths=lengths,
         step_time_ns=step_ns,
         stopped_at=stopped_at,
+        tip_position=pos,
     )

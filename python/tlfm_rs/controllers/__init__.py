@@ -28,7 +28,7 @@ from __future__ import annotations
 import importlib
 from typing import Any, Callable
 
-from tlfm_rs.controllers.pd import PdController
+from tlfm_rs.controllers.pd import PdController, PdffController
 from tlfm_rs.errors import SettingError
 
 __all__ = [
@@ -37,11 +37,13 @@ __all__ = [
     "ControllerFactory",
     "ModelProvider",
     "PdController",
+    "PdffController",
     "available",
     "identify",
     "lazy",
     "make_controller",
     "make_pd",
+    "make_pdff",
     "model_options",
     "set_model_provider",
 ]
@@ -77,9 +79,21 @@ def make_pd(*, payload_hint: float | None = None, model: Any = None, **options: 
     return PdController(**options)
 
 
+def make_pdff(*, payload_hint: float | None = None, model: Any = None, **options: Any) -> Any:
+    """Factory of the PD + rigid inverse-dynamics feedforward baseline; ignores ``model``.
+
+    The feedforward's nominal model carries ``payload_hint`` (the payload a user weighed before
+    the run; 0.157 kg when None), unless ``options`` give ``params`` or ``payload``.
+    """
+    if "params" not in options and "payload" not in options:
+        options["payload"] = 0.157 if payload_hint is None else float(payload_hint)
+    return PdffController(**options)
+
+
 #: Registry: controller name -> factory.
 CONTROLLERS: dict[str, ControllerFactory] = {
     "pd": make_pd,
+    "pdff": make_pdff,
 }
 CONTROLLERS["nampc"] = lazy("tlfm_rs.controllers.nampc:make_nampc")
 CONTROLLERS["stc"] = lazy("tlfm_rs.controllers.stc:make_stc")
@@ -152,9 +166,10 @@ def available() -> list[str]:
 
 
 def make_controller(
-    name: str, *, payload_hint: float | None = None, model: Any = None, **options: Any
+    name: str, *, payload_hint: float | None = None, model: Any = None, preset: bool = True,
+    **options: Any,
 ) -> Any:
-    """Build the controller registered as ``name``.
+    """Build the controller registered as ``name``, at its tuned preset unless told otherwise.
 
     Parameters
     ----------
@@ -165,6 +180,10 @@ def make_controller(
     model : object, optional
         The identified model (from :func:`tlfm_rs.identification.identify_model`), shared by every
         controller of a comparison.
+    preset : bool
+        Start from the controller's tuned preset (:func:`tlfm_rs.tuning.tuned_options`, the
+        package's ``tuned.json``); ``options`` override single settings.  False: the factory's
+        own defaults.
     **options
         Passed to the factory.
 
@@ -179,4 +198,8 @@ def make_controller(
         raise SettingError(
             f"unknown controller {name!r} (available: {', '.join(available())})"
         )
+    if preset:
+        from tlfm_rs.tuning import tuned_options
+
+        options = {**tuned_options(key), **options}
     return factory(payload_hint=payload_hint, model=model, **options)

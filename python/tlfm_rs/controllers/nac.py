@@ -264,3 +264,13 @@ def make_nac(
     ``payload_hint`` is not used: the NAC follows the payload through its online RLS.
     """
     return NacController(model, **options)
+
+
+#: Settings ``tlfm_rs.tuning`` searches for ``nac``: ``(kind, low, high, scale, default)``.
+#: The horizon (model periods) reaches the 0.5 s reference window every controller is offered.
+SEARCH_SPACE: dict[str, tuple] = {
+    "horizon": ("int", 3, 50, "log", 23),
+    "rho": ("float", 1e-5, 1e-1, "log", 1e-3),
+    "forgetting": ("float", 0.99, 1.0, "linear", 0.998),
+    "p0": ("float", 1e-4, 1e2, "log", 1e-2),
+}

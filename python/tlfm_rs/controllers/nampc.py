@@ -508,3 +508,19 @@ def _noise_gains(model: Any) -> np.ndarray:
                 w[channel, lag] -= value
         gains[i] = np.sum(w * w, axis=1)
     return gains
+
+
+#: Settings ``tlfm_rs.tuning`` searches for ``nampc``: ``(kind, low, high, scale, default)``.
+#: Horizon up to 50 model periods (the 0.5 s reference window every controller is offered);
+#: ``r_du``'s default 0 is entered as the range's floor 1e-6.
+SEARCH_SPACE: dict[str, tuple] = {
+    "horizon": ("int", 10, 50, "linear", DEFAULT_SETTINGS["horizon"]),
+    "moves": ("int", 1, 8, "linear", DEFAULT_SETTINGS["moves"]),
+    "q[0]": ("float", 0.1, 10.0, "log", 1.0),
+    "q[1]": ("float", 0.1, 10.0, "log", 1.0),
+    "r_u": ("float", 1e-5, 1e-1, "log", 1e-3),
+    "r_du": ("float", 1e-6, 1.0, "log", 1e-6),
+    "p0": ("float", 1.0, 1e4, "log", DEFAULT_SETTINGS["p0"]),
+    "forgetting": ("float", 0.99, 1.0, "linear", DEFAULT_SETTINGS["forgetting"]),
+    "dead_zone": ("float", 0.0, 10.0, "linear", DEFAULT_SETTINGS["dead_zone"]),
+}

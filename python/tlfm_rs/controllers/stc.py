@@ -476,6 +476,9 @@ class StcController:
         RLS settings, see :class:`ModelTracker`.
     adapt : bool
         Adapt the models and redesign online (False: fixed design from the identified model).
+    feedforward_gain : float
+        Scale ``g ≥ 0`` of the model-based feedforward of the reference from the preview
+        (:meth:`_feedforward`; 0 = the PID alone).
     torque_limit : float or (2,) sequence
         Input limits, N m.
     name : str
@@ -496,10 +499,15 @@ class StcController:
         p0: float = 1e-2,
         trace_max: float | None = None,
         adapt: bool = True,
+        feedforward_gain: float = 0.0,
         torque_limit: Limits = 2.0,
         name: str = "stc",
     ) -> None:
         self.view = reduced_model(model_view(model))
+        if not (np.isfinite(feedforward_gain) and feedforward_gain >= 0):
+            raise SettingError(
+                f"feedforward_gain must be finite and >= 0, got {feedforward_gain!r}")
+        self.feedforward_gain = float(feedforward_gain)
         self.bandwidth_hz = _limits(bandwidth_hz, "bandwidth_hz")
         if not (np.isfinite(damping) and damping > 0):
             raise SettingError(f"damping must be finite and > 0, got {damping!r}")
@@ -518,7 +526,8 @@ class StcController:
         self.name = str(name)
         self._rls = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max, "adapt": adapt}
         self.tracker = ModelTracker(self.view, **self._rls)
-        self.preview = self.view.decimation
+        # r(t+1) for the PID and r(t+2) for the model-based feedforward
+        self.preview = 2 * self.view.decimation
         # per-tick design for the reduced models' degrees: ΔA 3, B 2, P 4 (module docstring)
         self._dioph = FixedDegreeDiophantine(3, 2, 4, minimal="y")
         self._p_cache: dict[tuple[float, float, float, float], np.ndarray] = {}
@@ -529,6 +538,7 @@ class StcController:
         self._r = np.tile(np.asarray(y0, float), (3, 1))  # r(t-1), r(t), r(t+1)
         self._dv = np.zeros((2, 2))  # Δv(t-2), Δv(t-1)
         self._u = np.zeros(2)
+        self._u_fb = np.zeros(2)  # the PID's share of u (u minus the feedforward)
         self.d = np.eye(2)
         self._x = [np.ones(2), np.ones(2)]
         self._yp = [np.zeros(3), np.zeros(3)]
@@ -707,14 +717,47 @@ class StcController:
             else:
                 x_term = float(x[1:] @ self._dv[::-1, i][: x.size - 1])
             dv[i] = drive - float(yp @ yi) - x_term
+        u_ff = self._feedforward(ref) if self.feedforward_gain > 0.0 else np.zeros(2)
         # np.clip's own arithmetic, without its wrapper
-        u = np.minimum(np.maximum(self._u + self.d @ dv, -self.torque_limit), self.torque_limit)
-        applied = np.linalg.solve(self.d, u - self._u)
+        u = np.minimum(np.maximum(self._u_fb + self.d @ dv + u_ff, -self.torque_limit),
+                       self.torque_limit)
+        u_fb = u - u_ff
+        applied = np.linalg.solve(self.d, u_fb - self._u_fb)
         self._dv[0] = self._dv[1]
         self._dv[1] = applied
         self._u = u
+        self._u_fb = u_fb
         self.tracker.apply(u)
         return u.copy()
+
+    def _feedforward(self, ref: np.ndarray) -> np.ndarray:
+        """Model-based feedforward (N m) of the reference from the adapted reduced models.
+
+        The reduced model ``Δy(t+1) = α Δy(t) + B1 u(t) + B2 u(t−1)`` (per link ``α``, MISO
+        ``B``) held at a constant torque gives ``Δy(t+1) − α Δy(t) = B(1) u``, ``B(1) = B1 + B2``
+        (the adapted low-frequency gain matrix).  The feedforward asks that of the reference,
+        centred on the two model periods ``u(t)`` acts on::
+
+            u_ff = g · B(1)⁻¹ · ½ [(Δr(t+1) + Δr(t+2)) − α (Δr(t) + Δr(t+1))]
+
+        with ``r(t+1), r(t+2)`` from the preview.  Not the exact inverse (it would cancel link
+        1's zero outside the unit circle); zero when ``B(1)`` is singular.
+        """
+        m = self.view.decimation
+        r_m1, r_0, r_1 = self._r[0], self._r[1], self._r[2]
+        r_2 = ref[2 * m - 1]
+        d0, d1, d2 = r_0 - r_m1, r_1 - r_0, r_2 - r_1
+        ths = self.tracker.thetas
+        alpha = np.array([float(th[0]) for th in ths])
+        b_gain = np.array([[th[1] + th[2], th[3] + th[4]] for th in ths], dtype=float)
+        w = 0.5 * ((d1 + d2) - alpha * (d0 + d1))
+        try:
+            u_ff = np.linalg.solve(b_gain, w)
+        except np.linalg.LinAlgError:
+            return np.zeros(2)
+        if not np.all(np.isfinite(u_ff)):
+            return np.zeros(2)
+        return self.feedforward_gain * u_ff
 
 
 def make_stc(
@@ -725,3 +768,14 @@ def make_stc(
     ``payload_hint`` is not used: the STC follows the payload through its online RLS.
     """
     return StcController(model, **options)
+
+
+#: Settings ``tlfm_rs.tuning`` searches for ``stc``: ``(kind, low, high, scale, default)``.
+SEARCH_SPACE: dict[str, tuple] = {
+    "bandwidth_hz": ("float", 0.3, 2.5, "log", DEFAULT_BANDWIDTH_HZ),
+    "damping": ("float", 0.5, 1.5, "linear", DEFAULT_DAMPING),
+    "extra_pole_factor": ("float", 0.8, 3.0, "log", DEFAULT_EXTRA_POLE_FACTOR),
+    "derivative_weight": ("float", 0.0, 1.0, "linear", 1.0),
+    "forgetting": ("float", 0.99, 1.0, "linear", 0.998),
+    "feedforward_gain": ("float", 0.0, 1.5, "linear", 0.0),
+}

@@ -1,0 +1,393 @@
+"""One tuning procedure for every controller: Optuna TPE on scenarios kept apart from the report.
+
+Every registered controller that can be tuned exposes its settings and their ranges as data
+(``SEARCH_SPACE`` in its module, collected in :data:`SEARCH_SPACES`).  :func:`tune` searches
+that space with Optuna's TPE sampler (seeded) for the same budget of trials whatever the
+controller, on the three :data:`TUNING_SCENARIOS`, none of which is a scenario of the report
+(``tlfm-rs paper``):
+
+- ``payload_0.25``: 0.25 kg, target (0.6, 0.3) rad, move of 3 s;
+- ``noise_0.25``: the same with 1e-4 rad white noise on the measured tip angles
+  (``Sensors(noise=1e-4, seed=0)``; the model is identified through the same sensors);
+- ``switch_0.25_to_0.35``: the same move, the payload switched 0.25 → 0.35 kg at 1.5 s
+  (mid-move, unannounced).
+
+Each scenario's model is identified once (it does not depend on the controller's settings) and
+every trial gets a fresh copy.  The objective of a trial (:func:`objective_value`) is the mean
+over the scenarios of
+
+``J = rms_cartesian_error_mm + EFFORT_WEIGHT · rms_torque_nm + UNSTABLE_PENALTY · (not stable)``
+
+with ``rms_torque_nm = sqrt(mean(τ1² + τ2²))`` of the applied torque and ``stable`` the verdict
+of :meth:`tlfm_rs.scenario.ScenarioResult.metrics`; a run that raises a library error counts
+as ``FAILED_PENALTY``.  A controller may add a design check (``design_check``: PD and PD+FF
+require a stable closed loop linearised about the target at 0 and 1.0 kg); a trial failing it
+scores ``UNSTABLE_PENALTY`` per scenario without running.  The first trial of every study is
+the controller's shipped default, so a tuned preset is never worse than the default on the
+tuning objective.
+
+The study lives in a file (Optuna journal storage), so an interrupted ``tlfm-rs tune`` resumes
+where it stopped.  The best settings go to a presets file (the package's ``tuned.json`` by
+default) with their provenance; :func:`tuned_options` reads them, and
+:func:`tlfm_rs.controllers.make_controller` uses them as every controller's defaults.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import datetime
+import json
+import math
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Callable, TextIO
+
+import numpy as np
+
+from tlfm_rs.errors import SettingError, TlfmError
+from tlfm_rs.sensors import Sensors
+
+__all__ = [
+    "DEFAULT_TRIALS",
+    "EFFORT_WEIGHT",
+    "FAILED_PENALTY",
+    "PRESETS_PATH",
+    "SEARCH_SPACES",
+    "TUNING_SCENARIOS",
+    "UNSTABLE_PENALTY",
+    "objective_value",
+    "options_from_params",
+    "search_space",
+    "tune",
+    "tuned_options",
+    "tuned_presets",
+]
+
+#: Trials per controller (the same budget for every controller).
+DEFAULT_TRIALS = 60
+#: Weight of the torque effort in the objective, mm per N m of RMS torque.
+EFFORT_WEIGHT = 1.0
+#: Added to a scenario's objective when its run is not stable, mm.
+UNSTABLE_PENALTY = 100.0
+#: A scenario's objective when its run raised a library error, mm.
+FAILED_PENALTY = 1000.0
+#: Seed of the TPE sampler.
+SAMPLER_SEED = 0
+
+#: The package's presets file.
+PRESETS_PATH = Path(__file__).with_name("tuned.json")
+
+_MOVE = {"target": (0.6, 0.3), "td": 3.0}
+
+#: Tuning scenarios: key -> ``run_scenario`` keywords (``duration`` is set by :func:`tune`).
+#: Disjoint from every scenario of the report (other payloads, target and move time).
+TUNING_SCENARIOS: dict[str, dict[str, Any]] = {
+    "payload_0.25": {"payload": 0.25, **_MOVE},
+    "noise_0.25": {"payload": 0.25, **_MOVE, "sensors": Sensors(noise=1e-4, seed=0)},
+    "switch_0.25_to_0.35": {"payload": 0.25, **_MOVE, "payload_switch": (1.5, 0.35)},
+}
+
+#: Length of a tuning run, s (the move of 3 s and 3 s at rest, where a growing oscillation
+#: shows; see the growth test of ``ScenarioResult.metrics``).
+TUNING_DURATION = 6.0
+
+#: Where each controller's ``SEARCH_SPACE`` (and optional ``design_check``) lives.
+_SPACE_MODULES: dict[str, str] = {
+    "pd": "tlfm_rs.controllers.pd:PD_SEARCH_SPACE",
+    "pdff": "tlfm_rs.controllers.pd:PDFF_SEARCH_SPACE",
+    "stc": "tlfm_rs.controllers.stc:SEARCH_SPACE",
+    "nac": "tlfm_rs.controllers.nac:SEARCH_SPACE",
+    "nampc": "tlfm_rs.controllers.nampc:SEARCH_SPACE",
+}
+_CHECKS: dict[str, str] = {
+    "pd": "tlfm_rs.controllers.pd:design_check",
+    "pdff": "tlfm_rs.controllers.pd:design_check",
+}
+
+
+def _load(path: str) -> Any:
+    import importlib
+
+    module, _, attr = path.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+class _Spaces(Mapping):
+    """Read-only view ``name -> search space`` that imports each controller module lazily."""
+
+    def __getitem__(self, key: str) -> dict[str, tuple]:
+        return dict(_load(_SPACE_MODULES[key]))
+
+    def __iter__(self):
+        return iter(_SPACE_MODULES)
+
+    def __len__(self) -> int:
+        return len(_SPACE_MODULES)
+
+
+#: ``controller name -> {setting: (kind, low, high, scale, default)}``: ``kind`` is
+#: ``"float"`` or ``"int"``, ``scale`` ``"log"`` or ``"linear"``, ``default`` the value of the
+#: shipped default's trial.  A setting ``"name[i]"`` is element ``i`` of a per-link pair.
+SEARCH_SPACES: Mapping[str, dict[str, tuple]] = _Spaces()
+
+
+def search_space(name: str) -> dict[str, tuple]:
+    """The search space of controller ``name`` (see :data:`SEARCH_SPACES`).
+
+    Raises
+    ------
+    SettingError
+        If the controller exposes none.
+    """
+    key = str(name).strip().lower()
+    if key not in _SPACE_MODULES:
+        raise SettingError(
+            f"controller {name!r} has no search space (tunable: {', '.join(sorted(_SPACE_MODULES))})"
+        )
+    return dict(SEARCH_SPACES[key])
+
+
+def options_from_params(params: Mapping[str, Any]) -> dict[str, Any]:
+    """Factory options from flat trial parameters: ``"kp[0]", "kp[1]"`` become ``kp=(…, …)``."""
+    out: dict[str, Any] = {}
+    pairs: dict[str, dict[int, Any]] = {}
+    for key, value in params.items():
+        base, bracket, rest = key.partition("[")
+        v = int(value) if isinstance(value, (int, np.integer)) and not isinstance(value, bool) \
+            else float(value)
+        if bracket:
+            pairs.setdefault(base, {})[int(rest.rstrip("]"))] = v
+        else:
+            out[key] = v
+    for base, items in pairs.items():
+        out[base] = tuple(items[i] for i in sorted(items))
+    return out
+
+
+def objective_value(metrics: Mapping[str, Any], rms_torque_nm: float) -> float:
+    """A tuning scenario's objective (mm): Cartesian RMS + effort + penalty if unstable."""
+    cart = float(metrics["rms_cartesian_error_mm"])
+    if not math.isfinite(cart) or not math.isfinite(rms_torque_nm):
+        return FAILED_PENALTY
+    j = cart + EFFORT_WEIGHT * float(rms_torque_nm)
+    if not metrics["stable"]:
+        j += UNSTABLE_PENALTY
+    return min(j, FAILED_PENALTY)
+
+
+def _rms_torque(torque: np.ndarray) -> float:
+    tau = np.asarray(torque, dtype=float)
+    tau = tau[np.all(np.isfinite(tau), axis=1)]
+    return float(np.sqrt(np.mean(np.sum(tau**2, axis=1)))) if tau.size else math.nan
+
+
+_MODELS: dict[str, Any] = {}
+
+
+def _scenario_model(spec: dict[str, Any]) -> Any:
+    """A fresh copy of the identified model of ``spec``, identified once per process.
+
+    The model does not depend on the controller's settings, so every trial of a study starts
+    from the same identified model of its scenario.
+    """
+    from tlfm_rs.controllers import identify
+    from tlfm_rs.engine import model_key
+
+    key = model_key(spec)
+    if key not in _MODELS:
+        _MODELS[key] = identify(**spec)
+    model = _MODELS[key]
+    return None if model is None else copy.deepcopy(model)
+
+
+def _scenario_kwargs(duration: float) -> dict[str, dict[str, Any]]:
+    return {k: {**v, "duration": float(duration)} for k, v in TUNING_SCENARIOS.items()}
+
+
+def evaluate(
+    name: str, options: Mapping[str, Any], *, duration: float = TUNING_DURATION,
+    scenarios: Mapping[str, Mapping[str, Any]] | None = None,
+) -> tuple[float, dict[str, float]]:
+    """Objective of controller ``name`` at factory ``options`` on the tuning scenarios.
+
+    Returns
+    -------
+    (float, dict)
+        The mean objective (mm) and the per-scenario values.
+    """
+    from tlfm_rs.report import Job, _model_spec, _run_job
+
+    kw_all = scenarios if scenarios is not None else _scenario_kwargs(duration)
+    check_path = _CHECKS.get(name)
+    if check_path is not None and not _load(check_path)(dict(options)):
+        per = {key: UNSTABLE_PENALTY for key in kw_all}
+        return float(np.mean(list(per.values()))), per
+    per: dict[str, float] = {}
+    for key, kw in kw_all.items():
+        job = Job(key, name, dict(kw), options={"preset": False, **options})
+        try:
+            _, res, _ = _run_job({"job": job}, _scenario_model(_model_spec(job)))
+        except (TlfmError, np.linalg.LinAlgError, FloatingPointError, OverflowError):
+            per[key] = FAILED_PENALTY
+            continue
+        per[key] = objective_value(res.metrics(), _rms_torque(res.torque))
+    return float(np.mean(list(per.values()))), per
+
+
+def tune(
+    name: str,
+    *,
+    trials: int = DEFAULT_TRIALS,
+    storage: str | Path | None = None,
+    out: str | Path | None = None,
+    duration: float = TUNING_DURATION,
+    progress: TextIO | None = None,
+    note: str = "",
+    evaluate_fn: Callable[..., tuple[float, dict[str, float]]] | None = None,
+) -> dict[str, Any]:
+    """Tune controller ``name`` on the tuning scenarios and store the best settings.
+
+    Parameters
+    ----------
+    name : str
+        A controller with a search space (:data:`SEARCH_SPACES`).
+    trials : int
+        Total trial budget of the study (``≥ 1``); trials already in ``storage`` count, so a
+        resumed study runs only the rest.
+    storage : str or Path, optional
+        The study's journal file (default ``tune-<name>.journal`` in the current directory).
+    out : str or Path, optional
+        Presets file to update with the result (default: the package's ``tuned.json``).
+    duration : float
+        Length of each tuning run, s (the move takes 3 s; shorter runs are for tests).
+    progress : TextIO, optional
+        Where to print one line per trial (default stderr; pass ``io.StringIO()`` to silence).
+    note : str
+        Free text stored with the provenance (e.g. why the runs were shortened).
+    evaluate_fn : callable, optional
+        Stand-in for :func:`evaluate` (tests).
+
+    Returns
+    -------
+    dict
+        The preset entry written: ``options``, ``objective_mm``, ``per_scenario_mm`` and the
+        provenance.
+    """
+    try:
+        import optuna
+        from optuna.storages import JournalStorage
+        from optuna.storages.journal import JournalFileBackend
+    except ImportError:  # pragma: no cover - the optional extra is missing
+        raise SettingError("tuning needs Optuna: pip install 'tlfm-rs[tune]'") from None
+    from tlfm_rs import __version__
+
+    key = str(name).strip().lower()
+    space = search_space(key)
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise SettingError(f"trials must be an integer >= 1, got {trials!r}")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration)
+            and duration >= TUNING_SCENARIOS["switch_0.25_to_0.35"]["payload_switch"][0]):
+        raise SettingError(f"duration must cover the payload switch at 1.5 s, got {duration!r}")
+    stream = sys.stderr if progress is None else progress
+    path = Path(storage) if storage is not None else Path(f"tune-{key}.journal")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    store = JournalStorage(JournalFileBackend(str(path)))
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.TPESampler(seed=SAMPLER_SEED)
+    study = optuna.create_study(study_name=f"tlfm-rs-{key}", storage=store, sampler=sampler,
+                                direction="minimize", load_if_exists=True)
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if not study.trials:
+        study.enqueue_trial({k: spec[4] for k, spec in space.items()})
+    evaluate_impl = evaluate if evaluate_fn is None else evaluate_fn
+    start = time.perf_counter()
+    todo = trials - len(done)
+
+    def objective(trial: Any) -> float:
+        params = {}
+        for k, (kind, low, high, scale, _default) in space.items():
+            if kind == "int":
+                params[k] = trial.suggest_int(k, int(low), int(high), log=scale == "log")
+            else:
+                params[k] = trial.suggest_float(k, float(low), float(high), log=scale == "log")
+        value, per = evaluate_impl(key, options_from_params(params), duration=duration)
+        trial.set_user_attr("per_scenario_mm", per)
+        return value
+
+    def report(study_: Any, trial: Any) -> None:
+        n = len([t for t in study_.trials if t.state == optuna.trial.TrialState.COMPLETE])
+        best = study_.best_value if n else float("nan")
+        stream.write(f"tune {key}: trial {n}/{trials}  J = {trial.value:.4g} mm  "
+                     f"best = {best:.4g} mm  ({time.perf_counter() - start:.0f} s)\n")
+        stream.flush()
+
+    if todo > 0:
+        study.optimize(objective, n_trials=todo, callbacks=[report], catch=())
+    best = study.best_trial
+    completed = len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE])
+    entry = {
+        "options": options_from_params(best.params),
+        "objective_mm": float(best.value),
+        "per_scenario_mm": dict(best.user_attrs.get("per_scenario_mm", {})),
+        "provenance": {
+            "scenarios": {k: json.loads(json.dumps(v, default=_jsonable))
+                          for k, v in _scenario_kwargs(duration).items()},
+            "budget_trials": int(trials),
+            "completed_trials": int(completed),
+            "best_trial": int(best.number),
+            "sampler": f"optuna TPESampler(seed={SAMPLER_SEED}), optuna {optuna.__version__}",
+            "first_trial": "the shipped default settings",
+            "objective": ("mean over the scenarios of rms_cartesian_error_mm + "
+                          f"{EFFORT_WEIGHT} * rms_torque_nm + {UNSTABLE_PENALTY} if not stable "
+                          f"({FAILED_PENALTY} if the run fails)"),
+            "search_space": {k: list(v) for k, v in space.items()},
+            "package_version": __version__,
+            "date": datetime.date.today().isoformat(),
+            "note": note,
+        },
+    }
+    _write_preset(Path(out) if out is not None else PRESETS_PATH, key, entry)
+    return entry
+
+
+def _jsonable(v: Any) -> Any:
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return dataclasses.asdict(v)
+    return list(v)
+
+
+def _write_preset(path: Path, name: str, entry: dict[str, Any]) -> None:
+    data = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+    data[name] = entry
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+_PRESETS: list[dict[str, Any]] = []
+
+
+def tuned_presets(path: str | Path | None = None) -> dict[str, Any]:
+    """All tuned presets with their provenance (the package's ``tuned.json`` by default)."""
+    if path is not None:
+        p = Path(path)
+        return json.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
+    if not _PRESETS:
+        _PRESETS.append(json.loads(PRESETS_PATH.read_text(encoding="utf-8"))
+                        if PRESETS_PATH.exists() else {})
+    return copy.deepcopy(_PRESETS[0])
+
+
+def tuned_options(name: str) -> dict[str, Any]:
+    """Factory options of controller ``name``'s tuned preset (``{}`` when it has none).
+
+    Per-link pairs come back as tuples.
+    """
+    entry = tuned_presets().get(str(name).strip().lower())
+    if not entry:
+        return {}
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in entry["options"].items()}

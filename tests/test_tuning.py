@@ -1,0 +1,146 @@
+"""The tuner: a tiny real budget, resume, presets and the wall between tuning and report."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+
+optuna = pytest.importorskip("optuna")
+
+from tlfm_rs import tuning
+from tlfm_rs.controllers import available, make_controller
+from tlfm_rs.report import EXTRA_SCENARIOS, PAPER_SCENARIOS
+
+SHORT = 1.6  # s: covers the switch at 1.5 s; enough to exercise the machinery
+
+
+def _report_scenarios() -> list[dict]:
+    out = [dict(kw) for kw in PAPER_SCENARIOS.values()]
+    out += [dict(spec.kwargs) for spec in EXTRA_SCENARIOS.values()]
+    return out
+
+
+def _same_scenario(a: dict, b: dict) -> bool:
+    """Same plant, move and switch (the report's keywords default to the paper's move)."""
+    def key(kw: dict) -> tuple:
+        sw = kw.get("payload_switch")
+        return (float(kw.get("payload", 0.157)),
+                tuple(np.round(kw.get("target", (math.pi / 4, math.pi / 6)), 9)),
+                float(kw.get("td", 4.0)), None if sw is None else tuple(sw))
+    return key(a) == key(b)
+
+
+def test_tuning_scenarios_are_disjoint_from_the_report():
+    for kw in tuning.TUNING_SCENARIOS.values():
+        for rep in _report_scenarios():
+            assert not _same_scenario(kw, rep)
+        assert kw["target"] == (0.6, 0.3) and kw["td"] == 3.0 and kw["payload"] == 0.25
+    assert tuning.TUNING_SCENARIOS["switch_0.25_to_0.35"]["payload_switch"] == (1.5, 0.35)
+    assert tuning.TUNING_SCENARIOS["noise_0.25"]["sensors"].noise == (1e-4, 1e-4)
+
+
+def test_every_tunable_controller_exposes_its_space_as_data():
+    for name in ("pd", "pdff", "stc", "nac", "nampc"):
+        assert name in available()
+        space = tuning.search_space(name)
+        assert space
+        for key, (kind, low, high, scale, default) in space.items():
+            assert kind in ("float", "int") and scale in ("log", "linear")
+            assert low < high and low <= default <= high, (name, key)
+            if scale == "log":
+                assert low > 0
+    with pytest.raises(ValueError, match="no search space"):
+        tuning.search_space("nosuch")
+
+
+def test_options_from_params_builds_pairs():
+    opts = tuning.options_from_params({"kp[1]": 0.5, "kp[0]": 4.0, "horizon": 12, "rho": 0.1})
+    assert opts == {"kp": (4.0, 0.5), "horizon": 12, "rho": 0.1}
+    assert isinstance(opts["horizon"], int)
+
+
+def test_objective_adds_effort_and_penalty():
+    m = {"rms_cartesian_error_mm": 0.2, "stable": True}
+    assert tuning.objective_value(m, 0.05) == pytest.approx(0.2 + tuning.EFFORT_WEIGHT * 0.05)
+    m["stable"] = False
+    assert tuning.objective_value(m, 0.05) == pytest.approx(
+        0.2 + tuning.EFFORT_WEIGHT * 0.05 + tuning.UNSTABLE_PENALTY)
+    m["rms_cartesian_error_mm"] = float("nan")
+    assert tuning.objective_value(m, 0.05) == tuning.FAILED_PENALTY
+
+
+def test_tiny_real_tuning_resumes_and_never_sees_a_report_scenario(tmp_path, monkeypatch):
+    from tlfm_rs import report
+
+    seen: list[dict] = []
+    real_run = report.run_scenario
+
+    def spy(ctrl, **kwargs):
+        seen.append(dict(kwargs))
+        return real_run(ctrl, **kwargs)
+
+    monkeypatch.setattr(report, "run_scenario", spy)
+    out, study = tmp_path / "tuned.json", tmp_path / "pd.journal"
+    log = io.StringIO()
+    entry = tuning.tune("pd", trials=2, storage=study, out=out, duration=SHORT, progress=log)
+    assert "trial 1/2" in log.getvalue() and "trial 2/2" in log.getvalue()
+    assert len(seen) == 2 * 3 or len(seen) == 3  # the second trial may fail the design check
+    for kw in seen:
+        assert any(_same_scenario(kw, t) for t in tuning.TUNING_SCENARIOS.values())
+        assert not any(_same_scenario(kw, rep) for rep in _report_scenarios())
+    # the first trial is the shipped default
+    first = optuna.load_study(study_name="tlfm-rs-pd", storage=optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(study)))).trials[0]
+    assert first.params == {k: v[4] for k, v in tuning.search_space("pd").items()}
+    data = json.loads(out.read_text())
+    assert data["pd"] == json.loads(json.dumps(entry))
+    prov = entry["provenance"]
+    assert prov["budget_trials"] == 2 and prov["completed_trials"] == 2
+    assert set(prov["scenarios"]) == set(tuning.TUNING_SCENARIOS)
+    assert {"objective", "package_version", "date", "sampler"} <= set(prov)
+    assert set(entry["options"]) == {"kp", "kd", "rate_filter_s"}
+    # resume: one more trial, the first two kept
+    log2 = io.StringIO()
+    entry2 = tuning.tune("pd", trials=3, storage=study, out=out, duration=SHORT, progress=log2)
+    assert "trial 3/3" in log2.getvalue() and "trial 1/" not in log2.getvalue()
+    assert entry2["provenance"]["completed_trials"] == 3
+    assert entry2["objective_mm"] <= entry["objective_mm"]
+
+
+def test_make_controller_uses_the_tuned_preset(monkeypatch):
+    monkeypatch.setattr(tuning, "_PRESETS", [{"pd": {"options": {"kp": [3.0, 0.3]}}}])
+    c = make_controller("pd")
+    np.testing.assert_array_equal(c.kp, [3.0, 0.3])
+    assert make_controller("pd", kp=1.0).kp.tolist() == [1.0, 1.0]  # options override
+    np.testing.assert_array_equal(make_controller("pd", preset=False).kp, [6.0, 0.6])
+
+
+def test_shipped_presets_carry_their_provenance():
+    presets = tuning.tuned_presets()
+    for name, entry in presets.items():
+        assert name in available()
+        prov = entry["provenance"]
+        assert set(prov["scenarios"]) == set(tuning.TUNING_SCENARIOS)
+        assert prov["budget_trials"] == tuning.DEFAULT_TRIALS
+        assert prov["completed_trials"] >= prov["budget_trials"]
+        space = tuning.search_space(name)
+        flat = {}
+        for k, v in entry["options"].items():
+            if isinstance(v, list):
+                flat.update({f"{k}[{i}]": x for i, x in enumerate(v)})
+            else:
+                flat[k] = v
+        assert set(flat) == set(space)
+        for k, v in flat.items():
+            assert space[k][1] <= v <= space[k][2]
+
+
+def test_cli_tune_rejects_unknown_controller(capsys):
+    from tlfm_rs.cli import main
+
+    assert main(["tune", "nosuch", "--trials", "1"]) == 2
+    assert "no search space" in capsys.readouterr().err
