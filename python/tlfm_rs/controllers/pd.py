@@ -293,12 +293,11 @@ def closed_loop_poles(
     target: Sequence[float] = (np.pi / 4, np.pi / 6),
     params: object | None = None,
     modes_per_link: int = 2,
-    step: float = 1e-6,
 ) -> np.ndarray:
     """Eigenvalues (1/s) of the PD loop on the plant, linearised about a resting ``target``.
 
     State: the plant's ``[q, q̇]`` and the two filtered tip rates.  The plant's Jacobians come
-    from central differences (``step``) of its equations of motion; the loop is the
+    from :meth:`tlfm_rs.plant.FlexibleArm.linearize`; the loop is the
     continuous-time PD ``τ = kp (r − y) − kd ẏ_f``, ``τ_f ẏ_f' = ẏ − ẏ_f`` with ``y`` the tip
     angles (the feedforward of :class:`PdffController` is zero at rest and does not change the
     linearisation).
@@ -317,8 +316,6 @@ def closed_loop_poles(
         Plant parameters (default the Quanser data sheet at ``payload``).
     modes_per_link : int
         Assumed modes per link.
-    step : float
-        Finite-difference step.
 
     Returns
     -------
@@ -337,21 +334,10 @@ def closed_loop_poles(
         params = PlantParams.quanser_2dsfl(payload=float(payload))
     arm = FlexibleArm(params, modes_per_link=modes_per_link)  # type: ignore[arg-type]
     n = arm.n_coords
-    x0 = np.zeros(2 * n)
-    x0[:2] = np.asarray(target, dtype=float)
-    c = np.zeros((2, n))
-    a_x = np.zeros((2 * n, 2 * n))
-    b_x = np.zeros((2 * n, 2))
-    for j in range(2 * n):
-        dx = np.zeros(2 * n)
-        dx[j] = step
-        a_x[:, j] = (arm._deriv(x0 + dx, 0.0, 0.0) - arm._deriv(x0 - dx, 0.0, 0.0)) / (2 * step)
-        if j < n:
-            c[:, j] = (arm.tip_angles(x0 + dx) - arm.tip_angles(x0 - dx)) / (2 * step)
-    for j in range(2):
-        du = np.zeros(2)
-        du[j] = step
-        b_x[:, j] = (arm._deriv(x0, *du) - arm._deriv(x0, *(-du))) / (2 * step)
+    q0 = np.zeros(n)
+    q0[:2] = np.asarray(target, dtype=float)
+    a_x, b_x, c_full, _ = arm.linearize(q0, np.zeros(n), np.zeros(2))
+    c = c_full[:, :n]
     a = np.zeros((2 * n + 2, 2 * n + 2))
     a[: 2 * n, : 2 * n] = a_x - b_x @ kp_m @ np.hstack([c, np.zeros((2, n))])
     a[: 2 * n, 2 * n :] = -b_x @ kd_m
