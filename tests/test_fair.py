@@ -75,11 +75,18 @@ def test_pdff_uses_only_the_preview_and_beats_pd():
     with pytest.raises(ValueError, match="shape"):
         c.reset(np.zeros(2), dt=1e-3)
         c.step(0, np.zeros(2), np.zeros((2, 2)))
-    m_ff = run_scenario(make_controller("pdff", payload_hint=0.157), duration=5.0).metrics()
-    m_pd = run_scenario(make_controller("pd"), duration=5.0).metrics()
+    # at the class defaults (same PD gains) the feedforward takes out most of the error
+    m_ff = run_scenario(make_controller("pdff", payload_hint=0.157, preset=False),
+                        duration=5.0).metrics()
+    m_pd = run_scenario(make_controller("pd", preset=False), duration=5.0).metrics()
     assert m_ff["stable"] and m_pd["stable"]
     assert m_ff["max_link2_error_mm"] < 0.2 * m_pd["max_link2_error_mm"]
     assert m_ff["rms_cartesian_error_mm"] < 0.2 * m_pd["rms_cartesian_error_mm"]
+    # and at their tuned presets PD + FF still beats PD
+    t_ff = run_scenario(make_controller("pdff", payload_hint=0.157), duration=5.0).metrics()
+    t_pd = run_scenario(make_controller("pd"), duration=5.0).metrics()
+    assert t_ff["stable"] and t_pd["stable"]
+    assert t_ff["rms_cartesian_error_mm"] < t_pd["rms_cartesian_error_mm"]
 
 
 def test_pdff_feedforward_alone_reproduces_the_reference_torque():

@@ -79,18 +79,22 @@ def test_study_jobs_paper_first_then_extras():
     keys = list(dict.fromkeys(j.scenario for j in jobs))
     assert keys == list(PAPER_SCENARIOS) + list(EXTRA_SCENARIOS)
     paper = [j for j in jobs if j.scenario in PAPER_SCENARIOS]
-    assert len(paper) == 9  # 3 scenarios x 3 controllers, each at its default settings
+    # 3 scenarios x (3 controllers at their presets + the STC's untuned row)
+    assert len(paper) == 12
     assert all(j.model_payload is None for j in paper)
-    assert all(not j.options for j in jobs)
-    assert all(not j.label or "@seed" in j.label for j in jobs)
+    untuned = [j for j in jobs if j.row.startswith("stc_untuned")]
+    assert untuned and all(j.controller == "stc" and j.options == {"preset": False}
+                           for j in untuned)
+    assert all(not j.options for j in jobs if j not in untuned)
+    assert all(not j.label or "@seed" in j.label or j in untuned for j in jobs)
     assert all(j.kwargs == {**PAPER_SCENARIOS[j.scenario], "duration": 8.0} for j in paper)
-    assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 9
+    assert len(study_jobs(("nampc", "stc", "nac"), extra=False)) == 12
 
     by_key: dict[str, list[Job]] = {}
     for j in jobs:
         by_key.setdefault(j.scenario, []).append(j)
     switch = by_key["switch_0.157_to_0.457_at_2s"]
-    assert [j.row for j in switch] == ["nampc", "stc", "nac"]
+    assert [j.row for j in switch] == ["nampc", "stc", "nac", "stc_untuned"]
     assert all(j.kwargs["payload_switch"] == (2.0, 0.457) and j.kwargs["payload"] == 0.157
                for j in switch)
     mismatch = by_key["mismatch_model_0.157_arm_0.457"]
@@ -99,7 +103,7 @@ def test_study_jobs_paper_first_then_extras():
         noisy = by_key[f"realistic_sensors_{payload}"]
         assert sorted({j.kwargs["sensors"].seed for j in noisy}) == [0, 1, 2]
         assert [j.row for j in noisy if j.kwargs["sensors"].seed == 0] == [
-            "nampc@seed0", "stc@seed0", "nac@seed0"]
+            "nampc@seed0", "stc@seed0", "nac@seed0", "stc_untuned@seed0"]
         assert all(j.kwargs["sensors"] == Sensors.realistic(seed=j.kwargs["sensors"].seed)
                    and j.kwargs["payload"] == payload for j in noisy)
 
@@ -108,7 +112,7 @@ def test_study_jobs_variants_need_their_controller_and_switches_scale():
     jobs = study_jobs(("stc", "pd"), duration=2.0)
     assert not any(j.row.startswith("nampc") for j in jobs)
     n_runs = sum(len(spec.seeds) for spec in EXTRA_SCENARIOS.values())
-    assert len(jobs) == 2 * (len(PAPER_SCENARIOS) + n_runs)
+    assert len(jobs) == 3 * (len(PAPER_SCENARIOS) + n_runs)  # stc, pd and the untuned STC
     switches = {j.scenario: j.kwargs["payload_switch"] for j in jobs
                 if j.kwargs.get("payload_switch") is not None}
     assert switches["switch_0.157_to_0.457"] == pytest.approx((1.0, 0.457))  # half way

@@ -378,7 +378,7 @@ def test_save_round_trip(tmp_path):
     col = {name: table[:, i] for i, name in enumerate(header)}
     assert np.nanmax(np.abs(col["tip_deflection2_mm"])) == pytest.approx(m["max_tip_deflection_mm"])
     assert np.nanmax(np.abs(col["tip_tracking_error2_mm"])) == pytest.approx(
-        m["max_tracking_error_mm"])
+        m["max_link2_error_mm"])
     for i in (1, 2):
         assert np.nanmax(np.abs(col[f"tracking_error{i}_mrad"])) == pytest.approx(
             m["max_tracking_error_mrad"][i - 1])

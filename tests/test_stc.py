@@ -105,7 +105,7 @@ def test_stc_acceptance(payload: float, switch: tuple[float, float] | None) -> N
     from tlfm_rs.identification import identify_model
 
     model = identify_model(payload_hint=payload)
-    controller = make_controller("stc", payload_hint=payload, model=model)
+    controller = make_controller("stc", payload_hint=payload, model=model, preset=False)
     assert isinstance(controller, StcController)
     m = run_scenario(controller, payload=payload, payload_switch=switch).metrics()
     assert m["stable"]

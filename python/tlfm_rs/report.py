@@ -201,9 +201,13 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
     ),
 }
 
-#: Rows added to every scenario (paper and extra): none today; kept so one scenario can show
-#: several settings of a controller (row label -> (display name, controller, factory options)).
-COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {}
+#: Rows added to every scenario (paper and extra): row label -> (display name, controller,
+#: factory options).  The STC's tuned preset grows an oscillation at 0.157 kg after the move
+#: (a payload lighter than its tuning scenarios'), so its untuned class defaults are shown
+#: beside it, and the claim check counts both.
+COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
+    "stc_untuned": ("STC (untuned class defaults)", "stc", {"preset": False}),
+}
 
 _COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "pdff": "C6", "nampc_calm": "C4",
            "nampc_balanced": "C5"}
