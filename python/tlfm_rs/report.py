@@ -209,7 +209,8 @@ COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "stc_untuned": ("STC (untuned class defaults)", "stc", {"preset": False}),
 }
 
-_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "pdff": "C6", "nampc_calm": "C4",
+_COLORS = {"nampc": "C0", "stc": "C1", "nac": "C2", "pd": "C3", "pdff": "C6", "stc_untuned": "C7",
+           "nampc_calm": "C4",
            "nampc_balanced": "C5"}
 
 
