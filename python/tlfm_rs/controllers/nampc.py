@@ -511,16 +511,16 @@ def _noise_gains(model: Any) -> np.ndarray:
 
 
 #: Settings ``tlfm_rs.tuning`` searches for ``nampc``: ``(kind, low, high, scale, default)``.
-#: Horizon up to 50 model periods (the 0.5 s reference window every controller is offered);
-#: ``r_du``'s default 0 is entered as the range's floor 1e-6.
+#: The horizon is in model periods of the default 20 ms model: 5-25 = 0.1-0.5 s, the 0.5 s
+#: reference window every controller is offered (default :data:`HORIZON_S` = 15 periods).
 SEARCH_SPACE: dict[str, tuple] = {
-    "horizon": ("int", 10, 50, "linear", DEFAULT_SETTINGS["horizon"]),
+    "horizon": ("int", 5, 25, "linear", 15),
     "moves": ("int", 1, 8, "linear", DEFAULT_SETTINGS["moves"]),
-    "q[0]": ("float", 0.1, 10.0, "log", 1.0),
-    "q[1]": ("float", 0.1, 10.0, "log", 1.0),
-    "r_u": ("float", 1e-5, 1e-1, "log", 1e-3),
-    "r_du": ("float", 1e-6, 1.0, "log", 1e-6),
-    "p0": ("float", 1.0, 1e4, "log", DEFAULT_SETTINGS["p0"]),
+    "q[0]": ("float", 0.1, 10.0, "log", DEFAULT_SETTINGS["q"][0]),
+    "q[1]": ("float", 0.1, 10.0, "log", DEFAULT_SETTINGS["q"][1]),
+    "r_u": ("float", 1e-6, 1e-2, "log", DEFAULT_SETTINGS["r_u"][0]),
+    "r_du": ("float", 1e-3, 10.0, "log", DEFAULT_SETTINGS["r_du"][0]),
+    "p0": ("float", 10.0, 1e5, "log", DEFAULT_SETTINGS["p0"]),
     "forgetting": ("float", 0.99, 1.0, "linear", DEFAULT_SETTINGS["forgetting"]),
-    "dead_zone": ("float", 0.0, 10.0, "linear", DEFAULT_SETTINGS["dead_zone"]),
+    "dead_zone": ("float", 0.0, 12.0, "linear", DEFAULT_SETTINGS["dead_zone"]),
 }
