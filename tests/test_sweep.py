@@ -157,14 +157,14 @@ def test_in_process_rows_hold_spec_metrics_and_provenance(reference_dir):
     assert len(rows) == 8
     r = rows[0]
     for col in ("key", "controller", "payload", "noise", "seed", "model_payload", "target_1",
-                "td", "duration", "version", "wall_s", "stable", "max_tracking_error_mm",
+                "td", "duration", "version", "wall_s", "stable", "max_link2_error_mm",
                 "max_tracking_error_mrad_1", "max_tracking_error_mrad_2", "error"):
         assert col in r
     assert r["version"] == tlfm_rs.__version__ and r["wall_s"] > 0 and r["error"] is None
     assert {x["controller"] for x in rows} == {"pd", "stc"}
     assert all(x["stable"] for x in rows)
     # the noise axis changed what the controllers saw
-    by = {(x["controller"], x["payload"], x["noise"]): x["max_tracking_error_mm"] for x in rows}
+    by = {(x["controller"], x["payload"], x["noise"]): x["max_link2_error_mm"] for x in rows}
     assert by[("stc", 0.157, 0.0)] != by[("stc", 0.157, 1e-4)]
     assert (reference_dir / "results.parquet").exists()
     assert not list((reference_dir / "rows").glob("*.parquet"))  # compacted

@@ -80,7 +80,7 @@ AXES = ("payload", "payload_switch", "model_payload", "noise", "sensors", "targe
 SENSOR_MODELS = ("white", "quantized")
 
 #: Metric of the maps and the ranking by default (link-2 tip tracking error, mm).
-DEFAULT_METRIC = "max_tracking_error_mm"
+DEFAULT_METRIC = "max_link2_error_mm"
 
 #: Largest payload (kg) a grid may hold (the plant's limit).
 _MAX_PAYLOAD = 10.0
