@@ -47,7 +47,7 @@ def test_acceptance(scenario: str) -> None:
     kwargs = SCENARIOS[scenario]
     # the model is identified at the payload the scenario starts with (never told of a switch)
     m = identify_model(payload_hint=kwargs["payload"], **model_options("nampc"))
-    controller = make_controller("nampc", payload_hint=kwargs["payload"], model=m)
+    controller = make_controller("nampc", payload_hint=kwargs["payload"], model=m, preset=False)
     result = run_scenario(controller, **kwargs)
     metrics = result.metrics()
     assert metrics["stable"]
