@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
+from small_kernel import TH, S, controller
 from tlfm_rs import _core
 from tlfm_rs.errors import (
     ArrayTypeError,
@@ -17,18 +18,7 @@ from tlfm_rs.errors import (
     TlfmError,
 )
 
-S = _core.NarmaxStructure
-TH = [
-    np.array([0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0]),
-    np.array([0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1]),
-]
 REF = np.zeros((30, 2))
-
-
-def controller(**kw):
-    kw.setdefault("u_min", (-1.0, -1.0))
-    kw.setdefault("u_max", (1.0, 1.0))
-    return _core.NampcController([S.increment(0), S.increment(1)], TH, **kw)
 
 
 def nampc(**kw):

@@ -6,26 +6,9 @@ import pickle
 
 import numpy as np
 import pytest
+from small_kernel import TH, S, controller, structures
 from tlfm_rs import _core
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError, TlfmError
-
-S = _core.NarmaxStructure
-
-TH = [
-    np.array([0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0]),
-    np.array([0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1]),
-]
-
-
-def structures():
-    return [S.increment(0), S.increment(1)]
-
-
-def controller(**kw):
-    kw.setdefault("u_min", (-1.0, -1.0))
-    kw.setdefault("u_max", (1.0, 1.0))
-    return _core.NampcController(structures(), TH, **kw)
-
 
 # ---------------------------------------------------------------- structures
 

@@ -8,14 +8,9 @@ import pickle
 
 import numpy as np
 import pytest
+from small_kernel import TH, S
 from tlfm_rs import _core, reference
 from tlfm_rs.errors import TlfmError
-
-S = _core.NarmaxStructure
-TH = [
-    np.array([0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0]),
-    np.array([0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1]),
-]
 
 
 def pickled(obj):

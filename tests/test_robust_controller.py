@@ -6,13 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from small_kernel import TH, S
 from tlfm_rs import _core
-
-S = _core.NarmaxStructure
-TH = [
-    np.array([0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0]),
-    np.array([0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1]),
-]
 
 
 def _boxes_hold(sol, u_prev, u_min, u_max, du_max, tol=1e-12):
