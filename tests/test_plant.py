@@ -13,12 +13,12 @@ from tlfm_rs.experiments import bang_bang_torques, openloop_experiment
 from tlfm_rs.params import PlantParams
 from tlfm_rs.plant import (
     FlexibleArm,
-    _gauss,
     clamped_mass_modes,
     frequency_determinant,
     frequency_equation,
     quintic_reference,
 )
+from tlfm_rs.plant.arm import _gauss
 
 QUANSER = PlantParams.quanser_2dsfl()
 DLS = PlantParams.de_luca_siciliano()

@@ -1,0 +1,27 @@
+"""The simulated plant: a planar two-link flexible manipulator by the assumed-modes method."""
+
+from __future__ import annotations
+
+from tlfm_rs.plant.arm import (
+    MAX_PAYLOAD_KG,
+    ClampedMassModes,
+    DeflectionFloor,
+    FlexibleArm,
+    clamped_mass_modes,
+    frequency_determinant,
+    frequency_equation,
+    quasi_static_deflection,
+    quintic_reference,
+)
+
+__all__ = [
+    "MAX_PAYLOAD_KG",
+    "ClampedMassModes",
+    "DeflectionFloor",
+    "FlexibleArm",
+    "clamped_mass_modes",
+    "frequency_determinant",
+    "frequency_equation",
+    "quasi_static_deflection",
+    "quintic_reference",
+]
