@@ -18,7 +18,7 @@ from tlfm_rs.plant import (
     frequency_equation,
     quintic_reference,
 )
-from tlfm_rs.plant.arm import _gauss
+from tlfm_rs.plant.modes import _gauss
 
 QUANSER = PlantParams.quanser_2dsfl()
 DLS = PlantParams.de_luca_siciliano()

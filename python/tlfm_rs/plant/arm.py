@@ -40,7 +40,6 @@ from typing import Any, Callable, Union
 
 import numpy as np
 from scipy.linalg import lapack
-from scipy.optimize import brentq
 
 from tlfm_rs._validate import integer, real
 from tlfm_rs.errors import (
@@ -48,10 +47,11 @@ from tlfm_rs.errors import (
     OptionalDependencyError,
     SettingError,
     ShapeError,
-    SolverError,
     TlfmError,
 )
 from tlfm_rs.params import PlantParams
+from tlfm_rs.plant.modes import ClampedMassModes, _gauss, clamped_mass_modes
+from tlfm_rs.trajectory import quintic_reference
 
 #: Largest payload (kg) the plant model accepts, in :class:`FlexibleArm` and
 #: :meth:`FlexibleArm.set_payload`: about 20 times the Quanser rig's heavy 0.457 kg payload,
@@ -59,270 +59,13 @@ from tlfm_rs.params import PlantParams
 MAX_PAYLOAD_KG = 10.0
 
 __all__ = [
-    "ClampedMassModes",
+    "MAX_PAYLOAD_KG",
     "DeflectionFloor",
     "FlexibleArm",
-    "clamped_mass_modes",
-    "frequency_determinant",
-    "frequency_equation",
     "quasi_static_deflection",
-    "quintic_reference",
 ]
 
 ArrayLike = Union[np.ndarray, Sequence[float]]
-
-
-# ====================================================================== clamped-mass modes
-def _bc_matrix(beta_l: np.ndarray, length: float, rho: float, tip_mass: float, tip_inertia: float):
-    """Entries of the 2x2 boundary-condition matrix of ``phi = C1(sin - sinh) + C2(cos - cosh)``.
-
-    Rows: tip moment ``EI phi''(l) = omega^2 J phi'(l)`` and tip shear
-    ``EI phi'''(l) = -omega^2 M phi(l)``, divided by ``beta^2`` and ``beta^3``.
-    """
-    beta = beta_l / length
-    s, c = np.sin(beta_l), np.cos(beta_l)
-    sh, ch = np.sinh(beta_l), np.cosh(beta_l)
-    m = tip_mass * beta / rho
-    j = tip_inertia * beta**3 / rho
-    a11 = -(s + sh) - j * (c - ch)
-    a12 = -(c + ch) + j * (s + sh)
-    a21 = -(c + ch) + m * (s - sh)
-    a22 = (s - sh) + m * (c - ch)
-    return a11, a12, a21, a22
-
-
-def frequency_determinant(
-    beta_l: ArrayLike, length: float, rho: float, tip_mass: float, tip_inertia: float
-) -> np.ndarray:
-    """Determinant of the clamped-mass boundary conditions, scaled by ``1/cosh(beta l)^2``.
-
-    Parameters
-    ----------
-    beta_l : array_like
-        Dimensionless wave numbers ``beta l``.
-    length : float
-        Beam length ``l`` (m).
-    rho : float
-        Linear density (kg/m).
-    tip_mass, tip_inertia : float
-        Tip mass ``M`` (kg) and rotary inertia ``J`` (kg m^2).
-
-    Returns
-    -------
-    numpy.ndarray
-        ``det / cosh^2``; its zeros are the eigenvalues.  It equals ``-2/cosh^2`` times the
-        frequency equation of :func:`frequency_equation`.
-    """
-    bl = np.asarray(beta_l, dtype=float)
-    a11, a12, a21, a22 = _bc_matrix(bl, length, rho, tip_mass, tip_inertia)
-    return (a11 * a22 - a12 * a21) / np.cosh(bl) ** 2
-
-
-def frequency_equation(
-    beta_l: ArrayLike, length: float, rho: float, tip_mass: float, tip_inertia: float
-) -> np.ndarray:
-    """The clamped-mass frequency equation in closed form (``docs/model.md``, "Mode shapes").
-
-    ``(1 + c ch) - (M beta/rho)(s ch - c sh) - (J beta^3/rho)(s ch + c sh)
-    + (M J beta^4/rho^2)(1 - c ch)``, with ``c, s, ch, sh`` the cosine, sine, hyperbolic cosine
-    and sine of ``beta l`` (unscaled; the paper prints ``+`` on the ``J`` term, which is wrong).
-    """
-    bl = np.asarray(beta_l, dtype=float)
-    beta = bl / length
-    s, c, sh, ch = np.sin(bl), np.cos(bl), np.sinh(bl), np.cosh(bl)
-    return (
-        (1.0 + c * ch)
-        - (tip_mass * beta / rho) * (s * ch - c * sh)
-        - (tip_inertia * beta**3 / rho) * (s * ch + c * sh)
-        + (tip_mass * tip_inertia * beta**4 / rho**2) * (1.0 - c * ch)
-    )
-
-
-@dataclass(frozen=True)
-class ClampedMassModes:
-    """The first ``n`` clamped-mass eigenfunctions of one link.
-
-    ``phi_j(x) = C1_j (sin beta_j x - sinh beta_j x) + C2_j (cos beta_j x - cosh beta_j x)``,
-    normalised so that ``int rho phi_j phi_k dx + M phi_j(l) phi_k(l) + J phi_j'(l) phi_k'(l)
-    = delta_jk * modal_mass`` and signed so that ``phi_j(l) > 0``.
-
-    Attributes
-    ----------
-    length, EI, rho : float
-        Beam length (m), flexural rigidity (N m^2), linear density (kg/m).
-    tip_mass, tip_inertia : float
-        Tip load (kg, kg m^2).
-    modal_mass : float
-        Normalisation mass (kg), the link mass ``rho l`` by default.
-    beta : numpy.ndarray
-        Wave numbers (1/m), shape (n,).
-    coeffs : numpy.ndarray
-        ``(C1, C2)`` per mode, shape (n, 2), dimensionless.
-    """
-
-    length: float
-    EI: float
-    rho: float
-    tip_mass: float
-    tip_inertia: float
-    modal_mass: float
-    beta: np.ndarray
-    coeffs: np.ndarray
-
-    @property
-    def omega(self) -> np.ndarray:
-        """Natural angular frequencies ``beta^2 sqrt(EI/rho)`` (rad/s), shape (n,)."""
-        return self.beta**2 * math.sqrt(self.EI / self.rho)
-
-    @property
-    def frequencies_hz(self) -> np.ndarray:
-        """Natural frequencies (Hz), shape (n,)."""
-        return self.omega / (2.0 * math.pi)
-
-    def shape(self, x: ArrayLike, derivative: int = 0) -> np.ndarray:
-        """Mode shapes or their x-derivatives at positions ``x`` (m).
-
-        Returns an array of shape (n, len(x)); derivative ``k`` has units 1/m^k.
-        """
-        if derivative not in (0, 1, 2, 3):
-            raise SettingError(f"derivative must be 0..3, got {derivative}")
-        xs = np.atleast_1d(np.asarray(x, dtype=float))
-        bx = self.beta[:, None] * xs[None, :]
-        s, c, sh, ch = np.sin(bx), np.cos(bx), np.sinh(bx), np.cosh(bx)
-        c1 = self.coeffs[:, 0:1]
-        c2 = self.coeffs[:, 1:2]
-        if derivative == 0:
-            val = c1 * (s - sh) + c2 * (c - ch)
-        elif derivative == 1:
-            val = c1 * (c - ch) - c2 * (s + sh)
-        elif derivative == 2:
-            val = -c1 * (s + sh) - c2 * (c + ch)
-        else:
-            val = -c1 * (c + ch) + c2 * (s - sh)
-        return val * self.beta[:, None] ** derivative
-
-
-def _eigen_beta_l(length: float, rho: float, tip_mass: float, tip_inertia: float, n: int):
-    """The first ``n`` roots ``beta l`` of the frequency determinant (sign scan + Brent)."""
-    roots: list[float] = []
-    step = 0.01
-    lo = 1e-6
-    while len(roots) < n:
-        grid = np.arange(lo, lo + 4.0 * math.pi + step, step)
-        vals = frequency_determinant(grid, length, rho, tip_mass, tip_inertia)
-        sign_change = np.nonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)[0]
-        for k in sign_change:
-            root = brentq(
-                lambda b: float(frequency_determinant(b, length, rho, tip_mass, tip_inertia)),
-                grid[k],
-                grid[k + 1],
-                xtol=1e-15,
-                rtol=4 * np.finfo(float).eps,
-            )
-            roots.append(root)
-            if len(roots) == n:
-                break
-        lo = grid[-1]
-        if lo > 300.0:  # cosh overflows near 710; far beyond any sensible mode count
-            raise SolverError("could not find the requested number of clamped-mass modes")
-    return np.array(roots)
-
-
-def _gauss(length: float, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Legendre nodes (m) and weights (m) on ``[0, length]``."""
-    xg, wg = np.polynomial.legendre.leggauss(count)
-    return 0.5 * length * (xg + 1.0), 0.5 * length * wg
-
-
-def clamped_mass_modes(
-    length: float,
-    EI: float,
-    rho: float,
-    tip_mass: float,
-    tip_inertia: float,
-    n: int,
-    modal_mass: float | None = None,
-) -> ClampedMassModes:
-    """Clamped-mass eigenfunctions of a uniform Euler-Bernoulli beam with a tip load.
-
-    Parameters
-    ----------
-    length : float
-        Beam length (m).
-    EI : float
-        Flexural rigidity (N m^2).
-    rho : float
-        Linear density (kg/m).
-    tip_mass, tip_inertia : float
-        Tip mass (kg) and rotary inertia about the tip (kg m^2).
-    n : int
-        Number of modes.
-    modal_mass : float, optional
-        Normalisation mass (kg); default the beam mass ``rho * length``.
-
-    Returns
-    -------
-    ClampedMassModes
-    """
-    if n < 1:
-        raise SettingError(f"number of modes must be >= 1, got {n}")
-    mass = rho * length if modal_mass is None else float(modal_mass)
-    beta_l = _eigen_beta_l(length, rho, tip_mass, tip_inertia, n)
-    a11, a12, a21, a22 = _bc_matrix(beta_l, length, rho, tip_mass, tip_inertia)
-    coeffs = np.empty((n, 2))
-    for j in range(n):
-        # null vector of the (singular) 2x2 matrix from its better-conditioned row
-        if abs(a11[j]) + abs(a12[j]) >= abs(a21[j]) + abs(a22[j]):
-            vec = np.array([a12[j], -a11[j]])
-        else:
-            vec = np.array([a22[j], -a21[j]])
-        coeffs[j] = vec / np.hypot(*vec)
-    raw = ClampedMassModes(length, EI, rho, tip_mass, tip_inertia, mass, beta_l / length, coeffs)
-    x, w = _gauss(length, 24 + 12 * n)
-    phi = raw.shape(x)
-    tip = raw.shape([length])[:, 0]
-    tip_slope = raw.shape([length], 1)[:, 0]
-    norm2 = rho * (phi**2 @ w) + tip_mass * tip**2 + tip_inertia * tip_slope**2
-    scale = np.sqrt(mass / norm2) * np.sign(tip)
-    return ClampedMassModes(
-        length, EI, rho, tip_mass, tip_inertia, mass, beta_l / length, coeffs * scale[:, None]
-    )
-
-
-# ====================================================================== reference trajectory
-def quintic_reference(
-    t: ArrayLike,
-    theta_f: Sequence[float] = (math.pi / 4.0, math.pi / 6.0),
-    t_d: float = 4.0,
-    theta_0: Sequence[float] = (0.0, 0.0),
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The paper's joint reference (its eq. 62) and its exact derivatives.
-
-    ``theta_r = theta_0 + (6 s^5 - 15 s^4 + 10 s^3)(theta_f - theta_0)``, ``s = min(t/t_d, 1)``.
-
-    Parameters
-    ----------
-    t : array_like
-        Times (s), shape (N,).
-    theta_f, theta_0 : sequence of 2 floats
-        Final and initial joint angles (rad).
-    t_d : float
-        Duration of the move (s).
-
-    Returns
-    -------
-    theta, theta_dot, theta_ddot : numpy.ndarray
-        Each of shape (N, 2), in rad, rad/s and rad/s^2.
-    """
-    tt = np.atleast_1d(np.asarray(t, dtype=float))
-    s = np.clip(tt / t_d, 0.0, 1.0)
-    moving = (tt >= 0.0) & (tt < t_d)
-    span = np.asarray(theta_f, dtype=float) - np.asarray(theta_0, dtype=float)
-    pos = 6 * s**5 - 15 * s**4 + 10 * s**3
-    vel = np.where(moving, (30 * s**4 - 60 * s**3 + 30 * s**2) / t_d, 0.0)
-    acc = np.where(moving, (120 * s**3 - 180 * s**2 + 60 * s) / t_d**2, 0.0)
-    theta = np.asarray(theta_0, dtype=float) + pos[:, None] * span
-    return theta, vel[:, None] * span, acc[:, None] * span
 
 
 # ====================================================================== the plant
