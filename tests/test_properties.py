@@ -345,9 +345,9 @@ def controller_cases(draw):
     return specs, kw, ticks
 
 
-# Found by hypothesis (kept as its own test): at tick 6 a move at du_max lands exactly on u_max, so the rows
-# "dU <= du_max" and "u <= u_max" of move 0 (the same row e_0) are both active
-# (docs/core-discrepancies.md, entry 5).
+# At tick 6 a move at du_max lands exactly on u_max, so the rows "dU <= du_max" and
+# "u <= u_max" of move 0 (the same row e_0) are both active: docs/core-spec.md, "Dependent rows
+# never block" (the dependent row must not stop the step; both kernels reach the KKT point).
 DEGENERATE_RAMP = (
     (
         {"terms": ["u1[k-1]", "y1[k-1]^2", "y1[k-1]*y2[k-2]", "y2[k-2]", "1",
