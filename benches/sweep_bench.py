@@ -1,22 +1,32 @@
 """Throughput of the sweep engine: a 40-job sweep on 1 and 2 Dask workers vs a plain loop.
 
 The 40 jobs are 2 s runs: 4 controllers (pd, nampc, stc, nac) x 2 payloads (0.157, 0.457 kg)
-x 5 move times (1.0-2.0 s), noise-free, seed 0, so they share 2 identified models (one per
-payload).  Three ways to run them, each timed from the job list to the last row:
+x 5 move times (1.0-2.0 s), noise-free, seed 0, so they share 4 identified models (the
+default model and NAMPC's own 20 ms model, per payload).  Three ways to run them, each timed
+from the job list to the last row:
 
 * ``loop``: the plain in-process loop a user would write (identify each model once, then
-  build the controller, run the scenario and take the metrics, job after job; no storage);
+  build the controller, run the scenario and take the metrics, job after job; no storage).
+  The identification cache of :func:`tlfm_rs.identification.identify_model` is cleared
+  before every repeat, so every repeat identifies its models, as every fresh cluster does;
 * ``1 worker`` / ``2 workers``: :func:`tlfm_rs.sweep.run_sweep` on an already started
   :func:`tlfm_rs.engine.local_cluster` of that many single-threaded worker processes
-  (identification tasks, job tasks, one Parquet row per job, compaction).  The cluster's
-  start-up is timed separately.
+  (identification tasks, job tasks, stored rows, compaction).  The cluster's start-up is
+  timed separately.
 
 Run it with one BLAS thread (``OMP_NUM_THREADS=1``, as the engine's workers have) so that the
 loop and the workers do the same work.
 
-Reported: runs per second of each (median of ``--repeats`` repetitions), the 2-worker /
-1-worker throughput ratio, and the engine's per-job overhead ``(T_1worker - T_loop) / 40`` as a
-fraction of the loop's mean job time.  Timings are noisy on a shared machine: quote medians.
+Reported, medians of ``--repeats`` repetitions: runs per second of each, the 2-worker /
+1-worker throughput ratio, and the engine's per-job overhead ``(T_1worker - T_loop) / 40`` as
+a fraction of the loop's mean job time, in wall time and in CPU time (the CPU seconds of
+this process and of every worker and nanny process, against the loop's own CPU seconds).
+Both compare two runs of the same work at different moments, so on a shared machine they
+carry the load's noise (a few % of the work).  The engine's *own* CPU per job does not: all
+CPU seconds of the sweep (this process with its scheduler thread, every worker and nanny
+process) minus the CPU seconds the workers spent inside the jobs and identifications
+(:func:`tlfm_rs.engine.work_cpu_seconds`), per job.  The load average before and after is
+printed beside them.
 
 Run::
 
@@ -28,6 +38,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import os
 import platform
 import shutil
 import statistics
@@ -44,13 +55,17 @@ def _jobs():
     return grid.jobs()
 
 
-def run_loop(jobs) -> float:
-    """The plain loop: one identification per model spec, then every job in turn."""
+def run_loop(jobs) -> tuple[float, float]:
+    """The plain loop: one identification per model spec, then every job in turn.
+
+    Returns (wall s, CPU s of this process)."""
     from tlfm_rs.controllers import identify
     from tlfm_rs.engine import model_key
+    from tlfm_rs.identification import _identify_cached
     from tlfm_rs.sweep import run_job
 
-    start = time.perf_counter()
+    _identify_cached.cache_clear()  # like a fresh worker: identify every model again
+    start, cpu = time.perf_counter(), time.process_time()
     models = {}
     rows = []
     for job in jobs:
@@ -58,23 +73,50 @@ def run_loop(jobs) -> float:
         if mk not in models:
             models[mk] = identify(**job.model_spec)
         rows.append(run_job(job.spec, copy.deepcopy(models[mk])))
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
     assert len(rows) == len(jobs)
-    return elapsed
+    return elapsed, cpu
 
 
-def run_engine(jobs, client) -> float:
+def _cpu_of_children() -> dict[int, float]:
+    import psutil  # a dependency of distributed
+
+    out = {}
+    for p in psutil.Process().children(recursive=True):
+        try:
+            t = p.cpu_times()
+        except psutil.Error:  # pragma: no cover - a process that just ended
+            continue
+        out[p.pid] = t.user + t.system
+    return out
+
+
+def _work_cpu(client) -> float:
+    from tlfm_rs.engine import work_cpu_seconds
+
+    return sum(client.run(work_cpu_seconds).values())
+
+
+def run_engine(jobs, client) -> tuple[float, float, float]:
+    """One sweep on ``client``'s cluster; (wall s, CPU s of this process and its children,
+    CPU s the workers spent inside the jobs and identifications)."""
     from tlfm_rs.sweep import run_sweep
 
     out = Path(tempfile.mkdtemp(prefix="sweep-bench-"))
     try:
+        work = _work_cpu(client)
+        before, cpu = _cpu_of_children(), time.process_time()
         start = time.perf_counter()
         stats = run_sweep(jobs, out, client=client, progress=False)
         elapsed = time.perf_counter() - start
+        cpu = time.process_time() - cpu
+        after = _cpu_of_children()
+        cpu += sum(after[pid] - before.get(pid, 0.0) for pid in after)
+        work = _work_cpu(client) - work
         assert stats["ran"] == len(jobs) and stats["errors"] == 0, stats
     finally:
         shutil.rmtree(out, ignore_errors=True)
-    return elapsed
+    return elapsed, cpu, work
 
 
 def main() -> None:
@@ -88,10 +130,16 @@ def main() -> None:
 
     jobs = _jobs()
     n = len(jobs)
-    times: dict[str, list[float]] = {"loop": [], "1 worker": [], "2 workers": []}
+    labels = ("loop", "1 worker", "2 workers")
+    times: dict[str, list[float]] = {k: [] for k in labels}
+    cpus: dict[str, list[float]] = {k: [] for k in labels}
+    own: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
     startup: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
+    load_before = os.getloadavg()
     for rep in range(args.repeats):
-        times["loop"].append(run_loop(jobs))
+        wall, cpu = run_loop(jobs)
+        times["loop"].append(wall)
+        cpus["loop"].append(cpu)
         for label, workers in (("1 worker", 1), ("2 workers", 2)):
             t0 = time.perf_counter()
             cluster = local_cluster(workers)
@@ -99,38 +147,65 @@ def main() -> None:
             client.wait_for_workers(workers)
             startup[label].append(time.perf_counter() - t0)
             try:
-                times[label].append(run_engine(jobs, client))
+                wall, cpu, work = run_engine(jobs, client)
             finally:
                 client.close()
                 cluster.close()
-        print(f"repeat {rep + 1}: " + ", ".join(f"{k} {v[-1]:.1f} s" for k, v in times.items()),
-              flush=True)
+            times[label].append(wall)
+            cpus[label].append(cpu)
+            own[label].append(cpu - work)
+        print(f"repeat {rep + 1}: "
+              + ", ".join(f"{k} {times[k][-1]:.1f} s ({cpus[k][-1]:.1f} s CPU)" for k in labels)
+              + f"; load {os.getloadavg()[0]:.1f}", flush=True)
+    load_after = os.getloadavg()
 
     med = {k: statistics.median(v) for k, v in times.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpus.items()}
     rate = {k: n / v for k, v in med.items()}
     per_job = med["loop"] / n
+    per_job_cpu = med_cpu["loop"] / n
     overhead = (med["1 worker"] - med["loop"]) / n
+    overhead_cpu = (med_cpu["1 worker"] - med_cpu["loop"]) / n
+    own_cpu = {k: statistics.median(v) / n for k, v in own.items()}
     result = {
-        "machine": f"{platform.machine()} {platform.system()}, shared 2-core container",
+        "machine": f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores, shared",
+        "load_average_before": load_before,
+        "load_average_after": load_after,
         "jobs": n,
         "repeats": args.repeats,
         "median_s": med,
         "all_s": times,
+        "median_cpu_s": med_cpu,
+        "all_cpu_s": cpus,
         "runs_per_s": rate,
         "speedup_2_vs_1_workers": rate["2 workers"] / rate["1 worker"],
         "speedup_2_workers_vs_loop": rate["2 workers"] / rate["loop"],
         "loop_job_s": per_job,
         "engine_overhead_per_job_s": overhead,
         "engine_overhead_fraction": overhead / per_job,
+        "loop_job_cpu_s": per_job_cpu,
+        "engine_overhead_per_job_cpu_s": overhead_cpu,
+        "engine_overhead_cpu_fraction": overhead_cpu / per_job_cpu,
+        "engine_own_cpu_per_job_s": own_cpu,
+        "engine_own_cpu_fraction": {k: v / per_job_cpu for k, v in own_cpu.items()},
+        "all_engine_own_cpu_s": own,
         "cluster_startup_s": {k: statistics.median(v) for k, v in startup.items()},
     }
-    print(f"{n} jobs of 2 s runs, medians of {args.repeats} repeats")
-    for k in times:
-        print(f"  {k:<10} {med[k]:7.1f} s  {rate[k]:.3f} runs/s")
+    print(f"{n} jobs of 2 s runs, medians of {args.repeats} repeats "
+          f"(load average {load_before[0]:.1f} before, {load_after[0]:.1f} after)")
+    for k in labels:
+        print(f"  {k:<10} {med[k]:7.1f} s  {rate[k]:.3f} runs/s  {med_cpu[k]:7.1f} s CPU")
     print(f"  2 workers / 1 worker throughput: {result['speedup_2_vs_1_workers']:.2f}x")
-    print(f"  engine overhead per job: {overhead * 1e3:.0f} ms = "
+    print(f"  engine overhead per job, wall: {overhead * 1e3:.0f} ms = "
           f"{100 * result['engine_overhead_fraction']:.1f} % of the loop's "
-          f"{per_job:.2f} s per job")
+          f"{per_job:.3f} s per job")
+    print(f"  engine overhead per job, CPU:  {overhead_cpu * 1e3:.0f} ms = "
+          f"{100 * result['engine_overhead_cpu_fraction']:.1f} % of the loop's "
+          f"{per_job_cpu:.3f} s CPU per job")
+    for k, v in own_cpu.items():
+        print(f"  engine's own CPU per job, {k}: {v * 1e3:.1f} ms = "
+              f"{100 * v / per_job_cpu:.1f} % of the loop's CPU per job "
+              "(all CPU of the sweep minus the workers' CPU inside jobs and identifications)")
     print("  cluster start-up: " + ", ".join(f"{k} {v:.1f} s"
                                              for k, v in result["cluster_startup_s"].items()))
     if args.json is not None:

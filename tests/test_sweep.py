@@ -29,6 +29,7 @@ from tlfm_rs.sweep import (
     load_results,
     parse_axis,
     run_sweep,
+    stored_keys,
     write_summary,
 )
 
@@ -170,7 +171,7 @@ def test_in_process_rows_hold_spec_metrics_and_provenance(reference_dir):
     by = {(x["controller"], x["payload"], x["noise"]): x["max_link2_error_mm"] for x in rows}
     assert by[("stc", 0.157, 0.0)] != by[("stc", 0.157, 1e-4)]
     assert (reference_dir / "results.parquet").exists()
-    assert not list((reference_dir / "rows").glob("*.parquet"))  # compacted
+    assert not list((reference_dir / "rows").glob("*"))  # compacted
 
 
 def test_a_job_that_raises_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
@@ -223,7 +224,7 @@ def test_killed_worker_jobs_are_retried_every_row_once(client, tmp_path):
     def killer():
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
-            done = len(list((out / "rows").glob("job-*.parquet"))) if out.exists() else 0
+            done = len(stored_keys(out)) if out.exists() else 0
             if done >= 1:
                 pid = min(pids_before)
                 os.kill(pid, signal.SIGKILL)
@@ -243,6 +244,52 @@ def test_killed_worker_jobs_are_retried_every_row_once(client, tmp_path):
     assert set(client.run(os.getpid).values()) != pids_before
 
 
+def test_a_model_that_raises_on_a_worker_makes_error_rows(client, tmp_path, monkeypatch):
+    from tlfm_rs.engine import Task, TaskError, execute
+
+    got: dict[str, object] = {}
+    tasks = [Task(key=f"t{i}", fn=_echo, spec={"i": i}, model_spec={"payload_hint": -1.0})
+             for i in range(2)] + [Task(key="free", fn=_echo, spec={"i": 9})]
+    stats = execute(tasks, lambda t, r: got.__setitem__(t.key, r), client=client,
+                    progress=False, retries=0)
+    assert stats["errors"] == 2 and got["free"] == 9
+    for k in ("t0", "t1"):  # the identification raised: its jobs are errors naming it
+        assert isinstance(got[k], TaskError) and got[k].error.startswith("SettingError")
+
+
+def _echo(spec: dict, model: object) -> object:
+    return spec["i"]
+
+
+# ---- storage -------------------------------------------------------------------------------
+
+
+def test_row_log_keeps_finished_rows_and_skips_a_cut_line(reference_dir, tmp_path):
+    from tlfm_rs.sweep import _RowLog
+
+    ref = load_results(reference_dir).to_pylist()
+    out = tmp_path / "cut"
+    log = _RowLog(out)
+    error_row = {"key": "job-x", "controller": "pd", "stable": False, "error": "E: boom",
+                 "wall_s": float("nan"), "worker": None}
+    for row in (error_row, ref[0], ref[1]):  # an error row first: its columns are fewer
+        log.write(row)
+    log.close()
+    with open(log.path, "a", encoding="utf-8") as fh:  # a kill during the next write
+        fh.write(json.dumps(ref[2])[:50])
+    rows = {r["key"]: r for r in load_results(out).to_pylist()}
+    assert set(rows) == {"job-x", ref[0]["key"], ref[1]["key"]}
+    assert math.isnan(rows["job-x"]["wall_s"]) and rows["job-x"]["max_link2_error_mm"] is None
+    assert _same(rows[ref[0]["key"]], ref[0])  # every value round-trips exactly
+    # resuming runs every job but the two stored ones, and the dataset equals the reference
+    (log.path).write_text("\n".join(
+        [json.dumps(r) for r in ref[:2]] + [json.dumps(ref[2])[:50]]), encoding="utf-8")
+    stats = run_sweep(Grid.from_axes(**AXES), out, workers=0, progress=False)
+    assert stats["skipped"] == 2 and stats["ran"] == 6
+    _assert_same_dataset(_rows(out), _rows(reference_dir))
+    assert not list((out / "rows").glob("*"))
+
+
 def _cli_args(out: Path, workers: str) -> list[str]:
     args = ["sweep", "--out", str(out), "--workers", workers, "--no-progress"]
     for axis, value in AXES.items():
@@ -259,7 +306,7 @@ def test_interrupted_sweep_resumes_with_only_the_missing_jobs(reference_dir, tmp
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None:
-            if out.exists() and len(list((out / "rows").glob("job-*.parquet"))) >= 2:
+            if out.exists() and len(stored_keys(out)) >= 2:
                 break
             time.sleep(0.05)
         assert proc.poll() is None, "the sweep finished before it could be interrupted"
@@ -312,3 +359,4 @@ def test_cli_sweep_bad_axes_exit_2_before_running(bad, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("tlfm-rs: error:") and "\n" not in err
     assert not out.exists()
+

@@ -32,7 +32,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Callable
 
-__all__ = ["Task", "TaskError", "execute", "local_cluster", "model_key", "stable_hash"]
+__all__ = [
+    "QUIET_CLUSTER",
+    "Task",
+    "TaskError",
+    "execute",
+    "local_cluster",
+    "model_key",
+    "stable_hash",
+    "work_cpu_seconds",
+]
 
 
 def stable_hash(obj: Any, length: int = 16) -> str:
@@ -99,11 +108,25 @@ class TaskError:
     exception: BaseException | None = None
 
 
+_WORK_CPU = [0.0]
+
+
+def work_cpu_seconds() -> float:
+    """CPU seconds this process has spent inside task functions and identifications (the
+    work itself, measured per thread), so that a benchmark can tell the engine's own cost
+    from the work's: everything else the processes of an execution spend is the engine's."""
+    return _WORK_CPU[0]
+
+
 def _identify(model_spec: dict[str, Any]) -> Any:
     """Identification task: the shared model of ``model_spec`` (None if no provider)."""
     from tlfm_rs.controllers import identify
 
-    return identify(**model_spec)
+    cpu = time.thread_time()
+    try:
+        return identify(**model_spec)
+    finally:
+        _WORK_CPU[0] += time.thread_time() - cpu
 
 
 def _call(fn: Callable[..., Any], spec: dict[str, Any], model: Any, key: str) -> Any:
@@ -112,7 +135,11 @@ def _call(fn: Callable[..., Any], spec: dict[str, Any], model: Any, key: str) ->
     try:
         # the model is shared by every task of this worker: each run adapts its own copy
         own = None if model is None else copy.deepcopy(model)
-        return fn(spec, own)
+        cpu = time.thread_time()
+        try:
+            return fn(spec, own)
+        finally:
+            _WORK_CPU[0] += time.thread_time() - cpu
     except Exception as exc:  # noqa: BLE001 - recorded, the execution goes on
         return TaskError(key=key, error=f"{type(exc).__name__}: {exc}",
                          traceback=traceback.format_exc(limit=8),
@@ -150,14 +177,32 @@ def _worker_env() -> dict[str, str]:
     return env
 
 
+#: Dask settings of the engine's own LocalCluster.  The defaults sample every worker's stack
+#: every 10 ms (statistical profiler), check each event loop every 20 ms, the memory every
+#: 100 ms and the system every 500 ms (with GIL polling): about 5 % of a core per idle
+#: 1-worker cluster on the 2-core machine of docs/sweep.md, 1 % with these settings, and the
+#: profiler's sampling takes the GIL from the running job.  Nothing here changes what a job
+#: computes; a cluster given by address or client keeps its own settings.
+QUIET_CLUSTER = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+}
+
+
 def local_cluster(workers: int | None = None) -> Any:
     """The engine's default cluster: a :class:`distributed.LocalCluster` of ``workers``
-    single-threaded worker processes (default: the cores) on 127.0.0.1, one BLAS thread each."""
+    single-threaded worker processes (default: the cores) on 127.0.0.1, one BLAS thread each,
+    with the quieter monitoring of :data:`QUIET_CLUSTER`."""
+    import dask
     from distributed import LocalCluster
 
     n = (os.cpu_count() or 1) if workers is None else int(workers)
-    return LocalCluster(n_workers=max(n, 1), threads_per_worker=1, processes=True,
-                        host="127.0.0.1", dashboard_address=":0", env=_worker_env())
+    with dask.config.set(QUIET_CLUSTER):  # the nannies hand this config to their workers
+        return LocalCluster(n_workers=max(n, 1), threads_per_worker=1, processes=True,
+                            host="127.0.0.1", dashboard_address=":0", env=_worker_env())
 
 
 def _make_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
@@ -276,13 +321,15 @@ def _run_on(client: Any, tasks: Sequence[Task], model_specs: dict[str, dict[str,
                             pure=False, retries=retries)
         futures[fut.key] = (fut, task)
     done: set[str] = set()
-    for fut in as_completed([f for f, _ in futures.values()]):
+    # results are gathered in the background as the tasks finish (no round trip per task)
+    for fut, result in as_completed([f for f, _ in futures.values()], with_results=True,
+                                    raise_errors=False):
         _, task = futures[fut.key]
         if task.key in done:  # pragma: no cover - as_completed yields each future once
             continue
-        try:
-            result = fut.result()
-        except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker, a model that raised
+        if fut.status != "finished":  # e.g. KilledWorker, a model that raised
+            # an error comes as (type, exception, traceback), a cancellation as the exception
+            exc = result[1] if fut.status == "error" else result
             result = TaskError(key=task.key, error=f"{type(exc).__name__}: {exc}")
         done.add(task.key)
         deliver(task, result)

@@ -69,6 +69,7 @@ __all__ = [
     "run_job",
     "run_sweep",
     "sensors_of",
+    "stored_keys",
     "write_summary",
 ]
 
@@ -517,17 +518,56 @@ def metric_names() -> list[str]:
 # --------------------------------------------------------------------------------------------
 
 
-def _write_row(out: Path, row: dict[str, Any]) -> None:
-    """Write one row as ``rows/<key>.parquet`` (atomic rename: never a half-written file)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+class _RowLog:
+    """Append-only log of the rows this process stores: ``rows/rows-<host>-<pid>-<ns>.jsonl``,
+    one JSON object per line.
 
-    rows = out / _ROWS
-    rows.mkdir(parents=True, exist_ok=True)
-    final = rows / f"{row['key']}.parquet"
-    tmp = rows / f".{row['key']}.{os.getpid()}.tmp"
-    pq.write_table(pa.Table.from_pylist([row]), tmp)
-    os.replace(tmp, final)
+    Each row is written with one ``write`` and flushed before :meth:`write` returns, so it is
+    in the operating system's hands as soon as its job is reported: a sweep killed at any
+    moment (SIGKILL, Ctrl-C) loses no finished row.  A kill during the write itself leaves at
+    most one unterminated last line, which readers skip (that job is run again on resume).
+    Floats round-trip exactly (``repr``), NaN and infinities included.
+    """
+
+    def __init__(self, out: Path) -> None:
+        self.dir = out / _ROWS
+        self.path = self.dir / f"rows-{socket.gethostname()}-{os.getpid()}-{time.time_ns()}.jsonl"
+        self._fh: Any = None
+
+    def write(self, row: dict[str, Any]) -> None:
+        line = json.dumps(row, separators=(",", ":"), allow_nan=True) + "\n"
+        if self._fh is None:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - closed in close()
+        self._fh.write(line)
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+def _logged_rows(path: Path) -> list[dict[str, Any]]:
+    """The complete lines of one row log (an unterminated last line is skipped)."""
+    rows = []
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            if not line.endswith("\n"):
+                break  # cut by a kill during the write: that row was never stored
+            try:
+                rows.append(json.loads(line))
+            except ValueError:
+                continue
+    return rows
+
+
+def _table(rows: list[dict[str, Any]]) -> Any:
+    """A pyarrow Table of ``rows`` with the union of their columns (first-seen order)."""
+    import pyarrow as pa
+
+    names = list(dict.fromkeys(k for r in rows for k in r))
+    return pa.table({k: pa.array([r.get(k) for r in rows]) for k in names})
 
 
 def _concat(tables: list[Any]) -> Any:
@@ -538,18 +578,25 @@ def _concat(tables: list[Any]) -> Any:
     return pa.concat_tables(tables, promote_options="permissive")
 
 
-def load_results(out_dir: str | os.PathLike[str]) -> Any:
-    """All rows of a sweep directory (compacted and not yet compacted) as a pyarrow Table,
-    one row per key (the first one found)."""
+def _stored_files(out: Path) -> tuple[list[Path], list[Path]]:
+    """Row logs and single-row Parquet files (written before the logs) not yet compacted."""
+    rows_dir = out / _ROWS
+    if not rows_dir.is_dir():
+        return [], []
+    return sorted(rows_dir.glob("rows-*.jsonl")), sorted(rows_dir.glob("job-*.parquet"))
+
+
+def _load(out: Path) -> tuple[Any, list[Path]]:
     import pyarrow.parquet as pq
 
-    out = Path(out_dir)
     tables = []
     if (out / _RESULTS).exists():
         tables.append(pq.read_table(out / _RESULTS))
-    rows_dir = out / _ROWS
-    if rows_dir.is_dir():
-        tables += [pq.read_table(p) for p in sorted(rows_dir.glob("job-*.parquet"))]
+    logs, singles = _stored_files(out)
+    tables += [pq.read_table(p) for p in singles]
+    logged = [r for p in logs for r in _logged_rows(p)]
+    if logged:
+        tables.append(_table(logged))
     table = _concat(tables)
     keys = table.column("key").to_pylist()
     seen: set[str] = set()
@@ -558,14 +605,25 @@ def load_results(out_dir: str | os.PathLike[str]) -> Any:
         if k not in seen:
             seen.add(k)
             keep.append(i)
-    return table.take(keep) if len(keep) != len(keys) else table
+    return (table.take(keep) if len(keep) != len(keys) else table), logs + singles
+
+
+def load_results(out_dir: str | os.PathLike[str]) -> Any:
+    """All rows of a sweep directory (compacted and not yet compacted) as a pyarrow Table,
+    one row per key (the first one found)."""
+    return _load(Path(out_dir))[0]
+
+
+def stored_keys(out_dir: str | os.PathLike[str]) -> list[str]:
+    """Keys of the rows stored in a sweep directory so far (e.g. while a sweep runs)."""
+    return load_results(out_dir).column("key").to_pylist()
 
 
 def _compact(out: Path, order: Sequence[str]) -> Any:
-    """Merge every row into ``results.parquet`` (grid order first), drop the row files."""
+    """Merge every row into ``results.parquet`` (grid order first), drop the merged row logs."""
     import pyarrow.parquet as pq
 
-    table = load_results(out)
+    table, merged = _load(out)
     keys = table.column("key").to_pylist()
     rank = {k: i for i, k in enumerate(order)}
     idx = sorted(range(len(keys)), key=lambda i: (rank.get(keys[i], len(rank)), keys[i]))
@@ -573,10 +631,8 @@ def _compact(out: Path, order: Sequence[str]) -> Any:
     tmp = out / f".{_RESULTS}.tmp"
     pq.write_table(table, tmp)
     os.replace(tmp, out / _RESULTS)
-    rows_dir = out / _ROWS
-    if rows_dir.is_dir():
-        for p in rows_dir.glob("job-*.parquet"):
-            p.unlink()
+    for p in merged:  # only what was read: a log another process is writing stays
+        p.unlink(missing_ok=True)
     return table
 
 
@@ -640,23 +696,25 @@ def run_sweep(
     pending = [j for j in jobs if j.key not in done]
     if max_jobs is not None:
         pending = pending[: max(int(max_jobs), 0)]
-    if retry_errors:
-        for j in pending:
-            (out / _ROWS / f"{j.key}.parquet").unlink(missing_ok=True)
-        if pending:  # drop the old error rows of the compacted file
-            _drop_keys(out, {j.key for j in pending})
+    if retry_errors and pending:  # compact first, then drop the old error rows
+        _compact(out, [j.key for j in jobs])
+        _drop_keys(out, {j.key for j in pending})
 
     by_key = {j.key: j for j in pending}
+    log = _RowLog(out)
 
     def on_result(task: Task, result: Any) -> None:
         job = by_key[task.key]
         row = _error_row(result) if isinstance(result, TaskError) else dict(result)
-        _write_row(out, {**_spec_columns(job.key, job.spec), **row})
+        log.write({**_spec_columns(job.key, job.spec), **row})
 
     tasks = [Task(key=j.key, fn=run_job, spec=j.spec, model_spec=j.model_spec)
              for j in pending]
-    stats = execute(tasks, on_result, workers=workers, scheduler=scheduler, client=client,
-                    progress=progress, desc="sweep")
+    try:
+        stats = execute(tasks, on_result, workers=workers, scheduler=scheduler, client=client,
+                        progress=progress, desc="sweep")
+    finally:
+        log.close()
     table = _compact(out, [j.key for j in jobs])
     keys = {j.key for j in jobs}
     rows = [r for r in table.select(_present(table, ["key", "stable", "error"])).to_pylist()
