@@ -141,6 +141,51 @@ def test_job_keys_are_stable_and_cover_the_whole_spec(monkeypatch):
     assert len(jobs) == 8 and len({j.key for j in jobs}) == 8
 
 
+def test_job_keys_cover_presets_factory_defaults_and_identification_defaults(monkeypatch):
+    from tlfm_rs import identification, tuning
+    from tlfm_rs.controllers import nac, nampc
+
+    def key(name: str) -> str:
+        return job_spec(name, payload=0.157).key
+
+    base = {c: key(c) for c in ("nampc", "nac", "stc", "pd")}
+    with monkeypatch.context() as m:  # a module constant the class reads in its body
+        m.setattr(nampc, "HORIZON_S", 0.31)
+        assert key("nampc") != base["nampc"] and key("nac") == base["nac"]
+    with monkeypatch.context() as m:  # a constructor default
+        m.setitem(nac.NacController.__init__.__kwdefaults__, "rho", 2e-3)
+        assert key("nac") != base["nac"] and key("stc") == base["stc"]
+    with monkeypatch.context() as m:  # a keyword default of the registered identification
+        m.setitem(identification.identify_model.__kwdefaults__, "ny", 9)
+        assert all(key(c) != k for c, k in base.items())
+    real = tuning.tuned_options
+    with monkeypatch.context() as m:  # another tuned preset
+        m.setattr(tuning, "tuned_options",
+                  lambda n: {**real(n), "forgetting": 0.99} if n == "stc" else real(n))
+        assert key("stc") != base["stc"] and key("pd") == base["pd"]
+    assert {c: key(c) for c in base} == base
+
+
+def test_a_worker_runs_the_preset_of_the_key(monkeypatch):
+    from tlfm_rs.sweep import run_job
+
+    seen: list[dict] = []
+
+    def spy(**kwargs):
+        seen.append(kwargs)
+        raise RuntimeError("stop here")
+
+    job = job_spec("stc", payload=0.157, options={"damping": 0.9})
+    preset = job.spec["controller_defaults"]["preset"]
+    assert preset  # stc has a tuned preset
+    monkeypatch.setitem(controllers.CONTROLLERS, "stc", spy)
+    with pytest.raises(RuntimeError, match="stop here"):
+        run_job(job.spec, model=None)
+    want = {k: tuple(v) if isinstance(v, list) else v for k, v in preset.items()}
+    want["damping"] = 0.9  # the job's options override the preset
+    assert {k: seen[0][k] for k in want} == want
+
+
 # ---- in-process reference and errors -------------------------------------------------------
 
 

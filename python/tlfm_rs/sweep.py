@@ -3,9 +3,10 @@
 A :class:`Grid` lists values per *axis*; its :meth:`Grid.jobs` is the Cartesian product, one
 :class:`SweepJob` per combination.  Every job is plain data (controller name and factory
 options, the scenario keywords of :func:`tlfm_rs.scenario.run_scenario`, the payload the shared
-model is identified at) plus the package version, and its key is a stable hash of all of it:
-the same job has the same key in every process, on every machine, in every re-run; a new
-package version or other controller options give new keys.
+model is identified at) plus the package version and the controller's preset and defaults
+(:func:`controller_defaults`), and its key is a stable hash of all of it: the same job has the
+same key in every process, on every machine, in every re-run; a new package version, other
+controller options, another preset or a changed default give new keys.
 
 :func:`run_sweep` runs the jobs that are not yet in the output directory (see
 :mod:`tlfm_rs.engine`: a LocalCluster with one worker process per core by default, or any Dask
@@ -63,6 +64,7 @@ __all__ = [
     "SENSOR_MODELS",
     "Grid",
     "SweepJob",
+    "controller_defaults",
     "load_results",
     "metric_names",
     "parse_axis",
@@ -282,6 +284,110 @@ def sensors_of(spec: dict[str, Any]) -> Any:
     return Sensors.from_noise(noise, seed)
 
 
+def _plain(value: Any) -> bool:
+    """True if ``value`` is plain data (what a key may hash)."""
+    try:
+        json.dumps(value)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _built_by(factory: Any) -> tuple[Any, Any]:
+    """(the function behind a registry factory, the class it builds or None).
+
+    A lazy factory (:func:`tlfm_rs.controllers.lazy`) is resolved to its target; the class is
+    the target's return annotation when that names a class of its module."""
+    import importlib
+
+    path = getattr(factory, "target_path", None)
+    if path:
+        module, _, attr = path.partition(":")
+        factory = getattr(importlib.import_module(module), attr)
+    annotation = getattr(factory, "__annotations__", {}).get("return")
+    if isinstance(annotation, str):
+        annotation = getattr(factory, "__globals__", {}).get(annotation)
+    return factory, annotation if isinstance(annotation, type) else None
+
+
+def _keyword_defaults(fn: Any) -> dict[str, Any]:
+    import inspect
+
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return {}
+    return {p.name: p.default for p in params
+            if p.default is not inspect.Parameter.empty and _plain(p.default)}
+
+
+def _module_constants(module_name: str) -> dict[str, Any]:
+    """Upper-case plain-data constants of a module (search spaces excepted: only the tuner
+    reads them)."""
+    import re
+    import sys
+
+    module = sys.modules.get(module_name)
+    if module is None:
+        return {}
+    return {k: v for k, v in sorted(vars(module).items())
+            if re.fullmatch(r"[A-Z][A-Z0-9_]*", k) and not k.endswith("SEARCH_SPACE")
+            and not isinstance(v, type) and _plain(v)}
+
+
+def controller_defaults(name: str) -> dict[str, Any]:
+    """What controller ``name`` runs with besides a job's options, as plain data.
+
+    Part of every job's specification, so its key changes when any of it changes:
+
+    ``preset``
+        The tuned preset (:func:`tlfm_rs.tuning.tuned_options`): the options a job starts
+        from (the job's own options override them).  The worker builds the controller from
+        this copy, so the preset that was hashed is the preset that runs.
+    ``defaults``
+        The keyword defaults of the registered factory and of the class it builds (its return
+        annotation), and the upper-case plain-data constants of that class's module (e.g.
+        NAMPC's ``DEFAULT_SETTINGS``, ``HORIZON_S``, ``NOISE_WINDOW``; search spaces
+        excepted).
+    ``identification``
+        The keyword defaults of the registered identification step (model structure, orders,
+        record length, ...), beside the controller's own identification settings.
+
+    Parameters
+    ----------
+    name : str
+        A registered controller name.
+
+    Raises
+    ------
+    SettingError
+        If no controller is registered under ``name``.
+    """
+    from tlfm_rs import controllers, tuning
+
+    key = str(name).strip().lower()
+    factory = controllers.CONTROLLERS.get(key)
+    if factory is None:
+        raise SettingError(f"unknown controller {name!r} "
+                           f"(available: {', '.join(controllers.available())})")
+    fn, cls = _built_by(factory)
+    defaults = _keyword_defaults(fn)
+    if cls is not None:
+        defaults.update(_keyword_defaults(cls))
+        defaults.update(_module_constants(cls.__module__))
+    else:
+        defaults.update(_module_constants(getattr(fn, "__module__", "")))
+    provider = controllers._model_provider[0]
+    identification = {} if provider is None else _keyword_defaults(_built_by(provider)[0])
+    return _canonical({"preset": tuning.tuned_options(key), "defaults": defaults,
+                       "identification": identification})
+
+
+def _canonical(obj: Any) -> Any:
+    """Plain JSON types (tuples become lists), as the spec travels and is hashed."""
+    return json.loads(json.dumps(obj, sort_keys=True, default=str))
+
+
 def job_spec(
     controller: str,
     *,
@@ -296,8 +402,12 @@ def job_spec(
     td: float = 4.0,
     duration: float = 8.0,
     dt: float = 1e-3,
+    defaults: dict[str, Any] | None = None,
 ) -> SweepJob:
-    """One job from its settings (``model_payload=None``: the job's ``payload``)."""
+    """One job from its settings (``model_payload=None``: the job's ``payload``).
+
+    ``defaults`` is :func:`controller_defaults` of ``controller`` (computed when None; a grid
+    computes it once per controller)."""
     from tlfm_rs import __version__
     from tlfm_rs.controllers import model_options
 
@@ -315,6 +425,8 @@ def job_spec(
         "duration": float(duration),
         "dt": float(dt),
         "version": str(__version__),
+        # the tuned preset, the factory's defaults and the identification defaults
+        "controller_defaults": controller_defaults(controller) if defaults is None else defaults,
     }
     identification = model_options(controller)
     if identification:  # the controller's model settings are part of what the job runs
@@ -394,6 +506,7 @@ class Grid:
     def jobs(self) -> list[SweepJob]:
         """The Cartesian product of the axes, one job per combination (stable order)."""
         out = []
+        defaults = {c: controller_defaults(c) for c in self.controllers}
         for payload in self.payload:
             for switch in self.payload_switch:
                 for model_payload in self.model_payload:
@@ -410,7 +523,7 @@ class Grid:
                                                     model_payload=model_payload, noise=noise,
                                                     sensors=sensors, seed=seed,
                                                     target=target, td=td, duration=duration,
-                                                    dt=self.dt)
+                                                    dt=self.dt, defaults=defaults[ctrl])
                                                 for ctrl in self.controllers
                                             ]
         return out
@@ -482,8 +595,12 @@ def run_job(spec: dict[str, Any], model: Any) -> dict[str, Any]:
     from tlfm_rs.scenario import run_scenario
 
     start = time.perf_counter()
+    # the preset of the job's key (not whatever presets file this worker has), then the options
+    preset = spec.get("controller_defaults", {}).get("preset", {})
+    options = {**{k: tuple(v) if isinstance(v, list) else v for k, v in preset.items()},
+               **spec["options"]}
     ctrl = make_controller(spec["controller"], payload_hint=spec["model_payload"], model=model,
-                           **spec["options"])
+                           preset=False, **options)
     sw = spec["payload_switch"]
     result = run_scenario(ctrl, payload=spec["payload"], target=tuple(spec["target"]),
                           td=spec["td"], duration=spec["duration"],

@@ -71,15 +71,20 @@ def lazy(path: str) -> ControllerFactory:
 
     factory.__name__ = attr
     factory.__qualname__ = f"lazy({path!r})"
+    factory.target_path = path  # type: ignore[attr-defined]  # read by tlfm_rs.sweep's keys
     return factory
 
 
-def make_pd(*, payload_hint: float | None = None, model: Any = None, **options: Any) -> Any:
+def make_pd(
+    *, payload_hint: float | None = None, model: Any = None, **options: Any
+) -> PdController:
     """Factory of the joint PD baseline; ignores ``payload_hint`` and ``model``."""
     return PdController(**options)
 
 
-def make_pdff(*, payload_hint: float | None = None, model: Any = None, **options: Any) -> Any:
+def make_pdff(
+    *, payload_hint: float | None = None, model: Any = None, **options: Any
+) -> PdffController:
     """Factory of the PD + rigid inverse-dynamics feedforward baseline; ignores ``model``.
 
     The feedforward's nominal model carries ``payload_hint`` (the payload a user weighed before
