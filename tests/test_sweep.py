@@ -405,3 +405,14 @@ def test_cli_sweep_bad_axes_exit_2_before_running(bad, tmp_path, capsys):
     assert err.startswith("tlfm-rs: error:") and "\n" not in err
     assert not out.exists()
 
+
+def test_cli_sweep_help_comes_from_the_registry(capsys, monkeypatch):
+    from tlfm_rs.sweep import DEFAULT_METRIC
+
+    monkeypatch.setitem(controllers.CONTROLLERS, "dummy_preset", controllers.make_pd)
+    assert main(["sweep", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for name in controllers.available():
+        assert name in text
+    assert f"(default: {','.join(Grid().controllers)})" in text
+    assert f"(default {DEFAULT_METRIC})" in text

@@ -260,8 +260,11 @@ def build_parser() -> argparse.ArgumentParser:
         "robustness maps, box plots and summary.md.  Re-running the same command runs only "
         "the missing jobs.",
     )
-    swp.add_argument("--controllers", default="nampc,stc,nac", metavar="LIST",
-                     help="comma-separated controller names (default: nampc,stc,nac)")
+    from tlfm_rs.sweep import DEFAULT_METRIC, Grid
+
+    sweep_defaults = list(Grid().controllers)
+    swp.add_argument("--controllers", default=",".join(sweep_defaults), metavar="LIST",
+                     help=_controllers_help(sweep_defaults))
     swp.add_argument("--payload", default="0.157", metavar="KG",
                      help="payloads at the start, kg (list or start:stop:num; default 0.157)")
     swp.add_argument("--payload-switch", default="none", metavar="T:KG,...",
@@ -288,8 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--out", type=str, default="out/sweep", metavar="DIR",
                      help="sweep directory (default out/sweep)")
     swp.add_argument("--metric", default=None, metavar="NAME",
-                     help="result column of the maps and the ranking "
-                     "(default max_tracking_error_mm)")
+                     help=f"result column of the maps and the ranking (default {DEFAULT_METRIC})")
     swp.add_argument("--x-axis", default=None, metavar="AXIS", help="map x axis (default "
                      "the first axis that varies, payload first)")
     swp.add_argument("--y-axis", default=None, metavar="AXIS",
