@@ -310,7 +310,7 @@ def _echo(spec: dict, model: object) -> object:
 
 
 def test_row_log_keeps_finished_rows_and_skips_a_cut_line(reference_dir, tmp_path):
-    from tlfm_rs.sweep import _RowLog
+    from tlfm_rs.sweep.store import _RowLog
 
     ref = load_results(reference_dir).to_pylist()
     out = tmp_path / "cut"
