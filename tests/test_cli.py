@@ -32,15 +32,6 @@ METRIC_KEYS = {
 }
 
 
-def _plant_available() -> bool:
-    try:
-        import tlfm_rs.plant  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-needs_plant = pytest.mark.skipif(not _plant_available(), reason="tlfm_rs.plant not available")
 
 
 @pytest.mark.parametrize(
@@ -126,7 +117,6 @@ def test_help_exits_zero(capsys):
     assert "compare" in capsys.readouterr().out
 
 
-@needs_plant
 def test_compare_pd_writes_json(tmp_path, capsys):
     out = tmp_path / "res" / "cmp.json"
     rc = main(["compare", "--controllers", "pd", "--duration", "0.5", "--json", str(out),
@@ -145,7 +135,6 @@ def test_compare_pd_writes_json(tmp_path, capsys):
     assert sc["target"] == pytest.approx([np.pi / 4, np.pi / 6])
 
 
-@needs_plant
 def test_compare_with_switch_noise_and_plots(tmp_path, capsys):
     out = tmp_path / "cmp.json"
     rc = main(["compare", "--controllers", "pd", "--duration", "0.3", "--payload", "0.2",
@@ -160,7 +149,6 @@ def test_compare_with_switch_noise_and_plots(tmp_path, capsys):
     assert "compare_error.png" in pngs and "compare_pd.png" in pngs
 
 
-@needs_plant
 def test_compare_with_quantisation_bias_and_preset(tmp_path):
     out = tmp_path / "q.json"
     rc = main(["compare", "--controllers", "pd", "--duration", "0.1", "--quantization", "4e-4",
@@ -224,27 +212,13 @@ def test_model_provider_default_is_none():
 # ---- report -----------------------------------------------------------------------------
 
 
-def _fake(name: str, scale: float, **scenario):
-    from tlfm_rs.scenario import ScenarioResult
-
-    t = np.arange(101) * 0.01
-    ref = np.column_stack([np.sin(t), np.cos(t)])
-    tip = ref - scale * 1e-3 * np.column_stack([np.sin(5 * t), np.cos(3 * t)])
-    return ScenarioResult(
-        t=t, tip_angle=tip, reference=ref, torque=0.1 * scale * np.ones((101, 2)),
-        tip_deflection=scale * 1e-4 * np.column_stack([np.zeros(101), np.sin(9 * t)]),
-        controller=name, scenario={"payload": 0.157, "payload_switch": None, **scenario},
-        step_time_ns=np.full(101, 1000),
-    )
-
-
-def test_report_states_whether_the_paper_claim_holds(tmp_path):
+def test_report_states_whether_the_paper_claim_holds(tmp_path, fake_result):
     from tlfm_rs.report import PAPER_RESULTS, comparison_figures, write_report
 
-    runs = {"payload_0.157": {"nampc": _fake("nampc", 1.0), "stc": _fake("stc", 2.0),
-                              "nac": _fake("nac", 3.0)},
-            "flipped": {"nampc": _fake("nampc", 3.0), "stc": _fake("stc", 2.0),
-                        "nac": _fake("nac", 1.0)}}
+    runs = {"payload_0.157": {"nampc": fake_result("nampc", 1.0), "stc": fake_result("stc", 2.0),
+                              "nac": fake_result("nac", 3.0)},
+            "flipped": {"nampc": fake_result("nampc", 3.0), "stc": fake_result("stc", 2.0),
+                        "nac": fake_result("nac", 1.0)}}
     figs = {"payload_0.157": comparison_figures(runs["payload_0.157"], tmp_path / "fig", "p")}
     path = write_report(tmp_path, runs, figures=figs, elapsed_s=1.0, workers=2)
     text = path.read_text()
@@ -269,7 +243,6 @@ def test_paper_results_constant_matches_design_numbers():
     assert PAPER_RESULTS["experiment"][0.157]["nac"]["max_tip_deflection_mm"] == 0.38
 
 
-@needs_plant
 def test_compare_model_payload_mismatch(tmp_path, capsys):
     out = tmp_path / "cmp.json"
     rc = main(["compare", "--controllers", "pd", "--duration", "0.2", "--payload", "0.457",
@@ -283,7 +256,6 @@ def test_compare_model_payload_mismatch(tmp_path, capsys):
     assert json.loads(out.read_text())["scenario"]["model_payload"] == 0.457
 
 
-@needs_plant
 def test_paper_command_with_pd_short(tmp_path, capsys):
     from tlfm_rs.report import EXTRA_SCENARIOS
 
@@ -307,7 +279,6 @@ def test_paper_command_with_pd_short(tmp_path, capsys):
     assert mm["payload"] == 0.457 and mm["model_payload"] == 0.157
 
 
-@needs_plant
 def test_paper_command_no_extra(tmp_path, capsys):
     rc = main(["paper", "--controllers", "pd", "--duration", "0.2", "--out", str(tmp_path),
                "--jobs", "1", "--no-extra", "--no-progress", "--save-runs"])
@@ -410,7 +381,6 @@ def test_only_the_librarys_errors_become_usage_errors(monkeypatch, capsys):
     assert main(["compare", "--controllers", "pd", "--duration", "0.01", "--jobs", "1"]) == 1
 
 
-@needs_plant
 def test_compare_prints_header_and_written_paths(tmp_path, capsys):
     out = tmp_path / "cmp.json"
     rc = main(["compare", "--controllers", "pd", "--duration", "0.2", "--td", "1",

@@ -20,11 +20,6 @@ from tlfm_rs.identification import (
 )
 
 
-@pytest.fixture(scope="module")
-def model() -> IdentifiedModel:
-    return identify_model()
-
-
 def test_model_fields(model: IdentifiedModel) -> None:
     assert model.payload == DEFAULT_PAYLOAD
     assert model.decimation == 10

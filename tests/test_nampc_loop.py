@@ -12,11 +12,6 @@ from tlfm_rs.identification import IdentifiedModel, identify_model
 from tlfm_rs.scenario import ScenarioResult
 
 
-@pytest.fixture(scope="module")
-def model() -> IdentifiedModel:
-    return identify_model(payload_hint=0.157)
-
-
 def _bare_kernel(model: IdentifiedModel, loop: NampcLoop) -> reference.NampcController:
     """The numpy kernel with the loop's settings (horizon 5), fed by hand in the tests."""
     return reference.NampcController(

@@ -30,11 +30,6 @@ COPIES = {
 }
 
 
-@pytest.fixture(scope="module")
-def model() -> IdentifiedModel:
-    return identify_model(payload_hint=0.157)
-
-
 def _nampc_core_pickles(m: IdentifiedModel) -> bool:
     loop = NampcLoop(m)
     try:

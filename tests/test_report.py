@@ -23,17 +23,6 @@ from tlfm_rs.report import (
 from tlfm_rs.scenario import ScenarioResult, run_scenario
 from tlfm_rs.sensors import Sensors
 
-
-def _plant_available() -> bool:
-    try:
-        import tlfm_rs.plant  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-needs_plant = pytest.mark.skipif(not _plant_available(), reason="tlfm_rs.plant not available")
-
 #: A short, demanding move: payload differences show within 0.1 s.
 SHORT = {"duration": 0.1, "td": 0.05, "target": (0.2, 0.3)}
 
@@ -125,7 +114,6 @@ def test_study_jobs_variants_need_their_controller_and_switches_scale():
 # ---- model payload plumbing -------------------------------------------------------------
 
 
-@needs_plant
 def test_job_model_payload_reaches_provider_and_controller_not_plant(spy, fake_provider):
     res = run_jobs([Job("mm", "spy", {"payload": 0.457, **SHORT}, model_payload=0.157),
                     Job("plain", "spy", {"payload": 0.457, **SHORT})], workers=1)
@@ -139,7 +127,6 @@ def test_job_model_payload_reaches_provider_and_controller_not_plant(spy, fake_p
     np.testing.assert_array_equal(mm.tip_angle, plain.tip_angle)
 
 
-@needs_plant
 def test_mismatch_scenario_identifies_at_model_payload_and_runs_plant_at_other(spy):
     """The real model provider: the model's ``payload`` field, and the plant's trajectory."""
     spec = EXTRA_SCENARIOS["mismatch_model_0.157_arm_0.457"]
@@ -157,7 +144,6 @@ def test_mismatch_scenario_identifies_at_model_payload_and_runs_plant_at_other(s
     assert np.abs(res.tip_angle - light.tip_angle).max() > 1e-3
 
 
-@needs_plant
 def test_variant_rows_share_a_scenario_and_duplicates_are_refused(fake_provider):
     kw = {"payload": 0.157, **SHORT}
     res = run_jobs([Job("s", "pd", kw),
@@ -174,21 +160,7 @@ def test_variant_rows_share_a_scenario_and_duplicates_are_refused(fake_provider)
 # ---- report -----------------------------------------------------------------------------
 
 
-def _fake(name: str, scale: float, *, stable: bool = True, **scenario: Any) -> ScenarioResult:
-    t = np.arange(101) * 0.01
-    ref = np.column_stack([np.sin(t), np.cos(t)])
-    tip = ref - scale * 1e-3 * np.column_stack([np.sin(5 * t), np.cos(3 * t)])
-    if not stable:
-        tip[50:] += 1.0  # |e| > 0.5 rad: unstable by the metrics' definition
-    return ScenarioResult(
-        t=t, tip_angle=tip, reference=ref, torque=0.1 * scale * np.ones((101, 2)),
-        tip_deflection=scale * 1e-4 * np.column_stack([np.zeros(101), np.sin(9 * t)]),
-        controller=name, scenario={"payload": 0.157, "payload_switch": None, **scenario},
-        step_time_ns=np.full(101, 1000),
-    )
-
-
-def test_report_puts_extra_scenarios_after_the_paper_without_paper_values(tmp_path):
+def test_report_puts_extra_scenarios_after_the_paper_without_paper_values(tmp_path, fake_result):
     mm = {"payload": 0.457, "model_payload": 0.157}
     nz = {"sensors": Sensors.realistic().to_dict()}
     key = "realistic_sensors_0.157"
@@ -196,12 +168,12 @@ def test_report_puts_extra_scenarios_after_the_paper_without_paper_values(tmp_pa
              key: dataclasses.replace(EXTRA_SCENARIOS[key], variants={
                  "nampc_soft": ("NAMPC (soft)", "nampc", {"r_du": 1.0})})}
     runs = {
-        "mismatch_model_0.157_arm_0.457": {n: _fake(n, s, **mm) for n, s in
+        "mismatch_model_0.157_arm_0.457": {n: fake_result(n, s, **mm) for n, s in
                                            (("nampc", 1.0), ("stc", 2.0), ("nac", 3.0))},
-        "payload_0.457": {n: _fake(n, s, payload=0.457) for n, s in
+        "payload_0.457": {n: fake_result(n, s, payload=0.457) for n, s in
                           (("nampc", 1.0), ("stc", 2.0), ("nac", 3.0))},
-        key: {"nampc": _fake("nampc", 4.0, **nz), "stc": _fake("stc", 2.0, **nz),
-              "nac": _fake("nac", 3.0, **nz), "nampc_soft": _fake("nampc", 1.0, **nz)},
+        key: {"nampc": fake_result("nampc", 4.0, **nz), "stc": fake_result("stc", 2.0, **nz),
+              "nac": fake_result("nac", 3.0, **nz), "nampc_soft": fake_result("nampc", 1.0, **nz)},
     }
     path = write_report(tmp_path, runs, extra_scenarios=specs)
     text = path.read_text()
@@ -226,25 +198,25 @@ def test_report_puts_extra_scenarios_after_the_paper_without_paper_values(tmp_pa
     assert set(data["results"][key]) == {"nampc", "stc", "nac", "nampc_soft"}
 
 
-def test_report_heading_names_the_sensors_and_drops_paper_values(tmp_path):
+def test_report_heading_names_the_sensors_and_drops_paper_values(tmp_path, fake_result):
     sensors = Sensors(noise=1e-4, quantization=4e-4, seed=3)
-    runs = {"x": {n: _fake(n, 1.0, payload=0.157, sensors=sensors.to_dict())
+    runs = {"x": {n: fake_result(n, 1.0, payload=0.157, sensors=sensors.to_dict())
                   for n in ("nampc", "stc", "nac")}}
     text = write_report(tmp_path, runs).read_text()
     assert "## Payload 0.157 kg, sensors: noise 0.1 mrad, step 0.4 mrad" in text
     assert "(0.08)" not in text  # the paper's noise-free NAMPC value is not shown
 
 
-def test_report_heading_names_a_mismatch_outside_the_extra_specs(tmp_path):
-    runs = {"x": {n: _fake(n, 1.0, payload=0.457, model_payload=0.157) for n in ("pd",)}}
+def test_report_heading_names_a_mismatch_outside_the_extra_specs(tmp_path, fake_result):
+    runs = {"x": {n: fake_result(n, 1.0, payload=0.457, model_payload=0.157) for n in ("pd",)}}
     text = write_report(tmp_path, runs).read_text()
     assert "## Payload 0.457 kg, model identified at 0.157 kg" in text
     assert "(0.2)" not in text and "Beyond the paper" not in text
 
 
-def test_claim_needs_a_stable_nampc():
-    m = {"nampc": _fake("nampc", 1.0, stable=False).metrics(),
-         "stc": _fake("stc", 2.0).metrics(), "nac": _fake("nac", 3.0).metrics()}
+def test_claim_needs_a_stable_nampc(fake_result):
+    m = {"nampc": fake_result("nampc", 1.0, stable=False).metrics(),
+         "stc": fake_result("stc", 2.0).metrics(), "nac": fake_result("nac", 3.0).metrics()}
     m["nampc"]["max_link2_error_mm"] = 0.0  # even with the lowest error it is not a win
     m["nampc"]["rms_tracking_error_mrad"] = [0.0, 0.0]
     lines = "\n".join(_ranking_lines(m))

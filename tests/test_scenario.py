@@ -408,18 +408,8 @@ def test_plot_writes_png(tmp_path):
 # ---- the real plant ------------------------------------------------------------------------
 
 
-def _real_plant_available() -> bool:
-    try:
-        import tlfm_rs.plant  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
-real = pytest.mark.skipif(not _real_plant_available(), reason="tlfm_rs.plant not available")
-
-
-@real
 def test_pd_on_real_plant_short_run():
     res = run_scenario(PdController(), duration=1.0)
     m = res.metrics()
@@ -433,7 +423,6 @@ def test_pd_on_real_plant_short_run():
                                atol=1e-9)
 
 
-@real
 def test_pd_on_real_plant_paper_scenario_with_switch():
     res = run_scenario(PdController(), duration=8.0, payload_switch=(4.0, 0.457))
     m = res.metrics()
