@@ -77,7 +77,7 @@ def main() -> None:
             rms = " / ".join(f"{v:.3g}" for v in m["rms_tracking_error_mrad"])
             fin = " / ".join(f"{v:.2g}" for v in m["final_tracking_error_mrad"])
             print(f"| {label} | {name} | {'yes' if m['stable'] else 'NO'} "
-                  f"| {m['max_tracking_error_mm']:.3g} | {rms} | {fin} "
+                  f"| {m['max_link2_error_mm']:.3g} | {rms} | {fin} "
                   f"| {max(m['max_torque_nm']):.3g} | {late:.3g} |", flush=True)
     print(f"\n{len(jobs)} runs in {time.perf_counter() - start:.0f} s wall time")
 

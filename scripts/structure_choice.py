@@ -4,7 +4,8 @@ For each identification method (linear increment model by LS, the same with ELS 
 FROLS-selected NARMAX with and without noise terms) at NAMPC's model period and sampling
 (`tlfm_rs.controllers.nampc.MODEL_OPTIONS`), under ideal and realistic sensors at 0.157 kg:
 the held-out 0.6 s free-run RMS error of each output and the closed-loop link-2 max error and
-peak torque of the default NAMPC on that model.
+peak torque of the registry's NAMPC (its tuned preset) on that model, in 8 s runs of the paper's
+move.
 
     PYTHONPATH=python python scripts/structure_choice.py
 """
@@ -39,7 +40,7 @@ def main() -> None:
             m = run_scenario(ctrl, payload=0.157, sensors=sensors).metrics()
             free = " / ".join(f"{v:.3g}" for v in d["free_run_rms_mrad"])
             sizes = " / ".join(str(len(s)) for s in model.structures)
-            print(f"| {label} | {sname} | {sizes} | {free} | {m['max_tracking_error_mm']:.3g} "
+            print(f"| {label} | {sname} | {sizes} | {free} | {m['max_link2_error_mm']:.3g} "
                   f"| {max(m['max_torque_nm']):.3g} | {'yes' if m['stable'] else 'NO'} |",
                   flush=True)
     print(f"\n{time.perf_counter() - start:.0f} s wall time")
