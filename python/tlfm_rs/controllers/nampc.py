@@ -19,7 +19,7 @@ the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
 - :func:`make_nampc` (the registry factory) builds the loop on the model it is given and on
   nothing else: it never runs the plant or identifies a model itself.
 
-See ``docs/nampc.md`` for the settings, the tuning procedure and measured results.
+See ``docs/nampc.md`` for the contract, the method, the settings and measured results.
 """
 
 from __future__ import annotations
@@ -49,11 +49,8 @@ Weights = Union[float, Sequence[float]]
 #: :func:`tlfm_rs.identification.identify_model`, registered in
 #: :data:`tlfm_rs.controllers.MODEL_OPTIONS`): a 20 ms model period fed with 20-tick averages of
 #: the 1 ms measurements (anti-alias boxcar: white noise / sqrt(20) per sample, quantisation
-#: steps averaged into finer levels) and a 40 s experiment (twice the default record: with
-#: quantised sensors the 20 s record left link-2 errors of 1.3-1.6 mm at 0.457 kg, the 40 s one
-#: 0.35 mm); the linear increment structure fitted by least squares (it wins the held-out
-#: free-run validation against the FROLS-selected NARMAX and the ELS noise model,
-#: docs/nampc.md, "Structure").
+#: steps averaged into finer levels) and a 40 s experiment (twice the default record); the
+#: linear increment structure fitted by least squares (docs/nampc.md, "Structure").
 MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration": 40.0}
 
 #: :class:`NampcLoop` constructor defaults: one setting for every scenario (noise-free, noisy,
@@ -61,7 +58,7 @@ MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration
 #: (:data:`HORIZON_S` = 0.3 s, 15 model periods at 20 ms), a move weight ``r_du = 0.3`` and a light torque weight ``r_u = 1e-4``
 #: (the move weight is what keeps sensor noise out of the torque), RLS ``p0 = 1000`` and a dead
 #: zone of 6 standard deviations of the measurement noise's share of the a-priori error (so the
-#: estimates do not chase noise).  Measured in ``docs/nampc.md``, "Default".
+#: estimates do not chase noise).  See ``docs/nampc.md``, "Settings".
 DEFAULT_SETTINGS: dict[str, Any] = {
     "horizon": None,
     "moves": 5,
