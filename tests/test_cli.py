@@ -135,6 +135,7 @@ def test_compare_pd_writes_json(tmp_path, capsys):
     assert sc["target"] == pytest.approx([np.pi / 4, np.pi / 6])
 
 
+@pytest.mark.slow
 def test_compare_with_switch_noise_and_plots(tmp_path, capsys):
     out = tmp_path / "cmp.json"
     rc = main(["compare", "--controllers", "pd", "--duration", "0.3", "--payload", "0.2",
@@ -149,6 +150,7 @@ def test_compare_with_switch_noise_and_plots(tmp_path, capsys):
     assert "compare_error.png" in pngs and "compare_pd.png" in pngs
 
 
+@pytest.mark.slow
 def test_compare_with_quantisation_bias_and_preset(tmp_path):
     out = tmp_path / "q.json"
     rc = main(["compare", "--controllers", "pd", "--duration", "0.1", "--quantization", "4e-4",
@@ -243,6 +245,7 @@ def test_paper_results_constant_matches_design_numbers():
     assert PAPER_RESULTS["experiment"][0.157]["nac"]["max_tip_deflection_mm"] == 0.38
 
 
+@pytest.mark.slow
 def test_compare_model_payload_mismatch(tmp_path, capsys):
     out = tmp_path / "cmp.json"
     rc = main(["compare", "--controllers", "pd", "--duration", "0.2", "--payload", "0.457",
@@ -256,6 +259,7 @@ def test_compare_model_payload_mismatch(tmp_path, capsys):
     assert json.loads(out.read_text())["scenario"]["model_payload"] == 0.457
 
 
+@pytest.mark.slow
 def test_paper_command_with_pd_short(tmp_path, capsys):
     from tlfm_rs.report import EXTRA_SCENARIOS
 
@@ -279,6 +283,7 @@ def test_paper_command_with_pd_short(tmp_path, capsys):
     assert mm["payload"] == 0.457 and mm["model_payload"] == 0.157
 
 
+@pytest.mark.slow
 def test_paper_command_no_extra(tmp_path, capsys):
     rc = main(["paper", "--controllers", "pd", "--duration", "0.2", "--out", str(tmp_path),
                "--jobs", "1", "--no-extra", "--no-progress", "--save-runs"])

@@ -15,6 +15,9 @@ from pathlib import Path
 
 import pytest
 
+#: A few seconds each: outside the quick suite (``-m "not slow"``), inside the full one.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 
@@ -68,7 +71,6 @@ def test_own_loop_example(tmp_path: Path) -> None:
     assert Path(out["figure"]).stat().st_size > 10_000
 
 
-@pytest.mark.slow
 def test_robustness_map_example(tmp_path: Path) -> None:
     out = _run("robustness_map.py", tmp_path / "map")
     sweep = out["sweep"]

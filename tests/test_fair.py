@@ -69,6 +69,7 @@ def test_pdff_feedforward_is_the_rigid_inverse_dynamics(preset):
     np.testing.assert_allclose(c.feedforward(r, rd, rdd), tau, rtol=1e-6, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_pdff_uses_only_the_preview_and_beats_pd():
     c = make_controller("pdff", payload_hint=0.157)
     assert c.preview == 3 and c.name == "pdff"
@@ -122,6 +123,7 @@ def test_aggregate_median_and_worst_against_hand_values():
     assert med["deflection_settling_s"] is None and worst["deflection_settling_s"] is None
 
 
+@pytest.mark.slow
 def test_compare_seeds_report_median_and_worst(tmp_path, capsys):
     out = tmp_path / "cmp.json"
     rc = main(["compare", "--controllers", "pd,pdff", "--seeds", "0,1,2", "--noise", "2e-4",

@@ -127,6 +127,7 @@ def test_bad_settings() -> None:
         fr.candidate_terms(0, ny=-1)
 
 
+@pytest.mark.slow
 def test_identify_model_with_frols_and_els_records_the_selection() -> None:
     from tlfm_rs.identification import identify_model
 

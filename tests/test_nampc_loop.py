@@ -37,6 +37,7 @@ SCENARIOS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", sorted(SCENARIOS))
 def test_acceptance(scenario: str) -> None:
     kwargs = SCENARIOS[scenario]

@@ -445,6 +445,7 @@ def test_deflection_floor_physics():
     assert 0.5 * est < full.max_link2 < 2 * est
 
 
+@pytest.mark.slow
 def test_deflection_floor_default_reference_matches_explicit():
     arm = FlexibleArm()
     t = np.arange(8001) * 1e-3
@@ -469,6 +470,7 @@ def test_bang_bang_profile():
     np.testing.assert_allclose(bang_bang_torques(5.0), [0.0, 0.0])
 
 
+@pytest.mark.slow
 def test_openloop_experiment_writes_figures(tmp_path):
     res = openloop_experiment(duration=1.5, out_dir=tmp_path)
     assert res.theta.shape == res.tip_deflection.shape == (1501, 2)

@@ -577,6 +577,7 @@ def _check_covariance(p, trace_max):
     assert np.trace(p) <= trace_max * (1 + 1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["reference", "rust"])
 def test_rls_constant_regressor_stays_bounded(which):
     lib = Implementation(which)

@@ -259,6 +259,7 @@ def drawn(monkeypatch):
     return figs
 
 
+@pytest.mark.slow
 def test_figures_draw_default_last_zoom_clip_and_mark_the_switch(tmp_path, drawn):
     results = {
         "nampc": _synthetic("nampc", 0.01),   # the default: best by far

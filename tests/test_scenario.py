@@ -541,6 +541,7 @@ def test_growth_windows_follow_the_move_end():
     assert math.isnan(growth_ratio(t, x, move_end=9.9))  # too little after the move
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("duration, stable", [(30.0, False)])
 def test_shipped_pd_old_gains_judged_unstable_over_30_s(duration, stable):
     """The former PD defaults (kp 6/0.6, kd 0.5/0.04, 5 ms rate filter) grow a 9.5 Hz mode."""

@@ -100,6 +100,7 @@ SCENARIOS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("payload,switch", SCENARIOS)
 def test_stc_acceptance(payload: float, switch: tuple[float, float] | None) -> None:
     from tlfm_rs.identification import identify_model

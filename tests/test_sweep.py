@@ -199,6 +199,7 @@ def reference_dir(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_in_process_rows_hold_spec_metrics_and_provenance(reference_dir):
     rows = load_results(reference_dir).to_pylist()
     assert len(rows) == 8
@@ -252,6 +253,7 @@ def client():
     cluster.close()
 
 
+@pytest.mark.slow
 def test_two_worker_cluster_equals_in_process(client, reference_dir, tmp_path):
     stats = run_sweep(Grid.from_axes(**AXES), tmp_path, client=client, progress=False)
     assert stats["ran"] == 8 and stats["workers"] == 2 and stats["models"] == 4
@@ -260,6 +262,7 @@ def test_two_worker_cluster_equals_in_process(client, reference_dir, tmp_path):
     assert len(workers) == 2  # both processes ran jobs
 
 
+@pytest.mark.slow
 def test_killed_worker_jobs_are_retried_every_row_once(client, tmp_path):
     axes = {**AXES, "seeds": "1"}  # new keys, new models: nothing cached from other tests
     out = tmp_path / "killed"
@@ -342,6 +345,7 @@ def _cli_args(out: Path, workers: str) -> list[str]:
     return args
 
 
+@pytest.mark.slow
 def test_interrupted_sweep_resumes_with_only_the_missing_jobs(reference_dir, tmp_path):
     out = tmp_path / "interrupted"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
@@ -369,6 +373,7 @@ def test_interrupted_sweep_resumes_with_only_the_missing_jobs(reference_dir, tmp
 # ---- summary and CLI -----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_summary_figures_and_ranking(reference_dir):
     summary = write_summary(reference_dir)
     assert summary["axes"] == {"x": "payload", "y": "noise"}
@@ -386,6 +391,7 @@ def test_summary_figures_and_ranking(reference_dir):
         write_summary(reference_dir, metric="nope")
 
 
+@pytest.mark.slow
 def test_cli_sweep_json_resumes_from_stored_rows(reference_dir, capsys):
     assert main(_cli_args(reference_dir, "0") + ["--json"]) == 0
     out = json.loads(capsys.readouterr().out)

@@ -73,6 +73,7 @@ def test_objective_adds_effort_and_penalty():
     assert tuning.objective_value(m, 0.05) == tuning.FAILED_PENALTY
 
 
+@pytest.mark.slow
 def test_tiny_real_tuning_resumes_and_never_sees_a_report_scenario(tmp_path, monkeypatch):
     from tlfm_rs import report
 
