@@ -40,3 +40,22 @@ def test_trajectory_matches_the_reference_integration(substeps: int) -> None:
         worst = max(worst, float(np.max(np.abs(x - ref))))
     assert np.max(np.abs(ref)) > 0.05  # the arm moved
     assert worst <= 1e-12, worst
+
+
+@pytest.mark.parametrize("modes", [1, 2, 3])
+def test_one_state_read_outs_equal_the_vectorised_ones(modes: int) -> None:
+    """The read-outs of one state (their own short path) equal those of a batch (to rounding:
+    a batch takes matrix products, one state dot products)."""
+    arm = FlexibleArm(PlantParams.quanser_2dsfl(payload=0.457), modes)
+    rng = np.random.default_rng(modes)
+    states = rng.normal(scale=0.3, size=(20, 2 * arm.n_coords))
+    states[:, 2 : arm.n_coords] *= 1e-2
+    batch = {f: getattr(arm, f)(states) for f in ("tip_deflections", "tip_angles",
+                                                  "tip_position")}
+    for i, x in enumerate(states):
+        for f, want in batch.items():
+            got = getattr(arm, f)(x)
+            assert got.shape == (2,), f
+            np.testing.assert_allclose(got, want[i], rtol=1e-14, atol=1e-18, err_msg=f)
+    arm.set_state(states[3, : arm.n_coords], states[3, arm.n_coords :])
+    np.testing.assert_allclose(arm.tip_angles(), batch["tip_angles"][3], rtol=1e-14)

@@ -114,6 +114,8 @@ class FlexibleArm:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._lapack_posv = lapack.dposv
+        if "_lengths" not in state:  # pickled before the read-outs kept the link lengths
+            self._lengths = np.array([self._params.l1, self._params.l2])
 
     # ------------------------------------------------------------------ construction
     def _checked_build(self, params: PlantParams) -> dict:
@@ -303,6 +305,7 @@ class FlexibleArm:
         G[NN:, 6 + nc : 6 + nc + N] = np.eye(N)
         self._G = G
         self._lapack_posv = lapack.dposv
+        self._lengths = np.array([p.l1, p.l2])
 
     # ------------------------------------------------------------------ core evaluation
     def _terms(self, x: np.ndarray, tau1: float, tau2: float) -> tuple[list, np.ndarray]:
@@ -373,14 +376,22 @@ class FlexibleArm:
         lin = (self._L @ x).tolist()
         xs = x.tolist()
         w1e, W, psi, om1, gam, b, nu, eta, psid = lin[:9]
-        y1 = lin[9 : 9 + n]
-        y2 = lin[9 + n : 9 + 2 * n]
-        Q1 = Q2 = Q1d = Q2d = 0.0
-        for j in range(n):
-            Q1 += xs[2 + j] * y1[j]
-            Q2 += xs[2 + n + j] * y2[j]
-            Q1d += xs[N + 2 + j] * y1[j]
-            Q2d += xs[N + 2 + n + j] * y2[j]
+        if n == 2:  # the default: the loop below, unrolled (same sums in the same order)
+            y1 = lin[9:11]
+            y2 = lin[11:13]
+            Q1 = xs[2] * y1[0] + xs[3] * y1[1]
+            Q2 = xs[4] * y2[0] + xs[5] * y2[1]
+            Q1d = xs[8] * y1[0] + xs[9] * y1[1]
+            Q2d = xs[10] * y2[0] + xs[11] * y2[1]
+        else:
+            y1 = lin[9 : 9 + n]
+            y2 = lin[9 + n : 9 + 2 * n]
+            Q1 = Q2 = Q1d = Q2d = 0.0
+            for j in range(n):
+                Q1 += xs[2 + j] * y1[j]
+                Q2 += xs[2 + n + j] * y2[j]
+                Q1d += xs[N + 2 + j] * y1[j]
+                Q2d += xs[N + 2 + n + j] * y2[j]
         Q1d *= 2.0
         Q2d *= 2.0
         m_r, s2 = self._consts
@@ -397,6 +408,10 @@ class FlexibleArm:
         bg = b * gam
         om2 = om1 * om1
         gm2 = gam * gam
+        if n == 2:
+            scaled = (om2 * y1[0], om2 * y1[1], gm2 * y2[0], gm2 * y2[1])
+        else:
+            scaled = (*[om2 * v for v in y1], *[gm2 * v for v in y2])
         # [S (6), coef (9 + 2n), -(Kq + Dq') (N), 1] as in _terms / _mass
         v = self._G @ np.array(
             [
@@ -409,8 +424,7 @@ class FlexibleArm:
                 m_r * w1e * om1 * om1 + a * og + sp * om1 * nu,
                 w1e * cp * og - sp * bg,
                 w1e * c12 * og - d12 * bg - sp * b * nu + w1e * cp * om1 * nu,
-                *[om2 * v for v in y1],
-                *[gm2 * v for v in y2],
+                *scaled,
                 *lin[self._n_lin :],
                 1.0,
             ]
@@ -857,13 +871,15 @@ class FlexibleArm:
         f = self._deriv_into
         k = np.empty((4, 2 * self._N))
         k1, k2, k3, k4 = k
+        xs = np.empty(2 * self._N)  # the stage state, rewritten in place
+        mul, add = np.multiply, np.add
         w = np.array([h / 6.0, h / 3.0, h / 3.0, h / 6.0])
         half = 0.5 * h
         for _ in range(substeps):
             f(x, t1, t2, k1)
-            f(x + half * k1, t1, t2, k2)
-            f(x + half * k2, t1, t2, k3)
-            f(x + h * k3, t1, t2, k4)
+            f(add(x, mul(k1, half, out=xs), out=xs), t1, t2, k2)
+            f(add(x, mul(k2, half, out=xs), out=xs), t1, t2, k3)
+            f(add(x, mul(k3, h, out=xs), out=xs), t1, t2, k4)
             x = x + w @ k
         return x
 
@@ -913,14 +929,14 @@ class FlexibleArm:
         x = self._x if state is None else np.asarray(state, dtype=float)
         d1 = x[..., self._i1] @ self._Phi1
         d2 = x[..., self._i2] @ self._Phi2
+        if x.ndim == 1:
+            return np.array([d1, d2])
         return np.stack([d1, d2], axis=-1)
 
     def tip_angles(self, state: np.ndarray | None = None) -> np.ndarray:
         """Tip angles ``y_i = theta_i + d_i(l_i)/l_i`` (rad), shape (2,) (or (..., 2))."""
         x = self._x if state is None else np.asarray(state, dtype=float)
-        d = self.tip_deflections(x)
-        lengths = np.array([self._params.l1, self._params.l2])
-        return x[..., 0:2] + d / lengths
+        return x[..., 0:2] + self.tip_deflections(x) / self._lengths
 
     def joint_angles(self, state: np.ndarray | None = None) -> np.ndarray:
         """Joint angles ``theta_i`` (rad), shape (2,) (or (..., 2))."""
@@ -939,6 +955,8 @@ class FlexibleArm:
         c1, s1, cg, sg = np.cos(th1), np.sin(th1), np.cos(gam), np.sin(gam)
         px = c1 * p.l1 - s1 * w1e + cg * p.l2 - sg * w2e
         py = s1 * p.l1 + c1 * w1e + sg * p.l2 + cg * w2e
+        if x.ndim == 1:
+            return np.array([px, py])
         return np.stack([px, py], axis=-1)
 
     # ------------------------------------------------------------------ payload change
