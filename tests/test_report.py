@@ -157,6 +157,18 @@ def test_variant_rows_share_a_scenario_and_duplicates_are_refused(fake_provider)
         run_jobs([Job("s", "pd", kw), Job("s", "pd", kw)], workers=1)
 
 
+def test_each_scenario_is_handed_on_once_all_its_rows_are_in(fake_provider):
+    kw = {"payload": 0.157, **SHORT}
+    jobs = [Job("a", "pd", kw), Job("b", "pd", kw),
+            Job("a", "pd", kw, options={"kp": (1.0, 0.1)}, label="pd_soft")]
+    seen: list[tuple[str, list[str], bool]] = []
+    res = run_jobs(jobs, workers=1, on_scenario=lambda key, rows: seen.append(
+        (key, list(rows), all(r is not None for r in rows.values()))))
+    # b finished before a's second row: it is handed on first; rows keep the job order
+    assert seen == [("b", ["pd"], True), ("a", ["pd", "pd_soft"], True)]
+    assert list(res) == ["a", "b"]
+
+
 # ---- report -----------------------------------------------------------------------------
 
 

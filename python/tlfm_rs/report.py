@@ -23,7 +23,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -327,6 +327,7 @@ class Progress:
 def run_jobs(
     jobs: Sequence[Job], *, workers: int = 2, progress: Progress | None = None,
     scheduler: str | None = None,
+    on_scenario: Callable[[str, dict[str, ScenarioResult]], None] | None = None,
 ) -> dict[str, dict[str, ScenarioResult]]:
     """Run jobs through :func:`tlfm_rs.engine.execute` and collect the results.
 
@@ -339,6 +340,10 @@ def run_jobs(
         Updated once per finished job.
     scheduler : str, optional
         Address of an existing Dask scheduler to run on instead.
+    on_scenario : callable, optional
+        ``on_scenario(key, {row label: ScenarioResult})`` as soon as every job of scenario
+        ``key`` has finished (rows in job order), in this process, while the workers go on
+        with the other jobs (e.g. to draw that scenario's figures).
 
     Returns
     -------
@@ -373,6 +378,9 @@ def run_jobs(
         out[job.scenario][job.row] = res
         if progress is not None:
             progress.update(f"{job.row} / {job.scenario} ({elapsed:.1f} s)")
+        rows = out[job.scenario]
+        if on_scenario is not None and all(r is not None for r in rows.values()):
+            on_scenario(job.scenario, rows)
 
     tasks = [Task(key=f"job-{i}-{job.scenario}-{job.row}", fn=_run_job, spec={"job": job},
                   model_spec=_model_spec(job)) for i, job in enumerate(jobs)]
@@ -1178,11 +1186,12 @@ def run_paper(
     jobs = study_jobs(controllers, duration=duration, extra=extra)
     start = time.perf_counter()
     bar = Progress(len(jobs), stream=stream, enabled=progress)
-    runs = run_jobs(jobs, workers=workers, progress=bar, scheduler=scheduler)
     out = Path(out_dir)
-    extras = {k: v for k, v in EXTRA_SCENARIOS.items() if k in runs}
+    extras = {k: v for k, v in EXTRA_SCENARIOS.items() if k in {j.scenario for j in jobs}}
     figures: dict[str, dict[str, Path]] = {}
-    for key, per_ctrl in runs.items():
+
+    def draw(key: str, per_ctrl: dict[str, ScenarioResult]) -> None:
+        """A finished scenario's figures (and runs), while the workers run the others."""
         spec = extras.get(key)
         if spec is None:
             sc = PAPER_SCENARIOS[key]
@@ -1203,5 +1212,7 @@ def run_paper(
         if save_runs:
             for name, res in per_ctrl.items():
                 res.save(out / "runs" / f"{key}_{name}")
+
+    runs = run_jobs(jobs, workers=workers, progress=bar, scheduler=scheduler, on_scenario=draw)
     return write_report(out, runs, figures=figures, elapsed_s=time.perf_counter() - start,
                         workers=workers, extra_scenarios=extras)
