@@ -12,7 +12,9 @@ from the job list to the last row:
 * ``1 worker`` / ``2 workers``: :func:`tlfm_rs.sweep.run_sweep` on an already started
   :func:`tlfm_rs.engine.local_cluster` of that many single-threaded worker processes
   (identification tasks, job tasks, stored rows, compaction).  The cluster's start-up is
-  timed separately.
+  timed separately, and so is the workers' first import of the sweep and the controller
+  modules (the bench's own process has imported them before its loop: expanding the grid
+  resolves every controller's factory), so that both sides start alike.
 
 Run it with one BLAS thread (``OMP_NUM_THREADS=1``, as the engine's workers have) so that the
 loop and the workers do the same work.
@@ -46,11 +48,13 @@ import tempfile
 import time
 from pathlib import Path
 
+CONTROLLERS = ("pd", "nampc", "stc", "nac")
+
 
 def _jobs():
     from tlfm_rs.sweep import Grid
 
-    grid = Grid.from_axes(controllers="pd,nampc,stc,nac", payload="0.157,0.457",
+    grid = Grid.from_axes(controllers=",".join(CONTROLLERS), payload="0.157,0.457",
                           td="1.0:2.0:5", duration="2")
     return grid.jobs()
 
@@ -89,6 +93,17 @@ def _cpu_of_children() -> dict[int, float]:
             continue
         out[p.pid] = t.user + t.system
     return out
+
+
+def _warm_worker() -> float:
+    """What the bench's own process did before its loop: import the sweep and resolve every
+    controller's factory (imports its module).  Returns the CPU seconds it took."""
+    start = time.process_time()
+    from tlfm_rs.sweep import controller_defaults
+
+    for name in CONTROLLERS:
+        controller_defaults(name)
+    return time.process_time() - start
 
 
 def _work_cpu(client) -> float:
@@ -135,6 +150,7 @@ def main() -> None:
     cpus: dict[str, list[float]] = {k: [] for k in labels}
     own: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
     startup: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
+    warmup: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
     load_before = os.getloadavg()
     for rep in range(args.repeats):
         wall, cpu = run_loop(jobs)
@@ -146,6 +162,8 @@ def main() -> None:
             client = Client(cluster)
             client.wait_for_workers(workers)
             startup[label].append(time.perf_counter() - t0)
+            # like the loop's process: the sweep imported, every controller module loaded
+            warmup[label].append(sum(client.run(_warm_worker).values()))
             try:
                 wall, cpu, work = run_engine(jobs, client)
             finally:
@@ -190,6 +208,7 @@ def main() -> None:
         "engine_own_cpu_fraction": {k: v / per_job_cpu for k, v in own_cpu.items()},
         "all_engine_own_cpu_s": own,
         "cluster_startup_s": {k: statistics.median(v) for k, v in startup.items()},
+        "worker_warmup_cpu_s": {k: statistics.median(v) for k, v in warmup.items()},
     }
     print(f"{n} jobs of 2 s runs, medians of {args.repeats} repeats "
           f"(load average {load_before[0]:.1f} before, {load_after[0]:.1f} after)")
@@ -207,7 +226,10 @@ def main() -> None:
               f"{100 * v / per_job_cpu:.1f} % of the loop's CPU per job "
               "(all CPU of the sweep minus the workers' CPU inside jobs and identifications)")
     print("  cluster start-up: " + ", ".join(f"{k} {v:.1f} s"
-                                             for k, v in result["cluster_startup_s"].items()))
+                                             for k, v in result["cluster_startup_s"].items())
+          + "; then importing the sweep and the controller modules on the workers (not timed "
+          "above; the loop's process had done it before its loop): "
+          + ", ".join(f"{k} {v:.2f} s CPU" for k, v in result["worker_warmup_cpu_s"].items()))
     if args.json is not None:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
 
