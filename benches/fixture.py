@@ -32,10 +32,10 @@ def structures(module: Any, model: dict[str, Any]) -> list[Any]:
 def controller(
     module: Any, fixture: dict[str, Any], case: str, decimation: int = 1
 ) -> Any:
-    """``module.NampcController`` of a case: its model, horizon and blocks, the study's settings."""
+    """``module.NampcKernel`` of a case: its model, horizon and blocks, the study's settings."""
     c = fixture["cases"][case]
     model = fixture["models"][c["model"]]
-    return module.NampcController(
+    return module.NampcKernel(
         structures(module, model),
         [np.asarray(t, dtype=float) for t in model["thetas"]],
         horizon=c["horizon"],

@@ -87,7 +87,7 @@ def record(
         NarmaxStructure(names, output=i, target=target)
         for i, (names, target) in enumerate(zip(model["structures"], model["targets"]))
     ]
-    ctrl = _core.NampcController(
+    ctrl = _core.NampcKernel(
         structures, [np.asarray(t) for t in model["thetas"]], horizon=case["horizon"],
         blocks=case["blocks"], moves=len(case["blocks"]), decimation=1, **settings,
     )

@@ -1,6 +1,6 @@
 """The study's 1 ms NAMPC loop called from Python: tick statistics and tails (not a test).
 
-The compiled ``NampcController`` with the study's models and NAMPC settings (fixture
+The compiled ``NampcKernel`` with the study's models and NAMPC settings (fixture
 ``benches/study_models.json``, ``benches/make_fixture.py``) runs the study's 1 ms loop at the
 model's decimation (10: one control tick, RLS + NAMPC solve, in ten; the others return the held
 torque) in closed loop on :class:`tlfm_rs.FlexibleArm` tracking the paper's quintic reference,

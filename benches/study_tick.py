@@ -2,7 +2,7 @@
 
 Every benchmark case of the fixture ``benches/study_models.json`` (the study's identified
 models and NAMPC settings, ``benches/make_fixture.py``) is replayed: the compiled
-``NampcController`` at decimation 1 (every call solves) is fed the case's recorded tip angles
+``NampcKernel`` at decimation 1 (every call solves) is fed the case's recorded tip angles
 and reference previews, and each ``tick`` call is timed with ``time.perf_counter_ns``.  The
 record restarts from a fresh controller at its end (not timed).  Prints median, p99 and p99.9
 per call; with ``--floor`` it first runs the plain-Rust floor (``cargo bench --bench floor``)

@@ -1944,7 +1944,7 @@ impl PyNampc {
     }
 }
 
-// ---------------------------------------------------------------- NampcController
+// ---------------------------------------------------------------- NampcKernel
 
 /// p0: a float, or a list with one float or (n, n) array per model.
 fn p0_list(obj: Option<&Bound<'_, PyAny>>, sizes: &[usize]) -> PyResult<Vec<InitialCovariance>> {
@@ -2026,7 +2026,7 @@ fn trace_max_list(obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Opti
     Ok(v)
 }
 
-/// The mutable part of a `NampcController` object.
+/// The mutable part of a `NampcKernel` object.
 struct ControllerCell {
     ctrl: Controller,
     /// Reused buffers for the measurement and the reference of a tick.
@@ -2077,7 +2077,7 @@ struct ControllerCell {
 ///     RLS trace bound per model; None: trace(P0).
 /// adapt : bool, default True
 ///     Update the models online; False keeps the estimates fixed.
-#[pyclass(name = "NampcController", module = "tlfm_rs._core", frozen)]
+#[pyclass(name = "NampcKernel", module = "tlfm_rs._core", frozen)]
 pub struct PyController {
     /// (n_outputs, n_inputs, horizon, moves, decimation): fixed at construction.
     dims: (usize, usize, usize, usize, usize),
@@ -2088,7 +2088,7 @@ pub struct PyController {
 
 impl PyController {
     fn lock(&self, py: Python<'_>) -> PyResult<MutexGuard<'_, ControllerCell>> {
-        lock(py, &self.cell, "NampcController")
+        lock(py, &self.cell, "NampcKernel")
     }
 
     fn wrap(ctrl: Controller) -> Self {
@@ -2438,7 +2438,7 @@ impl PyController {
         let cell = self.lock(py)?;
         let s = cell.ctrl.settings();
         Ok(format!(
-            "NampcController(horizon={}, moves={}, decimation={}, forgetting={}, adapt={}, counter={})",
+            "NampcKernel(horizon={}, moves={}, decimation={}, forgetting={}, adapt={}, counter={})",
             s.nampc.horizon,
             s.nampc.moves(),
             s.decimation,
@@ -2717,7 +2717,7 @@ fn outliers_from_state(obj: &Bound<'_, PyAny>) -> PyResult<OutlierState> {
 }
 
 fn controller_from_state(obj: &Bound<'_, PyAny>) -> PyResult<Controller> {
-    let d = state_dict(obj, "NampcController")?;
+    let d = state_dict(obj, "NampcKernel")?;
     let structs = structures_from_state(&state_item(&d, "structures")?)?;
     let first = structs
         .first()

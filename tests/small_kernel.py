@@ -18,8 +18,8 @@ def structures() -> list:
     return [S.increment(0), S.increment(1)]
 
 
-def controller(**kw) -> _core.NampcController:
+def controller(**kw) -> _core.NampcKernel:
     """A controller on :func:`structures` with :data:`TH`, torque box +-1 N m by default."""
     kw.setdefault("u_min", (-1.0, -1.0))
     kw.setdefault("u_max", (1.0, 1.0))
-    return _core.NampcController(structures(), TH, **kw)
+    return _core.NampcKernel(structures(), TH, **kw)

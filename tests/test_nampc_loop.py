@@ -12,9 +12,9 @@ from tlfm_rs.identification import IdentifiedModel, identify_model
 from tlfm_rs.scenario import ScenarioResult
 
 
-def _bare_kernel(model: IdentifiedModel, loop: NampcLoop) -> reference.NampcController:
+def _bare_kernel(model: IdentifiedModel, loop: NampcLoop) -> reference.NampcKernel:
     """The numpy kernel with the loop's settings (horizon 5), fed by hand in the tests."""
-    return reference.NampcController(
+    return reference.NampcKernel(
         model.structures_reference(),
         model.thetas,
         horizon=5,
@@ -102,7 +102,7 @@ def test_core_backend_used_when_available(model: IdentifiedModel) -> None:
     from tlfm_rs import _core
 
     loop = NampcLoop(model)
-    if hasattr(_core, "NampcController"):
+    if hasattr(_core, "NampcKernel"):
         assert loop.backend == "core"
         assert kernel_module() is _core
     else:  # pragma: no cover - extension built without the controller

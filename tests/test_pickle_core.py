@@ -95,10 +95,10 @@ CONTROLLERS = {
 @pytest.mark.parametrize("setup", sorted(CONTROLLERS))
 def test_controller_copies_continue_bit_identically(how, setup):
     kw = CONTROLLERS[setup]
-    c = _core.NampcController([S.increment(0), S.increment(1)], TH, **kw)
+    c = _core.NampcKernel([S.increment(0), S.increment(1)], TH, **kw)
     loop(c, 47, spike_at=20)  # mid-way between model steps, after an outlier
     d = COPIES[how](c)
-    assert type(d) is _core.NampcController and d is not c
+    assert type(d) is _core.NampcKernel and d is not c
     assert controller_state(d) == controller_state(c)
     assert (d.horizon, d.moves, d.decimation) == (c.horizon, c.moves, c.decimation)
     assert loop(d, 60, start=47) == loop(c, 60, start=47)
@@ -106,7 +106,7 @@ def test_controller_copies_continue_bit_identically(how, setup):
 
 
 def test_controller_copy_is_independent_and_fresh_state_copies():
-    c = _core.NampcController([S.increment(0), S.increment(1)], TH, u_min=-1.0, u_max=1.0)
+    c = _core.NampcKernel([S.increment(0), S.increment(1)], TH, u_min=-1.0, u_max=1.0)
     fresh = pickled(c)  # no solution yet
     assert fresh.last_solution is None and fresh.counter == 0
     d = copy.copy(c)
@@ -189,7 +189,7 @@ def _state(obj):
 
 
 def _corrupt_cases():
-    c = _core.NampcController([S.increment(0), S.increment(1)], TH, u_min=-1.0, u_max=1.0)
+    c = _core.NampcKernel([S.increment(0), S.increment(1)], TH, u_min=-1.0, u_max=1.0)
     loop(c, 12)
     fn, base = _state(c)
 
@@ -287,7 +287,7 @@ def test_reference_twins_pickle_with_exact_state():
         phi, y = rng.normal(size=4), rng.normal()
         assert d.update(phi, y) == copy.deepcopy(r).update(phi, y)
     structures = [reference.NarmaxStructure.increment(0), reference.NarmaxStructure.increment(1)]
-    c = reference.NampcController(structures, TH, horizon=10, u_min=-1.0, u_max=1.0)
+    c = reference.NampcKernel(structures, TH, horizon=10, u_min=-1.0, u_max=1.0)
     loop(c, 23)
     for how in COPIES.values():
         d = how(copy.deepcopy(c))

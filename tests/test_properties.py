@@ -377,8 +377,8 @@ def check_controller(case, seed):
     specs, kw, ticks = case
     rng = np.random.default_rng(seed)
     thetas = small_thetas(rng, specs, scale=0.5)
-    rs = rust("NampcController")([build(core, s) for s in specs], thetas, **kw)
-    py = ref.NampcController([build(ref, s) for s in specs], thetas, **kw)
+    rs = rust("NampcKernel")([build(core, s) for s in specs], thetas, **kw)
+    py = ref.NampcKernel([build(ref, s) for s in specs], thetas, **kw)
     y0 = rng.uniform(-0.5, 0.5, N_OUT)
     u0 = _previous_input(rng, kw)
     rs.reset(y0, u0)
@@ -428,8 +428,8 @@ def test_controller_prediction_errors_match(case, seed):
     specs, kw, ticks = case
     rng = np.random.default_rng(seed)
     thetas = small_thetas(rng, specs, scale=0.5)
-    rs = rust("NampcController")([build(core, s) for s in specs], thetas, **kw)
-    py = ref.NampcController([build(ref, s) for s in specs], thetas, **kw)
+    rs = rust("NampcKernel")([build(core, s) for s in specs], thetas, **kw)
+    py = ref.NampcKernel([build(ref, s) for s in specs], thetas, **kw)
     y0 = rng.uniform(-0.5, 0.5, N_OUT)
     u0 = _previous_input(rng, kw)
     rs.reset(y0, u0)
@@ -456,14 +456,14 @@ def test_controller_prediction_errors_match(case, seed):
 def test_controller_prediction_errors_validate_y(lib):
     module = ref if lib == "reference" else core
     if lib == "core":
-        rust("NampcController")
+        rust("NampcKernel")
     specs = (
         {"terms": ["y1[k-1]", "u1[k-1]"], "output": 0, "n_outputs": 2, "n_inputs": 2,
          "target": "increment"},
         {"terms": ["y2[k-1]", "u2[k-1]"], "output": 1, "n_outputs": 2, "n_inputs": 2,
          "target": "level"},
     )  # fmt: skip
-    kernel = module.NampcController(
+    kernel = module.NampcKernel(
         [build(module, s) for s in specs], [np.array([0.5, 0.1]), np.array([0.4, 0.2])],
         horizon=3, moves=1, decimation=2,
     )  # fmt: skip
@@ -534,7 +534,7 @@ def test_nampc_loop_gates_on_the_kernels_prediction_errors(backend):
     from tlfm_rs.identification import identify_model
 
     if backend == "core":
-        rust("NampcController")
+        rust("NampcKernel")
     model = identify_model(payload_hint=0.157)
     loop = NampcLoop(model, horizon=10, backend=backend, dead_zone=3.0)
     spy = _GateSpy(loop)

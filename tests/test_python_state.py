@@ -102,7 +102,7 @@ def _controller(name: str, model: IdentifiedModel):
     if name == "nampc-reference":
         return NampcLoop(model, backend="reference", horizon=5)
     if name == "nampc" and not _nampc_core_pickles(model):
-        pytest.skip("the compiled NampcController does not pickle in this build")
+        pytest.skip("the compiled NampcKernel does not pickle in this build")
     return make_controller(name, payload_hint=0.157, model=model)
 
 

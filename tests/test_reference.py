@@ -703,11 +703,11 @@ def test_nc_greater_than_np_and_other_settings_raise(lib):
         system.predict_moves(thetas, y_hist, u_hist, e_hist, np.zeros((2, 4)), horizon=3)
     structures = [lib.NarmaxStructure.increment(i) for i in range(2)]
     with pytest.raises(SettingError):
-        lib.NampcController(structures, [np.zeros(8)] * 2, horizon=2, moves=3)
+        lib.NampcKernel(structures, [np.zeros(8)] * 2, horizon=2, moves=3)
     with pytest.raises(SettingError):
-        lib.NampcController(structures, [np.zeros(8)] * 2, forgetting=1.5)
+        lib.NampcKernel(structures, [np.zeros(8)] * 2, forgetting=1.5)
     with pytest.raises(SettingError):
-        lib.NampcController(structures, [np.zeros(8)] * 2, decimation=0)
+        lib.NampcKernel(structures, [np.zeros(8)] * 2, decimation=0)
     for error in (SettingError, ShapeError, NonFiniteError):
         assert issubclass(error, ValueError) and issubclass(error, TlfmError)
 
@@ -757,7 +757,7 @@ def _controller(lib, **kw):
     ]
     settings = {"horizon": 10, "moves": 2, "decimation": 3, "u_min": (-1.0, -1.0), "u_max": (1.0, 1.0)}
     settings.update(kw)
-    return lib.NampcController(structures, thetas, **settings), structures, thetas
+    return lib.NampcKernel(structures, thetas, **settings), structures, thetas
 
 
 def test_controller_decimation_and_hold(lib):

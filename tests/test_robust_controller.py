@@ -54,14 +54,14 @@ def test_every_solution_satisfies_every_box(seed, moves, gn, ref_scale):
 
 def test_du_max_holds_on_the_study_model():
     """The issue's setting: du_max = 0.001, 3 Gauss-Newton iterations, decimation 1."""
-    from tlfm_rs import FlexibleArm, NampcController, PlantParams, paper_reference
+    from tlfm_rs import FlexibleArm, NampcKernel, PlantParams, paper_reference
     from tlfm_rs.identification import identify_model
 
     model = identify_model(payload_hint=0.157)
     structures = [S(t, output=i) for i, t in enumerate(model.structures)]
     n = 1200
     ref = paper_reference(np.arange(0.0, (n + 40) * 1e-2, 1e-2))
-    ctrl = NampcController(
+    ctrl = NampcKernel(
         structures,
         model.thetas,
         horizon=30,
@@ -90,7 +90,7 @@ def test_du_max_holds_on_the_study_model():
 
 
 def _controller(**kw):
-    return _core.NampcController(
+    return _core.NampcKernel(
         [S.increment(0), S.increment(1)], TH, u_min=(-1.0, -1.0), u_max=(1.0, 1.0), **kw
     )
 

@@ -50,7 +50,7 @@ def test_module_names_match():
         "batch_least_squares",
         "Nampc",
         "NampcSolution",
-        "NampcController",
+        "NampcKernel",
     ]:
         assert name in runtime
 
@@ -193,6 +193,6 @@ def test_help_shows_the_real_defaults():
         "(n_params, *, forgetting=0.998, p0=100.0, trace_max=None, theta0=None)"
     )
     assert "forgetting : float, default 0.998" in text
-    ctrl = inspect.getdoc(_core.NampcController) or ""
+    ctrl = inspect.getdoc(_core.NampcKernel) or ""
     for needle in ["horizon : int, default 30", "model steps", "q : float", "1/rad^2", "r_du"]:
         assert needle in ctrl, needle

@@ -232,7 +232,7 @@ def long_calls():
         "NarmaxSystem.regressor_matrix": lambda: system.regressor_matrix(y, u),
         "batch_least_squares": lambda: _core.batch_least_squares(phi, target, ridge=1e-6),
         "Nampc.solve": lambda: nampc.solve(TH, h, h, h, ref),
-        "NampcController.tick": lambda: ctrl.tick(np.zeros(2), ref),
+        "NampcKernel.tick": lambda: ctrl.tick(np.zeros(2), ref),
     }
 
 
@@ -248,7 +248,7 @@ def calls():
         "NarmaxSystem.regressor_matrix",
         "batch_least_squares",
         "Nampc.solve",
-        "NampcController.tick",
+        "NampcKernel.tick",
     ],
 )
 def test_long_calls_let_other_threads_run(calls, name):

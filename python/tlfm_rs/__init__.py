@@ -24,7 +24,7 @@ _LAZY = {
     "batch_least_squares": "tlfm_rs._core",
     "Nampc": "tlfm_rs._core",
     "NampcSolution": "tlfm_rs._core",
-    "NampcController": "tlfm_rs._core",
+    "NampcKernel": "tlfm_rs._core",
     # plant
     "PlantParams": "tlfm_rs.params",
     "FlexibleArm": "tlfm_rs.plant",
@@ -38,7 +38,7 @@ _LAZY = {
 __all__ = [
     "FlexibleArm",
     "Nampc",
-    "NampcController",
+    "NampcKernel",
     "NampcSolution",
     "NarmaxStructure",
     "NarmaxSystem",

@@ -274,7 +274,7 @@ class Nampc:
     def __copy__(self) -> Self: ...
     def __deepcopy__(self, memo: object = None) -> Self: ...
 
-class NampcController:
+class NampcKernel:
     """Streaming NAMPC: RLS on every model and a NAMPC step every `decimation` ticks."""
 
     def __init__(
@@ -340,7 +340,7 @@ class NampcController:
     @property
     def system(self) -> NarmaxSystem: ...
     @staticmethod
-    def _from_state(state: dict[str, object]) -> NampcController:
+    def _from_state(state: dict[str, object]) -> NampcKernel:
         """Private: the object from the plain-value state of ``__reduce__`` (validated)."""
     def __reduce__(self) -> tuple[object, tuple[dict[str, object]]]: ...
     def __copy__(self) -> Self: ...

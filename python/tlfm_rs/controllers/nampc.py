@@ -1,8 +1,8 @@
 """NAMPC: nonlinear adaptive MPC on the identified NARMAX models, as a scenario controller.
 
-:class:`NampcLoop` wraps the streaming kernel ``NampcController`` (the Rust core's
-:class:`tlfm_rs._core.NampcController` when the extension provides it, else the numpy twin
-:class:`tlfm_rs.reference.NampcController`, same API and semantics, ``docs/core-spec.md``) in
+:class:`NampcLoop` wraps the streaming kernel ``NampcKernel`` (the Rust core's
+:class:`tlfm_rs._core.NampcKernel` when the extension provides it, else the numpy twin
+:class:`tlfm_rs.reference.NampcKernel`, same API and semantics, ``docs/core-spec.md``) in
 the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
 
 - the kernel runs the RLS update and the Gauss-Newton / active-set NAMPC step every
@@ -88,12 +88,12 @@ _FACTOR = re.compile(r"^(dy|y|u|e)(\d+)\[k-(\d+)\](?:\^(\d+))?$")
 
 
 def kernel_module(backend: str = "auto") -> Any:
-    """The module whose ``NampcController`` runs the loop.
+    """The module whose ``NampcKernel`` runs the loop.
 
     Parameters
     ----------
     backend : {"auto", "core", "reference"}
-        ``"auto"`` takes :mod:`tlfm_rs._core` when it provides ``NampcController`` and falls
+        ``"auto"`` takes :mod:`tlfm_rs._core` when it provides ``NampcKernel`` and falls
         back to :mod:`tlfm_rs.reference`; the others force one.
     """
     if backend not in ("auto", "core", "reference"):
@@ -102,12 +102,12 @@ def kernel_module(backend: str = "auto") -> Any:
         try:
             from tlfm_rs import _core
 
-            if hasattr(_core, "NampcController"):
+            if hasattr(_core, "NampcKernel"):
                 return _core
         except ImportError:  # pragma: no cover - source checkout without the extension
             pass
         if backend == "core":
-            raise SettingError("the compiled core does not provide NampcController")
+            raise SettingError("the compiled core does not provide NampcKernel")
     from tlfm_rs import reference
 
     return reference
@@ -275,7 +275,7 @@ class NampcLoop:
         kwargs.update(self.rls_settings)
         if kwargs["trace_max"] is None:
             del kwargs["trace_max"]
-        return self._module.NampcController(
+        return self._module.NampcKernel(
             self._structures,
             [np.asarray(t, dtype=float) for t in self.model.thetas],
             decimation=self.decimation,
@@ -402,7 +402,7 @@ class NampcLoop:
     # ------------------------------------------------------------------ inspection
     @property
     def kernel(self) -> Any:
-        """The underlying ``NampcController`` (thetas, covariances, last solution)."""
+        """The underlying ``NampcKernel`` (thetas, covariances, last solution)."""
         return self._kernel
 
     @property
@@ -468,7 +468,7 @@ def make_nampc(
 def _set_adapt(kernel: Any, adapt: bool) -> None:
     """Switch the kernel's RLS on or off for its next model step.
 
-    The Rust ``NampcController`` has an ``adapt`` setter; the numpy twin keeps the same flag
+    The Rust ``NampcKernel`` has an ``adapt`` setter; the numpy twin keeps the same flag
     in ``_adapt`` without a setter, so it is set there.
     """
     if hasattr(type(kernel), "adapt"):

@@ -9,13 +9,13 @@ of the property tests.
 ['dy1[k-1]', 'dy1[k-2]', 'dy2[k-1]']
 """
 
-from tlfm_rs.reference.nampc import Nampc, NampcController, NampcSolution
+from tlfm_rs.reference.nampc import Nampc, NampcKernel, NampcSolution
 from tlfm_rs.reference.narmax import NarmaxStructure, NarmaxSystem
 from tlfm_rs.reference.rls import Rls, batch_least_squares
 
 __all__ = [
     "Nampc",
-    "NampcController",
+    "NampcKernel",
     "NampcSolution",
     "NarmaxStructure",
     "NarmaxSystem",

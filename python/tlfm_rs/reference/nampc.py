@@ -36,7 +36,7 @@ from tlfm_rs.reference.narmax import (
 from tlfm_rs.reference.qp import QpFailure, solve_qp
 from tlfm_rs.reference.rls import Rls
 
-__all__ = ["Nampc", "NampcController", "NampcSolution"]
+__all__ = ["Nampc", "NampcKernel", "NampcSolution"]
 
 Weights = Union[float, Sequence[float]]
 INF = float("inf")
@@ -361,7 +361,7 @@ def _move_matrix(n_inputs: int, n_moves: int) -> np.ndarray:
     return np.kron(np.eye(n_inputs), block)
 
 
-class NampcController:
+class NampcKernel:
     """Streaming adaptive NAMPC: RLS identification + NAMPC step, called every 1 ms tick.
 
     Parameters
