@@ -1,7 +1,7 @@
 //! tlfm-rs core: NARMAX regressors, recursive least squares and the NAMPC step.
 //!
 //! The kernels are plain Rust on slices and small dense matrices with preallocated workspaces;
-//! `python.rs` (feature `python`) wraps them thinly as `tlfm_rs._core`. Semantics are fixed by
+//! `python/` (feature `python`) wraps them thinly as `tlfm_rs._core`. Semantics are fixed by
 //! `docs/core-spec.md`.
 //!
 //! Identify a small NARX model online: the structure is data (term names), the regressor comes
