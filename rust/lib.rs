@@ -29,6 +29,8 @@
 // Dense linear algebra on flat row-major buffers reads best with explicit indices.
 #![allow(clippy::needless_range_loop)]
 
+#[macro_use]
+mod avx2;
 pub mod controller;
 pub mod error;
 pub mod limits;

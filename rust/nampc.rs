@@ -517,42 +517,20 @@ impl Nampc {
     }
 }
 
-/// `h += J^T Q J` (whole rows; only the upper triangle is used afterwards) and
-/// `g += J^T Q (r - yhat + J du)` over the `Np x n_outputs` rows of `jac`, with `Q` the
-/// per-output weights `q`. `NV` is the row length `du.len()` when it is a constant (0: any).
-/// Picks the AVX2 build of the same code at run time where the CPU has it (the same
-/// operations in the same order, only wider vectors: identical results).
-fn gauss_newton_sums<const NV: usize>(
-    h: &mut [f64],
-    g: &mut [f64],
-    jac: &[f64],
-    yhat: &[f64],
-    reference: &[f64],
-    du: &[f64],
-    q: &[f64],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the only precondition of calling a `#[target_feature(enable = "avx2")]`
-        // function is that the running CPU supports AVX2, which the line above just checked.
-        // The function body is safe code (slice indexing is bounds-checked).
-        return unsafe { gauss_newton_sums_avx2::<NV>(h, g, jac, yhat, reference, du, q) };
-    }
-    gauss_newton_sums_body::<NV>(h, g, jac, yhat, reference, du, q)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn gauss_newton_sums_avx2<const NV: usize>(
-    h: &mut [f64],
-    g: &mut [f64],
-    jac: &[f64],
-    yhat: &[f64],
-    reference: &[f64],
-    du: &[f64],
-    q: &[f64],
-) {
-    gauss_newton_sums_body::<NV>(h, g, jac, yhat, reference, du, q)
+avx2_dispatch! {
+    /// `h += J^T Q J` (whole rows; only the upper triangle is used afterwards) and
+    /// `g += J^T Q (r - yhat + J du)` over the `Np x n_outputs` rows of `jac`, with `Q` the
+    /// per-output weights `q`. `NV` is the row length `du.len()` when it is a constant (0: any).
+    /// Runs the AVX2 build of the same code where the CPU has it (identical results).
+    fn gauss_newton_sums[const NV: usize](
+        h: &mut [f64],
+        g: &mut [f64],
+        jac: &[f64],
+        yhat: &[f64],
+        reference: &[f64],
+        du: &[f64],
+        q: &[f64],
+    ) => gauss_newton_sums_body[NV];
 }
 
 #[inline(always)]

@@ -298,33 +298,14 @@ impl Predictor {
             return self.run_n::<0, T>(sys, thetas, false);
         }
         match self.nv {
-            2 => self.run_jacobian::<2, T>(sys, thetas),
-            3 => self.run_jacobian::<3, T>(sys, thetas),
-            4 => self.run_jacobian::<4, T>(sys, thetas),
-            6 => self.run_jacobian::<6, T>(sys, thetas),
-            8 => self.run_jacobian::<8, T>(sys, thetas),
-            10 => self.run_jacobian::<10, T>(sys, thetas),
-            _ => self.run_jacobian::<0, T>(sys, thetas),
+            2 => run_jacobian::<2, T>(self, sys, thetas),
+            3 => run_jacobian::<3, T>(self, sys, thetas),
+            4 => run_jacobian::<4, T>(self, sys, thetas),
+            6 => run_jacobian::<6, T>(self, sys, thetas),
+            8 => run_jacobian::<8, T>(self, sys, thetas),
+            10 => run_jacobian::<10, T>(self, sys, thetas),
+            _ => run_jacobian::<0, T>(self, sys, thetas),
         }
-    }
-
-    /// The run with derivatives, in its AVX2 build where the CPU has it (the same operations
-    /// in the same order, only wider vectors for the derivative rows: identical results).
-    fn run_jacobian<const NV: usize, T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the only precondition of calling a `#[target_feature(enable = "avx2")]`
-            // function is that the running CPU supports AVX2, which the line above just
-            // checked. The function body is safe code (slice indexing is bounds-checked).
-            return unsafe { self.run_jacobian_avx2::<NV, T>(sys, thetas) };
-        }
-        self.run_n::<NV, T>(sys, thetas, true)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn run_jacobian_avx2<const NV: usize, T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T]) {
-        self.run_n::<NV, T>(sys, thetas, true)
     }
 
     /// [`Predictor::run`] with `nv == NV` (`NV = 0`: any `nv`).
@@ -558,6 +539,23 @@ impl Predictor {
             self.ujac_ranges.push((b0, self.ujac.len()));
         }
     }
+}
+
+avx2_dispatch! {
+    /// [`Predictor::run`] with derivatives (`nv == NV`, 0: any), in its AVX2 build where the
+    /// CPU has it (the same operations in the same order, only wider vectors for the
+    /// derivative rows: identical results).
+    fn run_jacobian[const NV: usize, T: AsRef<[f64]>](p: &mut Predictor, sys: &System, thetas: &[T])
+        => run_jacobian_body[NV, T];
+}
+
+#[inline(always)]
+fn run_jacobian_body<const NV: usize, T: AsRef<[f64]>>(
+    p: &mut Predictor,
+    sys: &System,
+    thetas: &[T],
+) {
+    p.run_n::<NV, T>(sys, thetas, true)
 }
 
 /// Value of a general term `th * prod factors` at prediction step j; with `grad`

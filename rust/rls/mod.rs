@@ -318,16 +318,7 @@ impl Rls {
         }
         let lam = self.forgetting;
         let eps = y - dot(phi, &self.theta);
-        let (ok, alpha, trace) = bierman(
-            &self.u,
-            &self.d,
-            phi,
-            lam,
-            &mut cand.u,
-            &mut cand.d,
-            &mut cand.f,
-            &mut cand.b,
-        );
+        let (ok, alpha, trace) = bierman(&self.u, &self.d, phi, lam, cand);
         // forgetting and the wind-up guard act on D only: trace(P) is linear in D
         let trace_new = trace / lam;
         let scale = if trace_new > self.trace_max {

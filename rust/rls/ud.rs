@@ -1,6 +1,8 @@
 //! The UD-factor kernels: factorisation, Bierman's measurement update (with its AVX2 build)
 //! and the trace of `U D U^T`.
 
+use super::RlsCandidate;
+
 /// `P = U D U^T` of a symmetric row-major `p` (`U` column-major unit upper triangular); `None`
 /// unless every `d_j` is finite and > 0.
 pub(super) fn ud_factorise(p: &[f64], n: usize) -> Option<(Vec<f64>, Vec<f64>)> {
@@ -88,62 +90,38 @@ pub(super) fn factor_trace(u: &[f64], d: &[f64], n: usize) -> f64 {
         .sum()
 }
 
-/// Bierman's UD measurement update with variance `lam` of `P = U D U^T` for regressor `phi`,
-/// written to (`u_new`, `d_new`); `b` receives the unnormalised gain (`K = b / alpha`), `f`
-/// is scratch. Returns (all new `U` entries finite, `alpha = lam + phi^T P phi`, `trace` of the
-/// new factors before forgetting). `D` is not yet divided by `lam`.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn bierman(
-    u: &[f64],
-    d: &[f64],
-    phi: &[f64],
-    lam: f64,
-    u_new: &mut [f64],
-    d_new: &mut [f64],
-    f: &mut [f64],
-    b: &mut [f64],
-) -> (bool, f64, f64) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the only precondition of calling a `#[target_feature(enable = "avx2")]`
-        // function is that the running CPU supports AVX2, which the line above just checked.
-        // The function body is safe code (slice indexing is bounds-checked).
-        return unsafe { bierman_avx2(u, d, phi, lam, u_new, d_new, f, b) };
-    }
-    bierman_body(u, d, phi, lam, u_new, d_new, f, b)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn bierman_avx2(
-    u: &[f64],
-    d: &[f64],
-    phi: &[f64],
-    lam: f64,
-    u_new: &mut [f64],
-    d_new: &mut [f64],
-    f: &mut [f64],
-    b: &mut [f64],
-) -> (bool, f64, f64) {
-    bierman_body(u, d, phi, lam, u_new, d_new, f, b)
+avx2_dispatch! {
+    /// Bierman's UD measurement update with variance `lam` of `P = U D U^T` (`u`, `d`) for
+    /// regressor `phi`, written to the candidate's factors; its `b` receives the unnormalised
+    /// gain (`K = b / alpha`), its `f` is scratch. Returns (all new `U` entries finite,
+    /// `alpha = lam + phi^T P phi`, `trace` of the new factors before forgetting). `D` is not
+    /// yet divided by `lam`. Runs the AVX2 build of the same code where the CPU has it.
+    pub(super) fn bierman[](
+        u: &[f64],
+        d: &[f64],
+        phi: &[f64],
+        lam: f64,
+        out: &mut RlsCandidate,
+    ) -> (bool, f64, f64) => bierman_body[];
 }
 
 /// The update as plain loops over contiguous columns (vectorised by the compiler; no fused
 /// multiply-add, so the AVX2 and baseline builds round identically).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn bierman_body(
     u: &[f64],
     d: &[f64],
     phi: &[f64],
     lam: f64,
-    u_new: &mut [f64],
-    d_new: &mut [f64],
-    f: &mut [f64],
-    b: &mut [f64],
+    out: &mut RlsCandidate,
 ) -> (bool, f64, f64) {
     let n = phi.len();
+    let (u_new, d_new, f, b) = (
+        &mut out.u[..],
+        &mut out.d[..],
+        &mut out.f[..],
+        &mut out.b[..],
+    );
     // f = U^T phi  (f_j = phi_j + sum_{i<j} U_ij phi_i)
     for j in 0..n {
         f[j] = phi[j] + dot_lanes(&u[j * n..j * n + j], &phi[..j]);
