@@ -74,8 +74,8 @@ impl Ring {
         let r = (self.head + i) % self.cap;
         &self.data[r * self.width..(r + 1) * self.width]
     }
-    /// Copy rows oldest..newest into `out` (cap * width), skipping the first `skip` rows and
-    /// leaving room for `extra` rows at the end.
+    /// Copy the rows `skip..cap` (counted from the oldest) to the front of `out`, oldest first
+    /// (`out` holds at least `(cap - skip) * width` values; the rest is left as it is).
     fn copy_into(&self, out: &mut [f64], skip: usize) {
         let w = self.width;
         for i in skip..self.cap {

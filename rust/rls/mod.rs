@@ -326,10 +326,11 @@ impl Rls {
         } else {
             1.0
         };
-        let s = scale / lam;
+        // one factor on D: the division by the forgetting factor and the wind-up rescale
+        let d_factor = scale / lam;
         let mut bad = !(ok && eps.is_finite() && alpha.is_finite() && trace_new.is_finite());
         for dj in cand.d.iter_mut() {
-            let v = *dj * s;
+            let v = *dj * d_factor;
             bad |= !v.is_finite();
             *dj = v.max(D_MIN);
         }
