@@ -3,7 +3,7 @@
 
 use crate::error::{check_finite, check_len, CoreError, Result};
 use crate::nampc::{Nampc, NampcSettings, Solution, Status};
-use crate::narmax::{Structure, System, Target};
+use crate::narmax::{History, Structure, System};
 use crate::rls::{check_forgetting, InitialCovariance, Rls, RlsCandidate};
 
 /// A measurement with `|y_i|` above this is not physical (tip angles, rad): always an outlier.
@@ -336,13 +336,16 @@ impl Controller {
         self.u_ring.copy_into(&mut self.lin_u, 0);
         self.e_ring.copy_into(&mut self.lin_e, 0);
         let y_prev = self.y_ring.newest();
+        let history = History {
+            y: &self.lin_y,
+            u: &self.lin_u,
+            e: &self.lin_e,
+            rows: l,
+        };
         for (i, s) in self.nampc.system().structures().iter().enumerate() {
             let phi = &mut self.phi[i];
-            s.regressor(&self.lin_y, &self.lin_u, &self.lin_e, l, phi)?;
-            let target = match s.target() {
-                Target::Level => y[i],
-                Target::Increment => y[i] - y_prev[i],
-            };
+            s.regressor(history, phi)?;
+            let target = s.target_value(y[i], y_prev[i]);
             let eps = self.rls[i]
                 .error(phi, target)
                 .map_err(|e| prefix(e, &format!("model {i}: ")))?;
@@ -365,14 +368,17 @@ impl Controller {
         self.u_ring.copy_into(&mut self.lin_u, 0);
         self.e_ring.copy_into(&mut self.lin_e, 0);
         let y_prev = self.y_ring.newest();
+        let history = History {
+            y: &self.lin_y,
+            u: &self.lin_u,
+            e: &self.lin_e,
+            rows: l,
+        };
         for (i, s) in self.nampc.system().structures().iter().enumerate() {
             let phi = &mut self.phi[i];
-            s.regressor(&self.lin_y, &self.lin_u, &self.lin_e, l, phi)?;
-            let base = match s.target() {
-                Target::Level => 0.0,
-                Target::Increment => y_prev[i],
-            };
-            let target = y[i] - base;
+            s.regressor(history, phi)?;
+            let base = s.target_base(y_prev[i]);
+            let target = s.target_value(y[i], y_prev[i]);
             // the one-step prediction of y_i and the a-priori error
             let fit = self.rls[i]
                 .predict(phi)

@@ -8,7 +8,7 @@
 //! from a history buffer (rows oldest first), and RLS recovers the coefficients.
 //!
 //! ```
-//! use _core::{InitialCovariance, Rls, Structure, Target};
+//! use _core::{History, InitialCovariance, Rls, Structure, Target};
 //!
 //! // y1(t) = 0.5 y1(t-1) + 0.2 u1(t-1) - 0.1 y1(t-1) u1(t-1)
 //! let names = ["y1[k-1]", "u1[k-1]", "y1[k-1]*u1[k-1]"];
@@ -17,7 +17,8 @@
 //! let (mut y, mut phi) = (0.0_f64, vec![0.0; s.n_params()]);
 //! for k in 0..200 {
 //!     let u = (0.7 * k as f64).sin();
-//!     s.regressor(&[y], &[u], &[0.0], 1, &mut phi).unwrap();
+//!     let h = History { y: &[y], u: &[u], e: &[0.0], rows: 1 };
+//!     s.regressor(h, &mut phi).unwrap();
 //!     y = 0.5 * y + 0.2 * u - 0.1 * y * u;
 //!     rls.update(&phi, y).unwrap();
 //! }
@@ -45,6 +46,9 @@ mod python;
 pub use controller::{Controller, ControllerSettings};
 pub use error::{CoreError, Result};
 pub use nampc::{Nampc, NampcSettings, Solution, Status};
-pub use narmax::{Factor, Predictor, SignalKind, Structure, System, Target, Term};
+pub use narmax::{
+    Factor, History, IncrementSpec, PaperSpec, PolynomialSpec, Predictor, SignalKind, Structure,
+    System, Target, Term,
+};
 pub use qp::{QpOutcome, QpSolver, QpStatus};
 pub use rls::{batch_least_squares, InitialCovariance, Rls, RlsCandidate};

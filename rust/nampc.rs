@@ -3,7 +3,7 @@
 
 use crate::error::{check_finite, check_len, CoreError, Result};
 use crate::limits::{self, MAX_CHANNELS, MAX_DECISIONS, MAX_GN_ITERATIONS, MAX_HORIZON, MAX_MOVES};
-use crate::narmax::{move_starts, Predictor, System};
+use crate::narmax::{move_starts, History, Predictor, System};
 use crate::qp::{QpSolver, QpStatus};
 
 /// Settings of the NAMPC step (per-output `q`, per-input everything else).
@@ -288,22 +288,19 @@ impl Nampc {
         )
     }
 
-    /// Validate and solve. Histories: `y`, `e` end at k, `u` ends at k-1 (`rows` rows each);
-    /// `reference` is `Np x n_outputs` (`r(k+1) .. r(k+Np)`).
-    #[allow(clippy::too_many_arguments)]
+    /// Validate and solve. History: `y`, `e` end at k, `u` ends at k-1; `reference` is
+    /// `Np x n_outputs` (`r(k+1) .. r(k+Np)`).
     pub fn solve<T: AsRef<[f64]>>(
         &mut self,
         thetas: &[T],
-        y: &[f64],
-        u: &[f64],
-        e: &[f64],
-        rows: usize,
+        h: History<'_>,
         reference: &[f64],
         out: &mut Solution,
     ) -> Result<()> {
         let (no, ni) = (self.system.n_outputs(), self.system.n_inputs());
         self.system.check_thetas(thetas)?;
-        self.system.check_history(y, u, e, rows)?;
+        self.system.check_history(h)?;
+        let History { y, u, e, rows } = h;
         if rows == 0 {
             return Err(CoreError::Shape(
                 "histories have 0 rows, expected at least 1 (u_hist[-1] is u(k-1))".into(),

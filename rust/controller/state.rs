@@ -211,12 +211,13 @@ mod tests {
     use super::*;
     use crate::controller::ControllerSettings;
     use crate::nampc::NampcSettings;
-    use crate::narmax::Structure;
+    use crate::narmax::{IncrementSpec, Structure};
     use crate::rls::InitialCovariance;
 
     fn build() -> Controller {
-        let s0 = Structure::increment(0, 2, 2, 0, false, true, 2, 2).unwrap();
-        let s1 = Structure::increment(1, 2, 2, 0, false, true, 2, 2).unwrap();
+        let spec = IncrementSpec::default();
+        let s0 = Structure::increment(0, spec).unwrap();
+        let s1 = Structure::increment(1, spec).unwrap();
         let th0 = vec![0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0];
         let th1 = vec![0.4, -0.1, 0.01, 0.0, 0.05, 0.0, 0.4, 0.1];
         let mut nampc = NampcSettings::defaults(2, 2);

@@ -1,5 +1,5 @@
 use super::*;
-use crate::narmax::{Structure, Target};
+use crate::narmax::{IncrementSpec, Structure, Target};
 use nalgebra::{DMatrix, DVector};
 
 /// A linear ARX model in level form for two outputs and two inputs.
@@ -44,14 +44,15 @@ fn unconstrained_step_equals_the_closed_form() {
     let r = reference(np);
     let mut mpc = Nampc::new(sys.clone(), st.clone()).unwrap();
     let mut sol = mpc.new_solution();
-    mpc.solve(&th, &y, &u, &e, 2, &r, &mut sol).unwrap();
+    mpc.solve(&th, History::new(&y, &u, &e, 2), &r, &mut sol)
+        .unwrap();
     assert_eq!(sol.status, Status::Optimal);
     assert_eq!(sol.iterations, 1);
 
     // closed form from the linear model: build K by unit moves (exact for a linear model)
     let nv = 6;
     let free = sys
-        .predict_moves(&th, &y, &u, &e, 2, &[0.0; 6], np, &st.blocks)
+        .predict_moves(&th, History::new(&y, &u, &e, 2), &[0.0; 6], np, &st.blocks)
         .unwrap()
         .0;
     let mut k = DMatrix::zeros(np * 2, nv);
@@ -59,7 +60,7 @@ fn unconstrained_step_equals_the_closed_form() {
         let mut d = [0.0; 6];
         d[v] = 1.0;
         let yv = sys
-            .predict_moves(&th, &y, &u, &e, 2, &d, np, &st.blocks)
+            .predict_moves(&th, History::new(&y, &u, &e, 2), &d, np, &st.blocks)
             .unwrap()
             .0;
         for i in 0..np * 2 {
@@ -121,7 +122,8 @@ fn limits_hold() {
     let r = reference(15);
     let mut mpc = Nampc::new(sys, st.clone()).unwrap();
     let mut sol = mpc.new_solution();
-    mpc.solve(&th, &y, &u, &e, 2, &r, &mut sol).unwrap();
+    mpc.solve(&th, History::new(&y, &u, &e, 2), &r, &mut sol)
+        .unwrap();
     assert_eq!(sol.status, Status::Constrained);
     for j in 0..2 {
         let mut level = u[2 + j];
@@ -135,7 +137,7 @@ fn limits_hold() {
     // u_prev outside the limits is a setting error
     let bad_u = vec![0.2, -0.1, 0.5, -0.05];
     assert!(matches!(
-        mpc.solve(&th, &y, &bad_u, &e, 2, &r, &mut sol),
+        mpc.solve(&th, History::new(&y, &bad_u, &e, 2), &r, &mut sol),
         Err(CoreError::Setting(_))
     ));
 }
@@ -178,8 +180,12 @@ fn settings_are_validated() {
 
 #[test]
 fn gauss_newton_reduces_the_cost_on_a_nonlinear_model() {
-    let s0 = Structure::increment(0, 2, 2, 0, true, true, 2, 2).unwrap();
-    let s1 = Structure::increment(1, 2, 2, 0, true, true, 2, 2).unwrap();
+    let spec = IncrementSpec {
+        nonlinear: true,
+        ..IncrementSpec::default()
+    };
+    let s0 = Structure::increment(0, spec).unwrap();
+    let s1 = Structure::increment(1, spec).unwrap();
     let sys = System::new(vec![s0, s1]).unwrap();
     let th0 = vec![
         0.5, -0.1, 0.02, 0.0, 0.3, 0.1, 0.05, 0.0, 0.8, 0.2, 0.1, -0.1,
@@ -199,7 +205,8 @@ fn gauss_newton_reduces_the_cost_on_a_nonlinear_model() {
         st.gn_iterations = gn;
         let mut mpc = Nampc::new(sys.clone(), st).unwrap();
         let mut sol = mpc.new_solution();
-        mpc.solve(&th, &y, &u, &e, 3, &r, &mut sol).unwrap();
+        mpc.solve(&th, History::new(&y, &u, &e, 3), &r, &mut sol)
+            .unwrap();
         assert_ne!(sol.status, Status::Fallback);
         assert_eq!(sol.iterations, gn);
         costs.push(sol.cost);
@@ -220,8 +227,12 @@ impl Lcg {
 
 #[test]
 fn every_solution_satisfies_every_box_whatever_its_status() {
-    let s0 = Structure::increment(0, 2, 2, 0, true, true, 2, 2).unwrap();
-    let s1 = Structure::increment(1, 2, 2, 0, true, true, 2, 2).unwrap();
+    let spec = IncrementSpec {
+        nonlinear: true,
+        ..IncrementSpec::default()
+    };
+    let s0 = Structure::increment(0, spec).unwrap();
+    let s1 = Structure::increment(1, spec).unwrap();
     let sys = System::new(vec![s0, s1]).unwrap();
     let mut rng = Lcg(17);
     let mut seen = std::collections::HashMap::new();
@@ -260,7 +271,8 @@ fn every_solution_satisfies_every_box_whatever_its_status() {
             Some(1 + case % 5)
         });
         let mut sol = mpc.new_solution();
-        mpc.solve(&th, &y, &u, &e, 3, &r, &mut sol).unwrap();
+        mpc.solve(&th, History::new(&y, &u, &e, 3), &r, &mut sol)
+            .unwrap();
         *seen.entry(sol.status.name()).or_insert(0) += 1;
         let nc = st.moves();
         for j in 0..2 {
@@ -301,8 +313,13 @@ fn non_finite_predictions_fall_back() {
     st.blocks = vec![1];
     let mut mpc = Nampc::new(sys, st).unwrap();
     let mut sol = mpc.new_solution();
-    mpc.solve(&th, &[10.0], &[0.5], &[0.0], 1, &[0.0; 5], &mut sol)
-        .unwrap();
+    mpc.solve(
+        &th,
+        History::new(&[10.0], &[0.5], &[0.0], 1),
+        &[0.0; 5],
+        &mut sol,
+    )
+    .unwrap();
     assert_eq!(sol.status, Status::Fallback);
     assert_eq!(sol.du, vec![0.0]);
     assert_eq!(sol.u, vec![0.5]);

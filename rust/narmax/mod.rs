@@ -14,6 +14,6 @@ mod term;
 mod tests;
 
 pub use predictor::{move_starts, Predictor};
-pub use structure::{Structure, Target};
+pub use structure::{History, IncrementSpec, PaperSpec, PolynomialSpec, Structure, Target};
 pub use system::System;
 pub use term::{Factor, SignalKind, Term};

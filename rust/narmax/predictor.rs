@@ -579,7 +579,7 @@ fn general_term(
     if factors.len() == 1 {
         // single-factor terms: no product rule needed
         let f = &factors[0];
-        let (xp, ds) = power(f, factor_value(f, y, u, e, no, ni, tau_y, tau_u));
+        let (xp, ds) = power(f, factor_value(f, (y, u, e), (no, ni), (tau_y, tau_u)));
         if let Some((du, dy_prev, out_grad)) = grad {
             factor_grad(f, th * ds, j, (no, ni, nv), du, dy_prev, out_grad);
         }
@@ -587,7 +587,7 @@ fn general_term(
     }
     let mut value = 1.0;
     for (i, f) in factors.iter().enumerate() {
-        let (xp, ds) = power(f, factor_value(f, y, u, e, no, ni, tau_y, tau_u));
+        let (xp, ds) = power(f, factor_value(f, (y, u, e), (no, ni), (tau_y, tau_u)));
         vals[i] = xp;
         dscale[i] = ds;
         value *= xp;

@@ -34,6 +34,89 @@ impl Target {
     }
 }
 
+/// Past samples, row-major `rows x channels`, oldest row first: the outputs `y` and the
+/// a-priori errors `e` (`rows x n_outputs` each) and the inputs `u` (`rows x n_inputs`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct History<'a> {
+    pub y: &'a [f64],
+    pub u: &'a [f64],
+    pub e: &'a [f64],
+    pub rows: usize,
+}
+
+impl<'a> History<'a> {
+    /// `History { y, u, e, rows }`.
+    pub fn new(y: &'a [f64], u: &'a [f64], e: &'a [f64], rows: usize) -> Self {
+        History { y, u, e, rows }
+    }
+}
+
+/// The sizes of the paper's eq. (25) preset ([`Structure::paper`]): output lags `ny`, input
+/// lags `nu`, error lags `ne`, and the channel counts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct PaperSpec {
+    pub ny: usize,
+    pub nu: usize,
+    pub ne: usize,
+    pub n_outputs: usize,
+    pub n_inputs: usize,
+}
+
+/// The two-link arm's sizes: `ny = nu = 2`, `ne = 1`, two outputs and two inputs.
+impl Default for PaperSpec {
+    fn default() -> Self {
+        PaperSpec {
+            ny: 2,
+            nu: 2,
+            ne: 1,
+            n_outputs: 2,
+            n_inputs: 2,
+        }
+    }
+}
+
+/// The polynomial basis preset ([`Structure::polynomial`]): lags `ny` of every output and
+/// `nu` of every input, products up to `degree`, the channel counts and the target.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct PolynomialSpec {
+    pub ny: usize,
+    pub nu: usize,
+    pub degree: usize,
+    pub n_outputs: usize,
+    pub n_inputs: usize,
+    pub target: Target,
+}
+
+/// The increment-form preset ([`Structure::increment`]): `ny` lags of the output increments,
+/// `nu` lags of every input, `ne` error lags; `nonlinear` adds `dy_o[k-1]*u_j[k-1]` and
+/// `u_j[k-1]^2`, `cross` the other outputs' increments; the channel counts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct IncrementSpec {
+    pub ny: usize,
+    pub nu: usize,
+    pub ne: usize,
+    pub nonlinear: bool,
+    pub cross: bool,
+    pub n_outputs: usize,
+    pub n_inputs: usize,
+}
+
+/// The two-link arm's default: `ny = nu = 2`, no error terms, linear, with the other output's
+/// increments, two outputs and two inputs.
+impl Default for IncrementSpec {
+    fn default() -> Self {
+        IncrementSpec {
+            ny: 2,
+            nu: 2,
+            ne: 0,
+            nonlinear: false,
+            cross: true,
+            n_outputs: 2,
+            n_inputs: 2,
+        }
+    }
+}
+
 /// The model of one output: a term list, the output it predicts and its target.
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub struct Structure {
@@ -133,14 +216,14 @@ impl Structure {
     }
 
     /// The paper's eq. (25) structure (level target), term order as in core-spec.md.
-    pub fn paper(
-        output: usize,
-        ny: usize,
-        nu: usize,
-        ne: usize,
-        n_outputs: usize,
-        n_inputs: usize,
-    ) -> Result<Structure> {
+    pub fn paper(output: usize, spec: PaperSpec) -> Result<Structure> {
+        let PaperSpec {
+            ny,
+            nu,
+            ne,
+            n_outputs,
+            n_inputs,
+        } = spec;
         let f = |kind, channel, lag, power| Factor {
             kind,
             channel,
@@ -192,16 +275,15 @@ impl Structure {
     /// lagged signals, ordered as `itertools.combinations_with_replacement` over
     /// `[1, y1[k-1], .., y1[k-ny], y2[k-1], .., u1[k-1], .., u1[k-nu], u2[k-1], ..]` taken `degree`
     /// at a time (docs/core-spec.md).
-    #[allow(clippy::too_many_arguments)]
-    pub fn polynomial(
-        output: usize,
-        ny: usize,
-        nu: usize,
-        degree: usize,
-        n_outputs: usize,
-        n_inputs: usize,
-        target: Target,
-    ) -> Result<Structure> {
+    pub fn polynomial(output: usize, spec: PolynomialSpec) -> Result<Structure> {
+        let PolynomialSpec {
+            ny,
+            nu,
+            degree,
+            n_outputs,
+            n_inputs,
+            target,
+        } = spec;
         check_preset_sizes(&[("ny", ny), ("nu", nu)], n_outputs, n_inputs)?;
         if degree == 0 {
             return Err(CoreError::Setting("degree is 0, expected >= 1".into()));
@@ -265,17 +347,16 @@ impl Structure {
     }
 
     /// The increment form (docs/model.md), term order as in docs/core-spec.md.
-    #[allow(clippy::too_many_arguments)]
-    pub fn increment(
-        output: usize,
-        ny: usize,
-        nu: usize,
-        ne: usize,
-        nonlinear: bool,
-        cross: bool,
-        n_outputs: usize,
-        n_inputs: usize,
-    ) -> Result<Structure> {
+    pub fn increment(output: usize, spec: IncrementSpec) -> Result<Structure> {
+        let IncrementSpec {
+            ny,
+            nu,
+            ne,
+            nonlinear,
+            cross,
+            n_outputs,
+            n_inputs,
+        } = spec;
         let f = |kind, channel, lag, power| Factor {
             kind,
             channel,
@@ -360,33 +441,18 @@ impl Structure {
         self.n_inputs
     }
 
-    /// Check a history triple (row-major, `rows` rows each) for shape, length and finiteness.
-    pub fn check_history(&self, y: &[f64], u: &[f64], e: &[f64], rows: usize) -> Result<()> {
-        check_history(y, u, e, rows, self.n_outputs, self.n_inputs, self.max_lag)
+    /// Check a history for shape, length and finiteness.
+    pub fn check_history(&self, h: History<'_>) -> Result<()> {
+        check_history(h, self.n_outputs, self.n_inputs, self.max_lag)
     }
 
-    /// `phi(t)` from histories ending at `t-1` (row-major, `rows` rows, `rows >= max_lag`).
-    pub fn regressor(
-        &self,
-        y: &[f64],
-        u: &[f64],
-        e: &[f64],
-        rows: usize,
-        out: &mut [f64],
-    ) -> Result<()> {
-        self.check_history(y, u, e, rows)?;
+    /// `phi(t)` from a history ending at `t-1` (`rows >= max_lag`).
+    pub fn regressor(&self, h: History<'_>, out: &mut [f64]) -> Result<()> {
+        self.check_history(h)?;
         check_len("out", out.len(), self.n_params())?;
+        let (dims, rows) = ((self.n_outputs, self.n_inputs), h.rows);
         for (slot, term) in out.iter_mut().zip(&self.terms) {
-            *slot = term_value(
-                &term.factors,
-                y,
-                u,
-                e,
-                self.n_outputs,
-                self.n_inputs,
-                rows,
-                rows,
-            );
+            *slot = term_value(&term.factors, (h.y, h.u, h.e), dims, (rows, rows));
         }
         check_overflow("regressor result", out)
     }
@@ -396,6 +462,15 @@ impl Structure {
         match self.target {
             Target::Level => y_t,
             Target::Increment => y_t - y_prev,
+        }
+    }
+
+    /// The level the target is measured from: 0 or `y_o(t-1)`, so that the model's one-step
+    /// prediction of `y_o(t)` is `target_base(y_prev) + phi^T theta`.
+    pub fn target_base(&self, y_prev: f64) -> f64 {
+        match self.target {
+            Target::Level => 0.0,
+            Target::Increment => y_prev,
         }
     }
 
@@ -429,8 +504,12 @@ impl Structure {
         let mut target = vec![0.0; rows];
         for (r, t) in (start..n).enumerate() {
             for (k, term) in self.terms.iter().enumerate() {
-                phi[r * np + k] =
-                    term_value(&term.factors, y, u, e, self.n_outputs, self.n_inputs, t, t);
+                phi[r * np + k] = term_value(
+                    &term.factors,
+                    (y, u, e),
+                    (self.n_outputs, self.n_inputs),
+                    (t, t),
+                );
             }
             let o = self.output;
             let prev = if t >= 1 {
@@ -467,14 +546,12 @@ impl fmt::Display for Structure {
 }
 
 pub(super) fn check_history(
-    y: &[f64],
-    u: &[f64],
-    e: &[f64],
-    rows: usize,
+    h: History<'_>,
     n_outputs: usize,
     n_inputs: usize,
     max_lag: usize,
 ) -> Result<()> {
+    let History { y, u, e, rows } = h;
     check_len("y_hist", y.len(), rows * n_outputs)?;
     check_len("u_hist", u.len(), rows * n_inputs)?;
     check_len("e_hist", e.len(), rows * n_outputs)?;
@@ -550,20 +627,15 @@ fn check_preset_sizes(lags: &[(&str, usize)], n_outputs: usize, n_inputs: usize)
 /// Value of one factor list reading outputs/errors at row `tau_y - lag` and inputs at row
 /// `tau_u - lag` (callers guarantee the rows exist).
 #[inline]
-#[allow(clippy::too_many_arguments)]
 fn term_value(
     factors: &[Factor],
-    y: &[f64],
-    u: &[f64],
-    e: &[f64],
-    no: usize,
-    ni: usize,
-    tau_y: usize,
-    tau_u: usize,
+    signals: (&[f64], &[f64], &[f64]),
+    dims: (usize, usize),
+    taus: (usize, usize),
 ) -> f64 {
     let mut v = 1.0;
     for f in factors {
-        let x = factor_value(f, y, u, e, no, ni, tau_y, tau_u);
+        let x = factor_value(f, signals, dims, taus);
         v *= match f.power {
             1 => x,
             2 => x * x,
@@ -573,17 +645,15 @@ fn term_value(
     v
 }
 
+/// The sample of one factor's signal (before its power): `(y, u, e)` row-major with
+/// `(n_outputs, n_inputs)` columns, outputs and errors read at row `tau_y - lag`, inputs at
+/// `tau_u - lag`.
 #[inline]
-#[allow(clippy::too_many_arguments)]
 pub(super) fn factor_value(
     f: &Factor,
-    y: &[f64],
-    u: &[f64],
-    e: &[f64],
-    no: usize,
-    ni: usize,
-    tau_y: usize,
-    tau_u: usize,
+    (y, u, e): (&[f64], &[f64], &[f64]),
+    (no, ni): (usize, usize),
+    (tau_y, tau_u): (usize, usize),
 ) -> f64 {
     match f.kind {
         SignalKind::Output => y[(tau_y - f.lag) * no + f.channel],

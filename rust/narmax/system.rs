@@ -1,7 +1,7 @@
 //! Several structures as one model, compiled for the prediction loop.
 
 use super::predictor::Predictor;
-use super::structure::{check_history, check_overflow, Structure};
+use super::structure::{check_history, check_overflow, History, Structure};
 use super::term::{Factor, SignalKind, Term};
 use crate::error::{check_finite, check_len, CoreError, Result};
 use crate::limits::{self, MAX_CHANNELS};
@@ -270,30 +270,26 @@ impl System {
         Ok(())
     }
 
-    /// Check a prediction-time history triple (`rows` rows each).
-    pub fn check_history(&self, y: &[f64], u: &[f64], e: &[f64], rows: usize) -> Result<()> {
-        check_history(y, u, e, rows, self.n_outputs, self.n_inputs, self.max_lag)
+    /// Check a prediction-time history.
+    pub fn check_history(&self, h: History<'_>) -> Result<()> {
+        check_history(h, self.n_outputs, self.n_inputs, self.max_lag)
     }
 
     /// Np-step prediction for given future inputs (`u_future` row-major `np x n_inputs`).
     /// Returns `yhat` row-major `np x n_outputs`.
-    #[allow(clippy::too_many_arguments)]
     pub fn predict<T: AsRef<[f64]>>(
         &self,
         thetas: &[T],
-        y: &[f64],
-        u: &[f64],
-        e: &[f64],
-        rows: usize,
+        h: History<'_>,
         u_future: &[f64],
         np: usize,
     ) -> Result<Vec<f64>> {
         self.check_thetas(thetas)?;
-        self.check_history(y, u, e, rows)?;
+        self.check_history(h)?;
         check_len("u_future", u_future.len(), np * self.n_inputs)?;
         check_finite("u_future", u_future)?;
-        let mut p = Predictor::new(self, rows, np, None)?;
-        p.load_history(y, u, e);
+        let mut p = Predictor::new(self, h.rows, np, None)?;
+        p.load_history(h.y, h.u, h.e);
         p.set_future_inputs(u_future);
         p.run(self, thetas, false);
         check_overflow("predict result", p.predictions())?;
@@ -302,24 +298,20 @@ impl System {
 
     /// Predictions and exact Jacobian for the move vector `du` (input-major, `n_inputs x nc`).
     /// Returns (`yhat` `np x n_outputs`, `jac` `np x n_outputs x (n_inputs*nc)`), row-major.
-    #[allow(clippy::too_many_arguments)]
     pub fn predict_moves<T: AsRef<[f64]>>(
         &self,
         thetas: &[T],
-        y: &[f64],
-        u: &[f64],
-        e: &[f64],
-        rows: usize,
+        h: History<'_>,
         du: &[f64],
         np: usize,
         blocks: &[usize],
     ) -> Result<(Vec<f64>, Vec<f64>)> {
         self.check_thetas(thetas)?;
-        self.check_history(y, u, e, rows)?;
+        self.check_history(h)?;
         check_len("du", du.len(), blocks.len() * self.n_inputs)?;
         check_finite("du", du)?;
-        let mut p = Predictor::new(self, rows, np, Some(blocks))?;
-        p.load_history(y, u, e);
+        let mut p = Predictor::new(self, h.rows, np, Some(blocks))?;
+        p.load_history(h.y, h.u, h.e);
         p.set_moves(du);
         p.run(self, thetas, true);
         check_overflow("predict result", p.predictions())?;

@@ -2,6 +2,18 @@ use super::predictor::*;
 use super::*;
 use crate::error::{CoreError, Result};
 
+/// The polynomial basis of one output and one input, level target.
+fn siso_polynomial(ny: usize, nu: usize, degree: usize) -> PolynomialSpec {
+    PolynomialSpec {
+        ny,
+        nu,
+        degree,
+        n_outputs: 1,
+        n_inputs: 1,
+        target: Target::Level,
+    }
+}
+
 fn close(a: f64, b: f64, tol: f64) -> bool {
     (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
 }
@@ -58,13 +70,48 @@ fn sizes_above_the_limits_are_setting_errors() {
         Structure::from_names(&["y1[k-1]^2147483648"], 0, 1, 1, Target::Level),
         "MAX_POWER",
     );
-    setting(Structure::paper(0, 1_000_000_000, 2, 1, 2, 2), "MAX_LAG");
-    setting(Structure::paper(0, 60, 60, 1, 2, 2), "MAX_PARAMS");
     setting(
-        Structure::increment(0, 2, usize::MAX, 0, true, true, 2, 2),
+        Structure::paper(
+            0,
+            PaperSpec {
+                ny: 1_000_000_000,
+                ..PaperSpec::default()
+            },
+        ),
         "MAX_LAG",
     );
-    setting(Structure::paper(0, 2, 2, 1, 2, usize::MAX), "MAX_CHANNELS");
+    setting(
+        Structure::paper(
+            0,
+            PaperSpec {
+                ny: 60,
+                nu: 60,
+                ..PaperSpec::default()
+            },
+        ),
+        "MAX_PARAMS",
+    );
+    setting(
+        Structure::increment(
+            0,
+            IncrementSpec {
+                nu: usize::MAX,
+                nonlinear: true,
+                ..IncrementSpec::default()
+            },
+        ),
+        "MAX_LAG",
+    );
+    setting(
+        Structure::paper(
+            0,
+            PaperSpec {
+                n_inputs: usize::MAX,
+                ..PaperSpec::default()
+            },
+        ),
+        "MAX_CHANNELS",
+    );
     let f = Factor {
         kind: SignalKind::OutputIncrement,
         channel: 0,
@@ -111,7 +158,7 @@ fn canonical_terms_and_duplicates() {
 
 #[test]
 fn polynomial_basis() {
-    let s = Structure::polynomial(0, 2, 1, 2, 1, 1, Target::Level).unwrap();
+    let s = Structure::polynomial(0, siso_polynomial(2, 1, 2)).unwrap();
     assert_eq!(
         s.term_names(),
         [
@@ -127,14 +174,14 @@ fn polynomial_basis() {
             "u1[k-1]^2"
         ]
     );
-    let s = Structure::polynomial(0, 3, 2, 3, 1, 1, Target::Level).unwrap();
+    let s = Structure::polynomial(0, siso_polynomial(3, 2, 3)).unwrap();
     assert_eq!(s.n_params(), 56); // C(5 + 3, 3)
     assert!(matches!(
-        Structure::polynomial(0, 30, 30, 3, 1, 1, Target::Level),
+        Structure::polynomial(0, siso_polynomial(30, 30, 3)),
         Err(CoreError::Setting(_))
     ));
-    assert!(Structure::polynomial(0, 2, 2, 0, 1, 1, Target::Level).is_err());
-    assert!(Structure::polynomial(0, 2, 2, 17, 1, 1, Target::Level).is_err());
+    assert!(Structure::polynomial(0, siso_polynomial(2, 2, 0)).is_err());
+    assert!(Structure::polynomial(0, siso_polynomial(2, 2, 17)).is_err());
 }
 
 #[test]
@@ -154,7 +201,7 @@ fn structure_validation() {
 
 #[test]
 fn paper_preset() {
-    let s = Structure::paper(1, 2, 2, 1, 2, 2).unwrap();
+    let s = Structure::paper(1, PaperSpec::default()).unwrap();
     // 2*ny + 2*nu*ni + 4*ny*nu*ni + ne
     assert_eq!(s.n_params(), 4 + 8 + 32 + 1);
     let names = s.term_names();
@@ -184,7 +231,7 @@ fn paper_preset() {
 
 #[test]
 fn increment_preset() {
-    let s = Structure::increment(0, 2, 2, 0, false, true, 2, 2).unwrap();
+    let s = Structure::increment(0, IncrementSpec::default()).unwrap();
     assert_eq!(
         s.term_names(),
         [
@@ -193,7 +240,18 @@ fn increment_preset() {
         ]
     );
     assert_eq!(s.max_lag(), 3);
-    let s = Structure::increment(1, 1, 1, 1, true, true, 3, 2).unwrap();
+    let s = Structure::increment(
+        1,
+        IncrementSpec {
+            ny: 1,
+            nu: 1,
+            ne: 1,
+            nonlinear: true,
+            n_outputs: 3,
+            ..IncrementSpec::default()
+        },
+    )
+    .unwrap();
     assert_eq!(
         s.term_names(),
         [
@@ -235,16 +293,18 @@ fn regressor_hand_computed() {
     let u = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6];
     let e = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06];
     let mut phi = [0.0; 7];
-    s.regressor(&y, &u, &e, 3, &mut phi).unwrap();
+    s.regressor(History::new(&y, &u, &e, 3), &mut phi).unwrap();
     let want = [1.0, 5.0, 16.0, 2.0, 0.6 * 0.3, 0.03, 1.0];
     for (a, b) in phi.iter().zip(want) {
         assert!(close(*a, b, 1e-15), "{phi:?} vs {want:?}");
     }
-    assert!(s.regressor(&y[..4], &u[..4], &e[..4], 2, &mut phi).is_err());
+    assert!(s
+        .regressor(History::new(&y[..4], &u[..4], &e[..4], 2), &mut phi)
+        .is_err());
     let mut yb = y;
     yb[0] = f64::NAN;
     assert!(matches!(
-        s.regressor(&yb, &u, &e, 3, &mut phi),
+        s.regressor(History::new(&yb, &u, &e, 3), &mut phi),
         Err(CoreError::NonFinite(_))
     ));
 }
@@ -268,7 +328,7 @@ fn test_system() -> System {
         Target::Increment,
     )
     .unwrap();
-    let s1 = Structure::paper(1, 2, 2, 1, 2, 2).unwrap();
+    let s1 = Structure::paper(1, PaperSpec::default()).unwrap();
     System::new(vec![s0, s1]).unwrap()
 }
 
@@ -294,7 +354,9 @@ fn predict_matches_one_step_regressors() {
     let e = [0.01, -0.02, 0.0, 0.01, 0.02, 0.0];
     let np = 4;
     let uf = [0.2, 0.1, 0.0, -0.1, 0.3, 0.2, -0.2, 0.1];
-    let yhat = sys.predict(&th, &y, &u, &e, rows, &uf, np).unwrap();
+    let yhat = sys
+        .predict(&th, History::new(&y, &u, &e, rows), &uf, np)
+        .unwrap();
     // manual recursion with growing histories
     let mut yh = y.to_vec();
     let mut uh = u.to_vec();
@@ -308,7 +370,8 @@ fn predict_matches_one_step_regressors() {
         let mut next = [0.0; 2];
         for (o, s) in sys.structures().iter().enumerate() {
             let mut phi = vec![0.0; s.n_params()];
-            s.regressor(&yh, ushift, &eh, n, &mut phi).unwrap();
+            s.regressor(History::new(&yh, ushift, &eh, n), &mut phi)
+                .unwrap();
             let v: f64 = phi.iter().zip(&th[o]).map(|(a, b)| a * b).sum();
             next[o] = match s.target() {
                 Target::Level => v,
@@ -334,7 +397,7 @@ fn jacobian_matches_central_differences() {
     let blocks = [1, 2, 3];
     let du = [0.1, -0.05, 0.02, -0.1, 0.2, 0.05];
     let (yhat, jac) = sys
-        .predict_moves(&th, &y, &u, &e, rows, &du, np, &blocks)
+        .predict_moves(&th, History::new(&y, &u, &e, rows), &du, np, &blocks)
         .unwrap();
     assert_eq!(yhat.len(), np * 2);
     assert_eq!(jac.len(), np * 2 * 6);
@@ -346,10 +409,10 @@ fn jacobian_matches_central_differences() {
         let mut dm = du;
         dm[v] -= h;
         let (yp, _) = sys
-            .predict_moves(&th, &y, &u, &e, rows, &dp, np, &blocks)
+            .predict_moves(&th, History::new(&y, &u, &e, rows), &dp, np, &blocks)
             .unwrap();
         let (ym, _) = sys
-            .predict_moves(&th, &y, &u, &e, rows, &dm, np, &blocks)
+            .predict_moves(&th, History::new(&y, &u, &e, rows), &dm, np, &blocks)
             .unwrap();
         for r in 0..np * 2 {
             let fd = (yp[r] - ym[r]) / (2.0 * h);
@@ -419,8 +482,9 @@ fn moves_define_the_input_trajectory() {
 
 #[test]
 fn system_validation() {
-    let a = Structure::increment(0, 2, 2, 0, false, true, 2, 2).unwrap();
-    let b = Structure::increment(1, 2, 2, 0, false, true, 2, 2).unwrap();
+    let spec = IncrementSpec::default();
+    let a = Structure::increment(0, spec).unwrap();
+    let b = Structure::increment(1, spec).unwrap();
     assert!(System::new(vec![b.clone(), a.clone()]).is_err());
     assert!(System::new(vec![a.clone()]).is_err());
     let sys = System::new(vec![a, b]).unwrap();

@@ -194,6 +194,7 @@ impl PyController {
 #[pymethods]
 impl PyController {
     #[new]
+    // pyo3 takes one Rust parameter per Python parameter of this signature
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (structures, thetas, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None, decimation = None, forgetting = None, p0 = None, trace_max = None, adapt = None), text_signature = "(structures, thetas, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1, decimation=10, forgetting=0.998, p0=100.0, trace_max=None, adapt=True)")]
     fn new(
@@ -223,9 +224,7 @@ impl PyController {
             let (no, ni) = (first.n_outputs(), first.n_inputs());
             let sizes: Vec<usize> = structs.iter().map(Structure::n_params).collect();
             let th = thetas_arg(thetas, "thetas")?;
-            let nampc = nampc_settings(
-                no,
-                ni,
+            let nampc = NampcArgs {
                 horizon,
                 moves,
                 blocks,
@@ -236,7 +235,8 @@ impl PyController {
                 u_max,
                 du_max,
                 gn_iterations,
-            )?;
+            }
+            .settings(no, ni)?;
             let settings = ControllerSettings {
                 nampc,
                 decimation: count_or(decimation, "decimation", 10)?,

@@ -6,52 +6,66 @@ use pyo3::types::PyDict;
 use std::sync::Mutex;
 
 use crate::nampc::{Nampc, NampcSettings, Solution};
-use crate::narmax::System;
+use crate::narmax::{History, System};
 
 use super::convert::*;
 use super::errors::*;
 use super::narmax::*;
 use super::state::*;
 
-/// Read the NAMPC keyword settings (per-channel values: a float or a sequence).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn nampc_settings(
-    no: usize,
-    ni: usize,
-    horizon: Option<&Bound<'_, PyAny>>,
-    moves: Option<&Bound<'_, PyAny>>,
-    blocks: Option<&Bound<'_, PyAny>>,
-    q: Option<&Bound<'_, PyAny>>,
-    r_u: Option<&Bound<'_, PyAny>>,
-    r_du: Option<&Bound<'_, PyAny>>,
-    u_min: Option<&Bound<'_, PyAny>>,
-    u_max: Option<&Bound<'_, PyAny>>,
-    du_max: Option<&Bound<'_, PyAny>>,
-    gn_iterations: Option<&Bound<'_, PyAny>>,
-) -> PyResult<NampcSettings> {
-    let mut s = NampcSettings::defaults(no, ni);
-    s.horizon = count_or(horizon, "horizon", s.horizon)?;
-    let moves = count_or(moves, "moves", s.moves())?;
-    s.blocks = blocks_arg(blocks, moves)?;
-    if s.blocks.len() != moves {
-        return Err(setting_err(format!(
-            "blocks has {} entries, expected moves = {moves}",
-            s.blocks.len()
-        )));
+/// The NAMPC keyword arguments as the caller gave them (`None`: the default).
+pub(super) struct NampcArgs<'a, 'py> {
+    pub(super) horizon: Option<&'a Bound<'py, PyAny>>,
+    pub(super) moves: Option<&'a Bound<'py, PyAny>>,
+    pub(super) blocks: Option<&'a Bound<'py, PyAny>>,
+    pub(super) q: Option<&'a Bound<'py, PyAny>>,
+    pub(super) r_u: Option<&'a Bound<'py, PyAny>>,
+    pub(super) r_du: Option<&'a Bound<'py, PyAny>>,
+    pub(super) u_min: Option<&'a Bound<'py, PyAny>>,
+    pub(super) u_max: Option<&'a Bound<'py, PyAny>>,
+    pub(super) du_max: Option<&'a Bound<'py, PyAny>>,
+    pub(super) gn_iterations: Option<&'a Bound<'py, PyAny>>,
+}
+
+impl NampcArgs<'_, '_> {
+    /// The validated settings (per-channel values: a float or a sequence).
+    pub(super) fn settings(&self, no: usize, ni: usize) -> PyResult<NampcSettings> {
+        let NampcArgs {
+            horizon,
+            moves,
+            blocks,
+            q,
+            r_u,
+            r_du,
+            u_min,
+            u_max,
+            du_max,
+            gn_iterations,
+        } = *self;
+        let mut s = NampcSettings::defaults(no, ni);
+        s.horizon = count_or(horizon, "horizon", s.horizon)?;
+        let moves = count_or(moves, "moves", s.moves())?;
+        s.blocks = blocks_arg(blocks, moves)?;
+        if s.blocks.len() != moves {
+            return Err(setting_err(format!(
+                "blocks has {} entries, expected moves = {moves}",
+                s.blocks.len()
+            )));
+        }
+        let pick = |o: Option<&Bound<'_, PyAny>>, name: &str, n: usize, dflt: &Vec<f64>| match o {
+            Some(v) if !v.is_none() => per_channel(v, name, n),
+            _ => Ok(dflt.clone()),
+        };
+        s.q = pick(q, "q", no, &s.q)?;
+        s.r_u = pick(r_u, "r_u", ni, &s.r_u)?;
+        s.r_du = pick(r_du, "r_du", ni, &s.r_du)?;
+        s.u_min = pick(u_min, "u_min", ni, &s.u_min)?;
+        s.u_max = pick(u_max, "u_max", ni, &s.u_max)?;
+        s.du_max = pick(du_max, "du_max", ni, &s.du_max)?;
+        s.gn_iterations = count_or(gn_iterations, "gn_iterations", s.gn_iterations)?;
+        s.validate(no, ni).py()?;
+        Ok(s)
     }
-    let pick = |o: Option<&Bound<'_, PyAny>>, name: &str, n: usize, dflt: &Vec<f64>| match o {
-        Some(v) if !v.is_none() => per_channel(v, name, n),
-        _ => Ok(dflt.clone()),
-    };
-    s.q = pick(q, "q", no, &s.q)?;
-    s.r_u = pick(r_u, "r_u", ni, &s.r_u)?;
-    s.r_du = pick(r_du, "r_du", ni, &s.r_du)?;
-    s.u_min = pick(u_min, "u_min", ni, &s.u_min)?;
-    s.u_max = pick(u_max, "u_max", ni, &s.u_max)?;
-    s.du_max = pick(du_max, "du_max", ni, &s.du_max)?;
-    s.gn_iterations = count_or(gn_iterations, "gn_iterations", s.gn_iterations)?;
-    s.validate(no, ni).py()?;
-    Ok(s)
 }
 
 /// Result of one NAMPC step (read-only).
@@ -173,6 +187,7 @@ pub struct PyNampc {
 #[pymethods]
 impl PyNampc {
     #[new]
+    // pyo3 takes one Rust parameter per Python parameter of this signature
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (system, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None), text_signature = "(system, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1)")]
     fn new(
@@ -196,9 +211,7 @@ impl PyNampc {
                 ))
             })?;
             let sys = system.get().inner.clone();
-            let settings = nampc_settings(
-                sys.n_outputs(),
-                sys.n_inputs(),
+            let settings = NampcArgs {
                 horizon,
                 moves,
                 blocks,
@@ -209,7 +222,8 @@ impl PyNampc {
                 u_max,
                 du_max,
                 gn_iterations,
-            )?;
+            }
+            .settings(sys.n_outputs(), sys.n_inputs())?;
             let nampc = Nampc::new(sys.clone(), settings.clone()).py()?;
             let solution = nampc.new_solution();
             Ok(PyNampc {
@@ -255,8 +269,20 @@ impl PyNampc {
             let mut guard = lock(py, &self.cell, "Nampc")?;
             let cell = &mut *guard;
             let (nampc, solution) = (&mut cell.nampc, &mut cell.solution);
-            py.allow_threads(|| nampc.solve(&th, &y, &u, &e, rows, &r, solution))
-                .py()?;
+            py.allow_threads(|| {
+                nampc.solve(
+                    &th,
+                    History {
+                        y: &y,
+                        u: &u,
+                        e: &e,
+                        rows,
+                    },
+                    &r,
+                    solution,
+                )
+            })
+            .py()?;
             solution_obj(py, &cell.solution, ni, no)
         })
     }

@@ -4,7 +4,7 @@ use numpy::{PyArray1, PyArray2, PyArray3};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 
-use crate::narmax::{Structure, System, Target};
+use crate::narmax::{History, IncrementSpec, PaperSpec, PolynomialSpec, Structure, System, Target};
 
 use super::convert::*;
 use super::errors::*;
@@ -93,15 +93,16 @@ impl PyStructure {
         n_inputs: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         guard(|| {
-            let inner = Structure::paper(
-                count_arg(output, "output")?,
-                count_or(ny, "ny", 2)?,
-                count_or(nu, "nu", 2)?,
-                count_or(ne, "ne", 1)?,
-                count_or(n_outputs, "n_outputs", 2)?,
-                count_or(n_inputs, "n_inputs", 2)?,
-            )
-            .py()?;
+            let output = count_arg(output, "output")?;
+            let d = PaperSpec::default();
+            let spec = PaperSpec {
+                ny: count_or(ny, "ny", d.ny)?,
+                nu: count_or(nu, "nu", d.nu)?,
+                ne: count_or(ne, "ne", d.ne)?,
+                n_outputs: count_or(n_outputs, "n_outputs", d.n_outputs)?,
+                n_inputs: count_or(n_inputs, "n_inputs", d.n_inputs)?,
+            };
+            let inner = Structure::paper(output, spec).py()?;
             Ok(PyStructure { inner })
         })
     }
@@ -129,7 +130,6 @@ impl PyStructure {
     ///     ``[1, y1[k-1], .., y1[k-ny], .., u1[k-1], .., u1[k-nu], ..]`` taken ``degree`` at a time.
     #[staticmethod]
     #[pyo3(signature = (output, *, ny, nu, degree, n_outputs = None, n_inputs = None, target = None), text_signature = "(output, *, ny, nu, degree, n_outputs=1, n_inputs=1, target='level')")]
-    #[allow(clippy::too_many_arguments)]
     fn polynomial(
         output: &Bound<'_, PyAny>,
         ny: &Bound<'_, PyAny>,
@@ -144,16 +144,16 @@ impl PyStructure {
                 Some(t) if !t.is_none() => Target::parse(&str_arg(t, "target")?).py()?,
                 _ => Target::Level,
             };
-            let inner = Structure::polynomial(
-                count_arg(output, "output")?,
-                count_arg(ny, "ny")?,
-                count_arg(nu, "nu")?,
-                count_arg(degree, "degree")?,
-                count_or(n_outputs, "n_outputs", 1)?,
-                count_or(n_inputs, "n_inputs", 1)?,
+            let output = count_arg(output, "output")?;
+            let spec = PolynomialSpec {
+                ny: count_arg(ny, "ny")?,
+                nu: count_arg(nu, "nu")?,
+                degree: count_arg(degree, "degree")?,
+                n_outputs: count_or(n_outputs, "n_outputs", 1)?,
+                n_inputs: count_or(n_inputs, "n_inputs", 1)?,
                 target,
-            )
-            .py()?;
+            };
+            let inner = Structure::polynomial(output, spec).py()?;
             Ok(PyStructure { inner })
         })
     }
@@ -177,6 +177,7 @@ impl PyStructure {
     /// -------
     /// NarmaxStructure
     #[staticmethod]
+    // pyo3 takes one Rust parameter per Python parameter of this signature
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (output, *, ny = None, nu = None, ne = None, nonlinear = None, cross = None, n_outputs = None, n_inputs = None), text_signature = "(output, *, ny=2, nu=2, ne=0, nonlinear=False, cross=True, n_outputs=2, n_inputs=2)")]
     fn increment(
@@ -190,17 +191,18 @@ impl PyStructure {
         n_inputs: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         guard(|| {
-            let inner = Structure::increment(
-                count_arg(output, "output")?,
-                count_or(ny, "ny", 2)?,
-                count_or(nu, "nu", 2)?,
-                count_or(ne, "ne", 0)?,
-                bool_or(nonlinear, "nonlinear", false)?,
-                bool_or(cross, "cross", true)?,
-                count_or(n_outputs, "n_outputs", 2)?,
-                count_or(n_inputs, "n_inputs", 2)?,
-            )
-            .py()?;
+            let output = count_arg(output, "output")?;
+            let d = IncrementSpec::default();
+            let spec = IncrementSpec {
+                ny: count_or(ny, "ny", d.ny)?,
+                nu: count_or(nu, "nu", d.nu)?,
+                ne: count_or(ne, "ne", d.ne)?,
+                nonlinear: bool_or(nonlinear, "nonlinear", d.nonlinear)?,
+                cross: bool_or(cross, "cross", d.cross)?,
+                n_outputs: count_or(n_outputs, "n_outputs", d.n_outputs)?,
+                n_inputs: count_or(n_inputs, "n_inputs", d.n_inputs)?,
+            };
+            let inner = Structure::increment(output, spec).py()?;
             Ok(PyStructure { inner })
         })
     }
@@ -267,7 +269,16 @@ impl PyStructure {
             let s = &self.inner;
             let (y, u, e, rows) = histories(y_hist, u_hist, e_hist, s.n_outputs(), s.n_inputs())?;
             let mut phi = vec![0.0; s.n_params()];
-            s.regressor(&y, &u, &e, rows, &mut phi).py()?;
+            s.regressor(
+                History {
+                    y: &y,
+                    u: &u,
+                    e: &e,
+                    rows,
+                },
+                &mut phi,
+            )
+            .py()?;
             finite_out("regressor", &phi)?;
             Ok(out1(py, &phi))
         })
@@ -474,7 +485,17 @@ impl PySystem {
             let (uf, np, _) = arr2(u_future, "u_future", None, Some(sys.n_inputs()))?;
             let work = np.saturating_mul(sys.n_params().iter().sum::<usize>());
             let yhat = release_if(py, work > GIL_WORK, || {
-                sys.predict(&th, &y, &u, &e, rows, &uf, np)
+                sys.predict(
+                    &th,
+                    History {
+                        y: &y,
+                        u: &u,
+                        e: &e,
+                        rows,
+                    },
+                    &uf,
+                    np,
+                )
             })
             .py()?;
             finite_out("predict", &yhat)?;
@@ -502,6 +523,7 @@ impl PySystem {
     /// predictions : (Np, n_outputs) float64 array
     /// jacobian : (Np, n_outputs, n_inputs * Nc) float64 array
     ///     d prediction / d du, input-major columns.
+    // pyo3 takes one Rust parameter per Python parameter of this signature
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     #[pyo3(signature = (thetas, y_hist, u_hist, e_hist, du, *, horizon, blocks = None), text_signature = "($self, thetas, y_hist, u_hist, e_hist, du, *, horizon, blocks=None)")]
     fn predict_moves<'py>(
@@ -533,7 +555,18 @@ impl PySystem {
                 .saturating_mul(sys.n_params().iter().sum::<usize>())
                 .saturating_mul(nc.max(1));
             let (yhat, jac) = release_if(py, work > GIL_WORK, || {
-                sys.predict_moves(&th, &y, &u, &e, rows, &duv, np, &blocks)
+                sys.predict_moves(
+                    &th,
+                    History {
+                        y: &y,
+                        u: &u,
+                        e: &e,
+                        rows,
+                    },
+                    &duv,
+                    np,
+                    &blocks,
+                )
             })
             .py()?;
             finite_out("predict_moves (predictions)", &yhat)?;

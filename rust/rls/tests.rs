@@ -1,7 +1,7 @@
 use super::*;
 use nalgebra::{DMatrix, DVector};
 
-use crate::narmax::{Structure, Target};
+use crate::narmax::{History, Structure, Target};
 
 struct Lcg(u64);
 impl Lcg {
@@ -117,7 +117,8 @@ fn recovers_a_known_narx_system() {
     let mut rls = Rls::new(5, 0.999, InitialCovariance::Scalar(1000.0), None, None).unwrap();
     let mut phi = [0.0; 5];
     for t in 2..n {
-        s.regressor(&y[..t], &u[..t], &e[..t], t, &mut phi).unwrap();
+        s.regressor(History::new(&y[..t], &u[..t], &e[..t], t), &mut phi)
+            .unwrap();
         rls.update(&phi, y[t]).unwrap();
     }
     for (a, b) in rls.theta().iter().zip(truth) {
