@@ -35,9 +35,9 @@ fn main() {
     ];
     let names: Vec<&str> = names
         .into_iter()
-        .filter(|n| only.as_deref().map_or(true, |o| o == *n))
+        .filter(|n| only.as_deref().is_none_or(|o| o == *n))
         .collect();
-    let run_floor = only.as_deref().map_or(true, |o| o == "floor");
+    let run_floor = only.as_deref().is_none_or(|o| o == "floor");
     let mut replays: Vec<Replay> = names.iter().map(|n| Replay::new(fx.case(n))).collect();
     let mut floor_t: Vec<Duration> = Vec::new();
     let mut tick_t: Vec<Vec<Duration>> = vec![Vec::new(); names.len()];
