@@ -332,16 +332,9 @@ impl Controller {
         check_len("y", y.len(), no)?;
         check_finite("y", y)?;
         let l = self.rows;
-        self.y_ring.copy_into(&mut self.lin_y, 0);
-        self.u_ring.copy_into(&mut self.lin_u, 0);
-        self.e_ring.copy_into(&mut self.lin_e, 0);
+        self.linearise_rings();
         let y_prev = self.y_ring.newest();
-        let history = History {
-            y: &self.lin_y,
-            u: &self.lin_u,
-            e: &self.lin_e,
-            rows: l,
-        };
+        let history = History::new(&self.lin_y, &self.lin_u, &self.lin_e, l);
         for (i, s) in self.nampc.system().structures().iter().enumerate() {
             let phi = &mut self.phi[i];
             s.regressor(history, phi)?;
@@ -359,21 +352,22 @@ impl Controller {
         Ok(&self.pred)
     }
 
+    /// The rings, oldest row first, in the linear buffers the regressors read (the history
+    /// ending at the previous model step).
+    fn linearise_rings(&mut self) {
+        self.y_ring.copy_into(&mut self.lin_y, 0);
+        self.u_ring.copy_into(&mut self.lin_u, 0);
+        self.e_ring.copy_into(&mut self.lin_e, 0);
+    }
+
     fn control_step(&mut self, y: &[f64], reference: &[f64]) -> Result<()> {
         let l = self.rows;
         let no = self.y_ring.width;
         let ni = self.u_ring.width;
         // 1. regressors from the history ending at k-1; a-priori errors; candidate updates
-        self.y_ring.copy_into(&mut self.lin_y, 0);
-        self.u_ring.copy_into(&mut self.lin_u, 0);
-        self.e_ring.copy_into(&mut self.lin_e, 0);
+        self.linearise_rings();
         let y_prev = self.y_ring.newest();
-        let history = History {
-            y: &self.lin_y,
-            u: &self.lin_u,
-            e: &self.lin_e,
-            rows: l,
-        };
+        let history = History::new(&self.lin_y, &self.lin_u, &self.lin_e, l);
         for (i, s) in self.nampc.system().structures().iter().enumerate() {
             let phi = &mut self.phi[i];
             s.regressor(history, phi)?;

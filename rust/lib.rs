@@ -42,6 +42,8 @@ pub mod rls;
 
 #[cfg(feature = "python")]
 mod python;
+#[cfg(test)]
+mod test_support;
 
 pub use controller::{Controller, ControllerSettings};
 pub use error::{CoreError, Result};

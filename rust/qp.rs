@@ -294,17 +294,7 @@ pub(crate) fn chol_solve(l: &[f64], n: usize, b: &[f64], x: &mut [f64]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        }
-    }
+    use crate::test_support::Lcg;
 
     fn objective(h: &[f64], g: &[f64], x: &[f64]) -> f64 {
         let n = g.len();

@@ -1,5 +1,6 @@
 use super::*;
 use crate::narmax::{IncrementSpec, Structure, Target};
+use crate::test_support::Lcg;
 use nalgebra::{DMatrix, DVector};
 
 /// A linear ARX model in level form for two outputs and two inputs.
@@ -212,17 +213,6 @@ fn gauss_newton_reduces_the_cost_on_a_nonlinear_model() {
         costs.push(sol.cost);
     }
     assert!(costs[2] <= costs[0] + 1e-12, "{costs:?}");
-}
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-    }
 }
 
 #[test]

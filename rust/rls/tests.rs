@@ -2,17 +2,7 @@ use super::*;
 use nalgebra::{DMatrix, DVector};
 
 use crate::narmax::{History, Structure, Target};
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-    }
-}
+use crate::test_support::Lcg;
 
 #[test]
 fn settings_are_validated() {
