@@ -51,10 +51,10 @@ def test_quanser_preset_and_payload_scaling():
     assert moved.payload == 0.457
     assert moved.payload_inertia == pytest.approx(heavy.payload_inertia, rel=1e-12)
     assert p.with_payload(0.3, inertia=1e-4).payload_inertia == 1e-4
-    (M1, J1), (M2, J2) = p.tip_loads
-    assert M1 == pytest.approx(1.58, abs=0.005)  # the maker's 1.578 kg at link 1's tip
-    assert J1 == pytest.approx(0.0102, abs=5e-5)
-    assert (M2, J2) == (p.payload, p.payload_inertia)
+    (m1, j1), (m2, j2) = p.tip_loads
+    assert m1 == pytest.approx(1.58, abs=0.005)  # the maker's 1.578 kg at link 1's tip
+    assert j1 == pytest.approx(0.0102, abs=5e-5)
+    assert (m2, j2) == (p.payload, p.payload_inertia)
 
 
 def test_de_luca_siciliano_preset():

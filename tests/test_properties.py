@@ -7,6 +7,7 @@ A test is skipped only while the Rust class it needs is not built yet.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 
 import numpy as np
@@ -30,10 +31,8 @@ PROPERTY = settings(
 
 def note(message: str) -> None:
     """``hypothesis.event`` that also works in the plain (non-hypothesis) tests."""
-    try:
+    with contextlib.suppress(InvalidArgument):
         event(message)
-    except InvalidArgument:
-        pass
 
 
 def rust(name: str):
