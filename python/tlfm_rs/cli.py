@@ -51,7 +51,7 @@ class UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
     """ArgumentParser whose errors are one line, raised instead of printed with the usage."""
 
-    def error(self, message: str) -> NoReturn:  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         if message.startswith("argument ") and message.endswith("expected one argument"):
             flag = message[len("argument "):].split(":")[0].split("/")[-1]
             message += f" (for a value starting with '-' write {flag}=VALUE)"

@@ -125,7 +125,7 @@ class Sensors:
         """White noise of ``noise`` rad std on both links only (the ``noise=``/``seed=``
         shorthand of :func:`tlfm_rs.run_scenario`)."""
         if isinstance(noise, (list, tuple, np.ndarray)):
-            return cls(noise=noise, seed=seed)  # type: ignore[arg-type]
+            return cls(noise=noise, seed=seed)
         try:
             value = float(noise)
         except (TypeError, ValueError):

@@ -286,7 +286,7 @@ class Nampc:
         hit_limit, working = False, []
         for iteration in range(self._gn_iterations):
             yhat, jac = self._predict(thetas, y, u, e, x, jacobian=True)
-            if not (np.all(np.isfinite(yhat)) and np.all(np.isfinite(jac))):
+            if jac is None or not (np.all(np.isfinite(yhat)) and np.all(np.isfinite(jac))):
                 return self._fallback(thetas, y, u, e, ref, u_prev, iteration)
             k_y = jac.reshape(self._horizon * system.n_outputs, n_in * n_moves)
             residual = (ref - yhat).ravel() + k_y @ x  # R - yhat^i + J^i dU^i
