@@ -86,7 +86,7 @@ _MOVE = {"target": (0.6, 0.3), "td": 3.0}
 #: Disjoint from every scenario of the report (other payloads, target and move time).
 TUNING_SCENARIOS: dict[str, dict[str, Any]] = {
     "payload_0.25": {"payload": 0.25, **_MOVE},
-    "noise_0.25": {"payload": 0.25, **_MOVE, "sensors": Sensors(noise=1e-4, seed=0)},
+    "noise_0.25": {"payload": 0.25, **_MOVE, "sensors": Sensors(noise=(1e-4, 1e-4), seed=0)},
     "switch_0.25_to_0.35": {"payload": 0.25, **_MOVE, "payload_switch": (1.5, 0.35)},
 }
 
@@ -223,8 +223,8 @@ def evaluate(
     kw_all = scenarios if scenarios is not None else _scenario_kwargs(duration)
     check_path = _CHECKS.get(name)
     if check_path is not None and not _load(check_path)(dict(options)):
-        per = {key: UNSTABLE_PENALTY for key in kw_all}
-        return float(np.mean(list(per.values()))), per
+        rejected = {key: UNSTABLE_PENALTY for key in kw_all}
+        return float(np.mean(list(rejected.values()))), rejected
     per: dict[str, float] = {}
     for key, kw in kw_all.items():
         job = Job(key, name, dict(kw), options={"preset": False, **options})
@@ -330,7 +330,7 @@ def tune(
     completed = len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE])
     entry = {
         "options": options_from_params(best.params),
-        "objective_mm": float(best.value),
+        "objective_mm": float(study.best_value),
         "per_scenario_mm": dict(best.user_attrs.get("per_scenario_mm", {})),
         "provenance": {
             "scenarios": {k: json.loads(json.dumps(v, default=_jsonable))

@@ -197,7 +197,8 @@ class NacController:
         self.iterations = int(iterations)
         self.torque_limit = _limits(torque_limit, "torque_limit")
         self.name = str(name)
-        self._rls = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max, "adapt": adapt}
+        self._rls: dict[str, Any] = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max,
+                                     "adapt": adapt}
         self.system = _core.NarmaxSystem(self.view.structures)
         self.tracker = ModelTracker(self.view, **self._rls)
         self.preview = self.horizon * self.view.decimation
