@@ -118,10 +118,12 @@ def work_cpu_seconds() -> float:
     return _WORK_CPU[0]
 
 
-def _identify(model_spec: dict[str, Any]) -> Any:
+def _identify(model_spec: Any) -> Any:
     """Identification task: the shared model of ``model_spec`` (None if no provider)."""
     from tlfm_rs.controllers import identify
 
+    if isinstance(model_spec, _Leaf):
+        model_spec = model_spec.value
     cpu = time.thread_time()
     try:
         return identify(**model_spec)
@@ -129,9 +131,24 @@ def _identify(model_spec: dict[str, Any]) -> Any:
         _WORK_CPU[0] += time.thread_time() - cpu
 
 
-def _call(fn: Callable[..., Any], spec: dict[str, Any], model: Any, key: str) -> Any:
+class _Leaf:
+    """A task argument Dask passes as is: it does not walk into it looking for keys and
+    futures (it does so through every nested dict and list, about 1 ms per job spec)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self, value: Any) -> None:
+        self.value = value
+
+    def __reduce__(self) -> tuple[Any, tuple[Any]]:
+        return (_Leaf, (self.value,))
+
+
+def _call(fn: Callable[..., Any], spec: Any, model: Any, key: str) -> Any:
     """Run one task on a worker; exceptions become a :class:`TaskError`."""
     start = time.perf_counter()
+    if isinstance(spec, _Leaf):
+        spec = spec.value
     try:
         # the model is shared by every task of this worker: each run adapts its own copy
         own = None if model is None else copy.deepcopy(model)
@@ -265,7 +282,9 @@ def execute(
     start = time.perf_counter()
     bar = _progress_bar(len(tasks), progress and len(tasks) > 0, desc)
     errors = 0
-    model_specs = {model_key(t.model_spec): t.model_spec for t in tasks if t.model_spec}
+    # one hash per task: the model key of each task, and the distinct model specifications
+    task_models = [model_key(t.model_spec) if t.model_spec else None for t in tasks]
+    model_specs = {mk: t.model_spec for mk, t in zip(task_models, tasks) if mk is not None}
 
     def deliver(task: Task, result: Any) -> None:
         nonlocal errors
@@ -280,10 +299,9 @@ def execute(
         elif client is None and scheduler is None and workers == 0:
             n_workers = 0
             cache: dict[str, Any] = {}
-            for task in tasks:
+            for task, mk in zip(tasks, task_models):
                 model = None
-                if task.model_spec:
-                    mk = model_key(task.model_spec)
+                if mk is not None:
                     if mk not in cache:
                         cache[mk] = _identify(task.model_spec)
                     model = cache[mk]
@@ -295,7 +313,7 @@ def execute(
                 client, cluster = _make_client(workers, scheduler)
             try:
                 n_workers = len(client.scheduler_info().get("workers", {}))
-                n_workers = _run_on(client, tasks, model_specs, deliver, retries)
+                n_workers = _run_on(client, tasks, task_models, model_specs, deliver, retries)
             finally:
                 if own:
                     client.close()
@@ -308,16 +326,17 @@ def execute(
             "wall_s": time.perf_counter() - start, "workers": n_workers}
 
 
-def _run_on(client: Any, tasks: Sequence[Task], model_specs: dict[str, dict[str, Any]],
-            deliver: Callable[[Task, Any], None], retries: int) -> int:
+def _run_on(client: Any, tasks: Sequence[Task], task_models: Sequence[str | None],
+            model_specs: dict[str, dict[str, Any]], deliver: Callable[[Task, Any], None],
+            retries: int) -> int:
     from distributed import as_completed
 
-    models = {mk: client.submit(_identify, spec, key=mk, pure=False, retries=retries)
+    models = {mk: client.submit(_identify, _Leaf(spec), key=mk, pure=False, retries=retries)
               for mk, spec in model_specs.items()}
     futures = {}
-    for task in tasks:
-        model = models[model_key(task.model_spec)] if task.model_spec else None
-        fut = client.submit(_call, task.fn, task.spec, model, task.key, key=task.key,
+    for task, mk in zip(tasks, task_models):
+        model = None if mk is None else models[mk]
+        fut = client.submit(_call, task.fn, _Leaf(task.spec), model, task.key, key=task.key,
                             pure=False, retries=retries)
         futures[fut.key] = (fut, task)
     done: set[str] = set()
