@@ -33,6 +33,9 @@ printed beside them.
 Run::
 
     OMP_NUM_THREADS=1 PYTHONPATH=$PWD/python nice python benches/sweep_bench.py --repeats 3
+
+``--marginal`` instead measures the engine's own CPU per job at the margin (sweeps of 20 and
+80 short jobs on one warm cluster), without the per-sweep costs.
 """
 
 from __future__ import annotations
@@ -134,11 +137,50 @@ def run_engine(jobs, client) -> tuple[float, float, float]:
     return elapsed, cpu, work
 
 
+def marginal(repeats: int) -> None:
+    """The engine's own CPU per job at the margin, apart from per-sweep costs: sweeps of 20
+    and of 80 short jobs (0.2 s PD runs, one shared model, already identified) on one warm
+    1-worker cluster, alternately; (min own CPU of 80 - min of 20) / 60 jobs."""
+    from distributed import Client
+    from tlfm_rs.engine import local_cluster
+    from tlfm_rs.sweep import Grid, run_sweep
+
+    cluster = local_cluster(1)
+    client = Client(cluster)
+    client.wait_for_workers(1)
+    try:
+        client.run(_warm_worker)
+        warm = Path(tempfile.mkdtemp(prefix="sweep-bench-"))
+        run_sweep(Grid.from_axes(controllers="pd", duration="0.2", td="0.5"), warm,
+                  client=client, progress=False)  # identifies the shared model
+        shutil.rmtree(warm, ignore_errors=True)
+        own: dict[int, list[float]] = {20: [], 80: []}
+        for _ in range(repeats):
+            for n, values in own.items():
+                jobs = Grid.from_axes(controllers="pd", duration="0.2",
+                                      td=f"0.5:1.5:{n}").jobs()
+                _, cpu, work = run_engine(jobs, client)
+                values.append(cpu - work)
+        per_job = (min(own[80]) - min(own[20])) / 60
+        print(f"engine's own CPU at the margin: {per_job * 1e3:.1f} ms per job "
+              f"(sweeps of 20 and 80 short jobs, {repeats} repeats, min of each; own CPU "
+              f"20 jobs {min(own[20]):.2f} s, 80 jobs {min(own[80]):.2f} s; load average "
+              f"{os.getloadavg()[0]:.1f})")
+    finally:
+        client.close()
+        cluster.close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
+    parser.add_argument("--marginal", action="store_true",
+                        help="only the engine's own CPU per job at the margin (see marginal())")
     args = parser.parse_args()
+    if args.marginal:
+        marginal(args.repeats)
+        return
 
     from distributed import Client
     from tlfm_rs.engine import local_cluster
