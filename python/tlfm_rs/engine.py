@@ -284,7 +284,8 @@ def execute(
     errors = 0
     # one hash per task: the model key of each task, and the distinct model specifications
     task_models = [model_key(t.model_spec) if t.model_spec else None for t in tasks]
-    model_specs = {mk: t.model_spec for mk, t in zip(task_models, tasks) if mk is not None}
+    model_specs = {mk: t.model_spec for mk, t in zip(task_models, tasks)
+                   if mk is not None and t.model_spec is not None}
 
     def deliver(task: Task, result: Any) -> None:
         nonlocal errors
