@@ -25,6 +25,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from tlfm_rs._validate import integer, non_negative, pair, positive, real
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
 __all__ = [
@@ -191,9 +192,9 @@ def paper_reference(
     tt = np.atleast_1d(np.asarray(t, dtype=float))
     if tt.ndim != 1:
         raise ShapeError(f"t must be a scalar or a 1-D array, got shape {tt.shape}")
-    th0 = _pair(start, "start")
-    thf = _pair(target, "target")
-    td = _positive(td, "td")
+    th0 = pair(start, "start")
+    thf = pair(target, "target")
+    td = positive(td, "td")
     s = np.clip(tt / td, 0.0, 1.0)
     shape = s**3 * (10.0 + s * (-15.0 + 6.0 * s))
     return th0[None, :] + shape[:, None] * (thf - th0)[None, :]
@@ -639,57 +640,6 @@ def _scenario_label(s: dict) -> str:
     return label
 
 
-# --------------------------------------------------------------------------------------------
-# Validation helpers
-# --------------------------------------------------------------------------------------------
-
-
-def _finite_float(value: Any, name: str) -> float:
-    if isinstance(value, bool):
-        raise SettingError(f"{name} must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise SettingError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise SettingError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def _positive(value: Any, name: str) -> float:
-    v = _finite_float(value, name)
-    if v <= 0:
-        raise SettingError(f"{name} must be > 0, got {value!r}")
-    return v
-
-
-def _non_negative(value: Any, name: str) -> float:
-    v = _finite_float(value, name)
-    if v < 0:
-        raise SettingError(f"{name} must be >= 0, got {value!r}")
-    return v
-
-
-def _pair(value: Any, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise SettingError(f"{name} must be two numbers, got {value!r}") from None
-    if arr.shape != (2,):
-        raise SettingError(f"{name} must be two numbers, got {value!r}")
-    if not np.all(np.isfinite(arr)):
-        raise SettingError(f"{name} must be finite, got {value!r}")
-    return arr
-
-
-def _int(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise SettingError(f"{name} must be an integer, got {value!r}")
-    if value < minimum:
-        raise SettingError(f"{name} must be >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def _link_lengths(params: Any) -> np.ndarray:
     """Link lengths (m) from a parameter object, trying the usual attribute spellings."""
     for names in (("l1", "l2"),):
@@ -806,14 +756,14 @@ def run_scenario(
     name = getattr(controller, "name", None)
     if not isinstance(name, str) or not name:
         raise SettingError("controller.name must be a non-empty string")
-    preview = _int(getattr(controller, "preview", None), "controller.preview", 0)
-    payload = _non_negative(payload, "payload")
-    target_arr = _pair(target, "target")
-    td = _positive(td, "td")
-    dt = _positive(dt, "dt")
+    preview = integer(getattr(controller, "preview", None), "controller.preview", 0)
+    payload = non_negative(payload, "payload")
+    target_arr = pair(target, "target")
+    td = positive(td, "td")
+    dt = positive(dt, "dt")
     if dt > 0.1:
         raise SettingError(f"dt must be <= 0.1 s, got {dt!r}")
-    duration = _positive(duration, "duration")
+    duration = positive(duration, "duration")
     if duration < dt:
         raise SettingError(f"duration must be >= dt ({dt} s), got {duration!r}")
     if duration > MAX_DURATION_S:
@@ -829,8 +779,8 @@ def run_scenario(
             raise SettingError(
                 f"payload_switch must be (time_s, kg) or None, got {payload_switch!r}"
             ) from None
-        ts = _non_negative(ts_raw, "payload_switch time")
-        kg = _non_negative(kg_raw, "payload_switch mass")
+        ts = non_negative(ts_raw, "payload_switch time")
+        kg = non_negative(kg_raw, "payload_switch mass")
         if ts > duration:
             raise SettingError(
                 f"payload_switch time must be within the run (<= {duration} s), got {ts!r}"
@@ -839,14 +789,14 @@ def run_scenario(
     from tlfm_rs.sensors import resolve
 
     if sensors is None:
-        seed = _int(seed, "seed", 0)
+        seed = integer(seed, "seed", 0)
     meter = resolve(sensors, noise, seed)
-    substeps = _int(substeps, "substeps", 1)
-    modes_per_link = _int(modes_per_link, "modes_per_link", 1)
+    substeps = integer(substeps, "substeps", 1)
+    modes_per_link = integer(modes_per_link, "modes_per_link", 1)
     if np.ndim(torque_limit) == 0:
-        limit = np.full(2, _finite_float(torque_limit, "torque_limit"))
+        limit = np.full(2, real(torque_limit, "torque_limit"))
     else:
-        limit = _pair(torque_limit, "torque_limit")
+        limit = pair(torque_limit, "torque_limit")
     if not np.all(np.isfinite(limit)) or np.any(limit <= 0):
         raise SettingError(f"torque_limit must be finite and > 0, got {torque_limit!r}")
 

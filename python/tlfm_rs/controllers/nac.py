@@ -33,12 +33,11 @@ from typing import Any
 import numpy as np
 
 from tlfm_rs import _core
-from tlfm_rs.controllers._checks import reset_arguments
+from tlfm_rs._validate import per_channel, reset_arguments
 from tlfm_rs.controllers.stc import (
     DEFAULT_BANDWIDTH_HZ,
     Limits,
     ModelTracker,
-    _limits,
     model_view,
 )
 from tlfm_rs.errors import SettingError, ShapeError
@@ -195,7 +194,7 @@ class NacController:
         self.horizon = int(horizon)
         self.rho = float(rho)
         self.iterations = int(iterations)
-        self.torque_limit = _limits(torque_limit, "torque_limit")
+        self.torque_limit = per_channel(torque_limit, "torque_limit", 2, lower=0.0, strict=True)
         self.name = str(name)
         self._rls: dict[str, Any] = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max,
                                      "adapt": adapt}

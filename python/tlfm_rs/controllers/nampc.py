@@ -32,7 +32,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs.controllers._checks import reset_arguments
+from tlfm_rs._validate import per_channel, reset_arguments
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
 __all__ = [
@@ -229,12 +229,12 @@ class NampcLoop:
                         if horizon is None else int(horizon)),
             "moves": int(moves),
             "blocks": None if blocks is None else [int(b) for b in blocks],
-            "q": _pair(q, "q"),
-            "r_u": _pair(r_u, "r_u"),
-            "r_du": _pair(r_du, "r_du"),
-            "u_min": _pair(u_min, "u_min"),
-            "u_max": _pair(u_max, "u_max"),
-            "du_max": _pair(du_max, "du_max"),
+            "q": _two(q, "q"),
+            "r_u": _two(r_u, "r_u"),
+            "r_du": _two(r_du, "r_du"),
+            "u_min": _two(u_min, "u_min"),
+            "u_max": _two(u_max, "u_max"),
+            "du_max": _two(du_max, "du_max"),
             "gn_iterations": int(gn_iterations),
         }
         self.rls_settings: dict[str, Any] = {
@@ -411,12 +411,9 @@ class NampcLoop:
         return [np.asarray(t) for t in self._kernel.thetas]
 
 
-def _pair(value: Weights, name: str) -> tuple[float, float]:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(2, float(arr))
-    if arr.shape != (2,):
-        raise SettingError(f"{name} must be a number or two numbers, got {value!r}")
+def _two(value: Weights, name: str) -> tuple[float, float]:
+    """A per-joint setting (a number is broadcast) as two floats; infinities pass to the kernel."""
+    arr = per_channel(value, name, 2, allow_inf=True)
     return (float(arr[0]), float(arr[1]))
 
 

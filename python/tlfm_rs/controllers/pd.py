@@ -34,7 +34,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs.controllers._checks import reset_arguments
+from tlfm_rs._validate import reset_arguments
 from tlfm_rs.errors import SettingError, ShapeError
 
 __all__ = [

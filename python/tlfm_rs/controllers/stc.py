@@ -57,7 +57,7 @@ from typing import Any, Union
 import numpy as np
 
 from tlfm_rs import _core
-from tlfm_rs.controllers._checks import reset_arguments
+from tlfm_rs._validate import per_channel, reset_arguments
 from tlfm_rs.controllers._state import rls_from_state, rls_state
 from tlfm_rs.diophantine import (
     DELTA,
@@ -332,12 +332,7 @@ def stc_design(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> tuple[np.ndarray,
 
 
 def _limits(value: Limits, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(2, float(arr))
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise SettingError(f"{name} must be a positive number or two, got {value!r}")
-    return arr
+    return per_channel(value, name, 2, lower=0.0, strict=True)
 
 
 # --------------------------------------------------------------------------------------------

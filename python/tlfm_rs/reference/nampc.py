@@ -24,8 +24,8 @@ from typing import Union
 
 import numpy as np
 
+from tlfm_rs._validate import as_matrix, as_vector, integer, per_channel
 from tlfm_rs.errors import NonFiniteError, SettingError
-from tlfm_rs.reference._checks import as_matrix, as_vector, per_channel, positive_int
 from tlfm_rs.reference.narmax import (
     NarmaxStructure,
     NarmaxSystem,
@@ -143,17 +143,17 @@ class Nampc:
         self._moves = int(moves)
         self._blocks = [1] * self._moves if blocks is None else [int(b) for b in blocks]
         self._starts = starts
-        self._q = per_channel("q", q, n_out, lower=0.0)
-        self._r_u = per_channel("r_u", r_u, n_in, lower=0.0)
-        self._r_du = per_channel("r_du", r_du, n_in, lower=0.0)
-        self._u_min = per_channel("u_min", u_min, n_in, allow_inf=True)
-        self._u_max = per_channel("u_max", u_max, n_in, allow_inf=True)
-        self._du_max = per_channel("du_max", du_max, n_in, lower=0.0, strict=True, allow_inf=True)
+        self._q = per_channel(q, "q", n_out, lower=0.0)
+        self._r_u = per_channel(r_u, "r_u", n_in, lower=0.0)
+        self._r_du = per_channel(r_du, "r_du", n_in, lower=0.0)
+        self._u_min = per_channel(u_min, "u_min", n_in, allow_inf=True)
+        self._u_max = per_channel(u_max, "u_max", n_in, allow_inf=True)
+        self._du_max = per_channel(du_max, "du_max", n_in, lower=0.0, strict=True, allow_inf=True)
         if np.any(self._u_min == INF) or np.any(self._u_max == -INF):
             raise SettingError("u_min must be < inf and u_max > -inf")
         if np.any(self._u_min > self._u_max):
             raise SettingError(f"u_min {self._u_min} must not exceed u_max {self._u_max}")
-        self._gn_iterations = positive_int("gn_iterations", gn_iterations)
+        self._gn_iterations = integer(gn_iterations, "gn_iterations", 1)
         self._sens = move_sensitivity(n_in, starts, horizon)
         self._t = _move_matrix(n_in, self._moves)
 
@@ -268,7 +268,7 @@ class Nampc:
         """
         system = self._system
         thetas, y, u, e = system.check_inputs(thetas, y_hist, u_hist, e_hist)
-        ref = as_matrix("reference", reference, self._horizon, system.n_outputs)
+        ref = as_matrix(reference, "reference", self._horizon, system.n_outputs)
         u_prev = u[-1]
         if np.any(u_prev < self._u_min) or np.any(u_prev > self._u_max):
             raise SettingError(
@@ -417,7 +417,7 @@ class NampcKernel:
             gn_iterations=gn_iterations,
         )
         thetas = system._check_thetas(thetas)
-        self._decimation = positive_int("decimation", decimation)
+        self._decimation = integer(decimation, "decimation", 1)
         self._rls = [
             Rls(s.n_params, forgetting=forgetting, p0=p0, trace_max=trace_max, theta0=th)
             for s, th in zip(system.structures, thetas)
@@ -487,8 +487,8 @@ class NampcKernel:
             If ``u0`` lies outside ``[u_min, u_max]``.
         """
         n_out, n_in = self._system.n_outputs, self._system.n_inputs
-        y0 = as_vector("y0", y0, n_out)
-        u0 = np.zeros(n_in) if u0 is None else as_vector("u0", u0, n_in)
+        y0 = as_vector(y0, "y0", n_out)
+        u0 = np.zeros(n_in) if u0 is None else as_vector(u0, "u0", n_in)
         if np.any(u0 < self._nampc.u_min) or np.any(u0 > self._nampc.u_max):
             raise SettingError(f"u0 = {u0} lies outside [u_min, u_max]")
         self._y = np.tile(y0, (self._rows, 1))
@@ -512,8 +512,8 @@ class NampcKernel:
         and the NAMPC step is solved; on the others the held input is returned.  The tick is
         atomic: if it raises, no state has changed.
         """
-        y = as_vector("y", y, self._system.n_outputs)
-        reference = as_matrix("reference", reference, self.horizon, self._system.n_outputs)
+        y = as_vector(y, "y", self._system.n_outputs)
+        reference = as_matrix(reference, "reference", self.horizon, self._system.n_outputs)
         if self._counter % self._decimation == 0:
             self._model_step(y, reference)
         self._counter += 1
@@ -531,7 +531,7 @@ class NampcKernel:
         ShapeError, NonFiniteError
             On a wrong-length or non-finite ``y``, or a non-finite error.
         """
-        y = as_vector("y", y, self._system.n_outputs)
+        y = as_vector(y, "y", self._system.n_outputs)
         errors = np.zeros(self._system.n_outputs)
         for i, (s, rls) in enumerate(zip(self._system.structures, self._rls)):
             phi = s._phi(self._y, self._u, self._e)  # histories end at k-1

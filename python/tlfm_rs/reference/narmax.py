@@ -30,8 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tlfm_rs._validate import as_matrix, as_vector, integer
 from tlfm_rs.errors import SettingError, ShapeError
-from tlfm_rs.reference._checks import as_matrix, as_vector, positive_int
 
 __all__ = ["Factor", "NarmaxStructure", "NarmaxSystem", "input_trajectory", "move_starts"]
 
@@ -201,9 +201,9 @@ class NarmaxStructure:
         n_inputs: int = 2,
         target: str = "increment",
     ) -> None:
-        n_outputs = positive_int("n_outputs", n_outputs)
-        n_inputs = positive_int("n_inputs", n_inputs)
-        output = positive_int("output", output, minimum=0)
+        n_outputs = integer(n_outputs, "n_outputs", 1)
+        n_inputs = integer(n_inputs, "n_inputs", 1)
+        output = integer(output, "output", minimum=0)
         if output >= n_outputs:
             raise SettingError(f"output must be < n_outputs = {n_outputs}, got {output}")
         if target not in _TARGETS:
@@ -359,9 +359,9 @@ class NarmaxStructure:
         NonFiniteError
             On NaN or infinity in a history.
         """
-        y = as_matrix("y_hist", y_hist, cols=self._n_outputs)
-        u = as_matrix("u_hist", u_hist, cols=self._n_inputs)
-        e = as_matrix("e_hist", e_hist, cols=self._n_outputs)
+        y = as_matrix(y_hist, "y_hist", cols=self._n_outputs)
+        u = as_matrix(u_hist, "u_hist", cols=self._n_inputs)
+        e = as_matrix(e_hist, "e_hist", cols=self._n_outputs)
         if not y.shape[0] == u.shape[0] == e.shape[0]:
             raise ShapeError(
                 f"y_hist, u_hist and e_hist must have the same rows, got "
@@ -399,13 +399,13 @@ class NarmaxStructure:
         target : ndarray, shape (N - start,)
             ``y_o(t)`` (level) or ``y_o(t) - y_o(t-1)`` (increment).
         """
-        y = as_matrix("y", y, cols=self._n_outputs)
+        y = as_matrix(y, "y", cols=self._n_outputs)
         n = y.shape[0]
-        u = as_matrix("u", u, rows=n, cols=self._n_inputs)
-        e = np.zeros_like(y) if e is None else as_matrix("e", e, rows=n, cols=self._n_outputs)
+        u = as_matrix(u, "u", rows=n, cols=self._n_inputs)
+        e = np.zeros_like(y) if e is None else as_matrix(e, "e", rows=n, cols=self._n_outputs)
         if start is None:
             start = self.max_lag
-        start = positive_int("start", start, minimum=0)
+        start = integer(start, "start", minimum=0)
         if start < self.max_lag:
             raise SettingError(f"start must be >= max_lag = {self.max_lag}, got {start}")
         times = range(start, n)
@@ -571,16 +571,16 @@ class NarmaxSystem:
         if len(thetas) != self._n_outputs:
             raise ShapeError(f"thetas must hold {self._n_outputs} vectors, got {len(thetas)}")
         return [
-            as_vector(f"thetas[{i}]", th, s.n_params)
+            as_vector(th, f"thetas[{i}]", s.n_params)
             for i, (th, s) in enumerate(zip(thetas, self._structures))
         ]
 
     def _check_histories(
         self, y_hist: np.ndarray, u_hist: np.ndarray, e_hist: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        y = as_matrix("y_hist", y_hist, cols=self._n_outputs)
-        u = as_matrix("u_hist", u_hist, cols=self._n_inputs)
-        e = as_matrix("e_hist", e_hist, cols=self._n_outputs)
+        y = as_matrix(y_hist, "y_hist", cols=self._n_outputs)
+        u = as_matrix(u_hist, "u_hist", cols=self._n_inputs)
+        e = as_matrix(e_hist, "e_hist", cols=self._n_outputs)
         if not y.shape[0] == u.shape[0] == e.shape[0]:
             raise ShapeError(
                 f"y_hist, u_hist and e_hist must have the same rows, got "
@@ -631,7 +631,7 @@ class NarmaxSystem:
             ``yhat[j] = yhat(k+j+1)`` (rad).
         """
         thetas, y, u, e = self.check_inputs(thetas, y_hist, u_hist, e_hist)
-        u_future = as_matrix("u_future", u_future, cols=self._n_inputs)
+        u_future = as_matrix(u_future, "u_future", cols=self._n_inputs)
         if u_future.shape[0] < 1:
             raise ShapeError("u_future needs at least one row")
         yhat, _ = self._simulate(thetas, y, u, e, u_future, None)
@@ -669,7 +669,7 @@ class NarmaxSystem:
             ``jac[j, o, v] = d yhat_o(k+j+1) / d dU[v]`` (rad / N m), by forward-mode propagation.
         """
         thetas, y, u, e = self.check_inputs(thetas, y_hist, u_hist, e_hist)
-        du = as_matrix("du", du, rows=self._n_inputs)
+        du = as_matrix(du, "du", rows=self._n_inputs)
         n_moves = du.shape[1]
         horizon, starts = check_moves(horizon, n_moves, blocks)
         u_future = input_trajectory(u[-1], du, starts, horizon)
@@ -748,12 +748,12 @@ class NarmaxSystem:
             Per structure: ``Phi_i`` (N-L, n_params_i) with rows ``phi_i(t)``, t = L..N-1
             (L = ``max_lag``), and ``target_i`` (N-L,) the level or increment at t.
         """
-        y = as_matrix("y", y, cols=self._n_outputs)
-        u = as_matrix("u", u, rows=y.shape[0], cols=self._n_inputs)
+        y = as_matrix(y, "y", cols=self._n_outputs)
+        u = as_matrix(u, "u", rows=y.shape[0], cols=self._n_inputs)
         e = (
             np.zeros_like(y)
             if e is None
-            else as_matrix("e", e, rows=y.shape[0], cols=self._n_outputs)
+            else as_matrix(e, "e", rows=y.shape[0], cols=self._n_outputs)
         )
         n, lag = y.shape[0], self.max_lag
         if n <= lag:
@@ -771,13 +771,13 @@ def check_moves(
     horizon: int, n_moves: int, blocks: Sequence[int] | None
 ) -> tuple[int, list[int]]:
     """Validate horizon / moves / blocks; return the horizon and the move start steps."""
-    horizon = positive_int("horizon", horizon)
-    n_moves = positive_int("moves", n_moves)
+    horizon = integer(horizon, "horizon", 1)
+    n_moves = integer(n_moves, "moves", 1)
     if n_moves > horizon:
         raise SettingError(f"moves (Nc = {n_moves}) must not exceed horizon (Np = {horizon})")
     if blocks is None:
         blocks = [1] * n_moves
-    blocks = [positive_int("blocks entries", b) for b in blocks]
+    blocks = [integer(b, "blocks entries", 1) for b in blocks]
     if len(blocks) != n_moves:
         raise SettingError(f"blocks must hold Nc = {n_moves} lengths, got {len(blocks)}")
     if sum(blocks) > horizon:

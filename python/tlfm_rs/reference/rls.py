@@ -34,8 +34,8 @@ import math
 
 import numpy as np
 
+from tlfm_rs._validate import as_matrix, as_scalar, as_vector, integer
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
-from tlfm_rs.reference._checks import as_matrix, as_scalar, as_vector, positive_int
 
 __all__ = ["Rls", "batch_least_squares"]
 
@@ -74,7 +74,7 @@ class Rls:
         trace_max: float | None = None,
         theta0: np.ndarray | None = None,
     ) -> None:
-        n = positive_int("n_params", n_params)
+        n = integer(n_params, "n_params", 1)
         lam = _check_forgetting(forgetting)
         covariance = _initial_covariance(p0, n)
         u, d = _ud_factorise(covariance)
@@ -87,7 +87,7 @@ class Rls:
                 raise SettingError("trace_max must be a positive number") from exc
             if math.isnan(bound) or bound <= 0.0:
                 raise SettingError(f"trace_max must be > 0, got {trace_max}")
-        theta = np.zeros(n) if theta0 is None else as_vector("theta0", theta0, n)
+        theta = np.zeros(n) if theta0 is None else as_vector(theta0, "theta0", n)
         self._n = n
         self._lam = lam
         self._trace_max = bound
@@ -127,10 +127,10 @@ class Rls:
         Rls
             An estimator whose next update equals the original's bit for bit.
         """
-        theta = np.array(as_vector("theta", theta), dtype=float)
+        theta = np.array(as_vector(theta, "theta"), dtype=float)
         n = theta.shape[0]
-        u = np.array(as_matrix("u", u, n, n), dtype=float)
-        d = np.array(as_vector("d", d, n), dtype=float)
+        u = np.array(as_matrix(u, "u", n, n), dtype=float)
+        d = np.array(as_vector(d, "d", n), dtype=float)
         if not np.array_equal(np.triu(u), u) or not np.all(np.diag(u) == 1.0):
             raise SettingError("u must be unit upper triangular")
         if not np.all(d > 0.0):
@@ -186,7 +186,7 @@ class Rls:
     # -------------------------------------------------------------- operations
     def predict(self, phi: np.ndarray) -> float:
         """Prediction ``phi^T theta`` for a regressor ``phi`` of shape (n_params,)."""
-        phi = as_vector("phi", phi, self._n)
+        phi = as_vector(phi, "phi", self._n)
         return float(phi @ self._theta)
 
     def update(self, phi: np.ndarray, y: float) -> float:
@@ -210,8 +210,8 @@ class Rls:
             On a wrong-length or non-finite ``phi`` / ``y``, or a non-finite result; in every case
             ``theta`` and ``P`` are left exactly as they were.
         """
-        phi = as_vector("phi", phi, self._n)
-        y = as_scalar("y", y)
+        phi = as_vector(phi, "phi", self._n)
+        y = as_scalar(y, "y")
         lam, n = self._lam, self._n
         u, d = self._u.copy(), self._d.copy()
         with np.errstate(all="ignore"):
@@ -270,7 +270,7 @@ def _initial_covariance(p0: float | np.ndarray, n: int) -> np.ndarray:
         if not math.isfinite(scale) or scale <= 0.0:
             raise SettingError(f"p0 must be positive and finite, got {p0}")
         return scale * np.eye(n)
-    matrix = as_matrix("p0", p0, n, n)
+    matrix = as_matrix(p0, "p0", n, n)
     scale = max(float(np.max(np.abs(matrix))), np.finfo(float).tiny)
     if np.max(np.abs(matrix - matrix.T)) > 1e-12 * scale:
         raise SettingError("p0 must be symmetric")
@@ -317,10 +317,10 @@ def batch_least_squares(phi: np.ndarray, y: np.ndarray, *, ridge: float = 0.0) -
     -------
     ndarray, shape (n,)
     """
-    phi = as_matrix("phi", phi)
+    phi = as_matrix(phi, "phi")
     if phi.shape[0] < 1 or phi.shape[1] < 1:
         raise ShapeError(f"phi needs at least one row and one column, got {phi.shape}")
-    y = as_vector("y", y, phi.shape[0])
+    y = as_vector(y, "y", phi.shape[0])
     try:
         ridge = float(ridge)
     except (TypeError, ValueError) as exc:
