@@ -31,7 +31,7 @@ _LAZY = {
     # study
     "run_scenario": "tlfm_rs.scenario",
     "ScenarioResult": "tlfm_rs.scenario",
-    "paper_reference": "tlfm_rs.scenario",
+    "paper_reference": "tlfm_rs.trajectory",
     "Sensors": "tlfm_rs.sensors",
 }
 

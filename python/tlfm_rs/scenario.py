@@ -27,6 +27,7 @@ import numpy as np
 
 from tlfm_rs._validate import integer, non_negative, pair, positive, real
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
+from tlfm_rs.trajectory import paper_reference
 
 __all__ = [
     "DIVERGENCE_DEFLECTION",
@@ -154,50 +155,6 @@ def growth_ratio(t: np.ndarray, signals: np.ndarray, *, move_end: float) -> floa
         else:
             ratios.append(math.inf if a > 0 else 0.0)
     return float(max(ratios))
-
-
-# --------------------------------------------------------------------------------------------
-# Reference
-# --------------------------------------------------------------------------------------------
-
-
-def paper_reference(
-    t: float | Sequence[float] | np.ndarray,
-    *,
-    target: Sequence[float] = (math.pi / 4, math.pi / 6),
-    td: float = 4.0,
-    start: Sequence[float] = (0.0, 0.0),
-) -> np.ndarray:
-    """Quintic point-to-point reference of the paper (eq. 62), per joint.
-
-    ``θ_r(t) = θ0 + (6 s⁵ − 15 s⁴ + 10 s³)(θf − θ0)`` with ``s = clip(t/td, 0, 1)``: zero
-    velocity and acceleration at both ends, constant ``θf`` after ``td``.
-
-    Parameters
-    ----------
-    t : float or array_like
-        Time(s) in s.
-    target : (2,) sequence of float
-        Final tip angles ``θf`` in rad (paper: π/4, π/6).
-    td : float
-        Duration of the move in s, ``> 0`` (paper: 4 s).
-    start : (2,) sequence of float
-        Initial tip angles ``θ0`` in rad.
-
-    Returns
-    -------
-    numpy.ndarray
-        Shape ``(N, 2)`` reference tip angles in rad (``N = 1`` for a scalar ``t``).
-    """
-    tt = np.atleast_1d(np.asarray(t, dtype=float))
-    if tt.ndim != 1:
-        raise ShapeError(f"t must be a scalar or a 1-D array, got shape {tt.shape}")
-    th0 = pair(start, "start")
-    thf = pair(target, "target")
-    td = positive(td, "td")
-    s = np.clip(tt / td, 0.0, 1.0)
-    shape = s**3 * (10.0 + s * (-15.0 + 6.0 * s))
-    return th0[None, :] + shape[:, None] * (thf - th0)[None, :]
 
 
 # --------------------------------------------------------------------------------------------
