@@ -423,6 +423,22 @@ def test_quintic_reference_derivatives():
     np.testing.assert_allclose(np.gradient(thd, t, axis=0)[1:-1], thdd[1:-1], atol=3e-4)
 
 
+def test_quintic_reference_is_the_runners_reference():
+    from tlfm_rs.trajectory import paper_reference
+
+    t = np.linspace(-0.5, 1.5, 2001)
+    kw = {"target": (1.0, -1.0), "td": 1.0, "start": (0.5, 0.25)}
+    th, thd, thdd = quintic_reference(t, **kw)
+    np.testing.assert_array_equal(th, paper_reference(t, **kw))
+    np.testing.assert_allclose(np.gradient(th, t, axis=0)[1:-1], thd[1:-1], atol=2e-5)
+    np.testing.assert_allclose(np.gradient(thd, t, axis=0)[1:-1], thdd[1:-1], atol=2e-2)
+    still = (t <= 0.0) | (t >= 1.0)
+    assert np.all(thd[still] == 0.0) and np.all(thdd[still] == 0.0)
+    np.testing.assert_allclose(th[t >= 1.0], np.tile([1.0, -1.0], (int((t >= 1.0).sum()), 1)))
+    with pytest.raises(SettingError):
+        quintic_reference(t, td=0.0)
+
+
 def test_deflection_floor_physics():
     arm = FlexibleArm()
     t = np.arange(0, 4.0, 2e-3)

@@ -16,14 +16,14 @@ __all__ = ["paper_reference", "quintic_reference"]
 ArrayLike = Union[np.ndarray, Sequence[float]]
 
 
-def paper_reference(
-    t: float | Sequence[float] | np.ndarray,
+def quintic_reference(
+    t: float | ArrayLike,
     *,
     target: Sequence[float] = (math.pi / 4, math.pi / 6),
     td: float = 4.0,
     start: Sequence[float] = (0.0, 0.0),
-) -> np.ndarray:
-    """Quintic point-to-point reference of the paper (eq. 62), per joint.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The paper's quintic point-to-point reference (its eq. 62) and its exact derivatives.
 
     ``θ_r(t) = θ0 + (6 s⁵ − 15 s⁴ + 10 s³)(θf − θ0)`` with ``s = clip(t/td, 0, 1)``: zero
     velocity and acceleration at both ends, constant ``θf`` after ``td``.
@@ -31,18 +31,25 @@ def paper_reference(
     Parameters
     ----------
     t : float or array_like
-        Time(s) in s.
+        Time(s) in s, a scalar or shape (N,).
     target : (2,) sequence of float
-        Final tip angles ``θf`` in rad (paper: π/4, π/6).
+        Final angles ``θf`` in rad (paper: π/4, π/6).
     td : float
         Duration of the move in s, ``> 0`` (paper: 4 s).
     start : (2,) sequence of float
-        Initial tip angles ``θ0`` in rad.
+        Initial angles ``θ0`` in rad.
 
     Returns
     -------
-    numpy.ndarray
-        Shape ``(N, 2)`` reference tip angles in rad (``N = 1`` for a scalar ``t``).
+    theta, theta_dot, theta_ddot : numpy.ndarray
+        Each of shape ``(N, 2)`` (``N = 1`` for a scalar ``t``), in rad, rad/s and rad/s².
+
+    Raises
+    ------
+    ShapeError
+        If ``t`` is not a scalar or 1-D.
+    SettingError
+        If ``target`` or ``start`` is not two finite numbers, or ``td`` is not finite and > 0.
     """
     tt = np.atleast_1d(np.asarray(t, dtype=float))
     if tt.ndim != 1:
@@ -50,41 +57,24 @@ def paper_reference(
     th0 = pair(start, "start")
     thf = pair(target, "target")
     td = positive(td, "td")
+    span = (thf - th0)[None, :]
     s = np.clip(tt / td, 0.0, 1.0)
-    shape = s**3 * (10.0 + s * (-15.0 + 6.0 * s))
-    return th0[None, :] + shape[:, None] * (thf - th0)[None, :]
+    pos = s**3 * (10.0 + s * (-15.0 + 6.0 * s))
+    # d/dt and d²/dt² of the polynomial; exactly 0 where s is clipped to 0 or 1
+    vel = 30.0 * (s * (1.0 - s)) ** 2 / td
+    acc = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / td**2
+    return th0[None, :] + pos[:, None] * span, vel[:, None] * span, acc[:, None] * span
 
 
-def quintic_reference(
-    t: ArrayLike,
-    theta_f: Sequence[float] = (math.pi / 4.0, math.pi / 6.0),
-    t_d: float = 4.0,
-    theta_0: Sequence[float] = (0.0, 0.0),
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The paper's joint reference (its eq. 62) and its exact derivatives.
+def paper_reference(
+    t: float | ArrayLike,
+    *,
+    target: Sequence[float] = (math.pi / 4, math.pi / 6),
+    td: float = 4.0,
+    start: Sequence[float] = (0.0, 0.0),
+) -> np.ndarray:
+    """The angles of :func:`quintic_reference` alone: shape ``(N, 2)``, rad.
 
-    ``theta_r = theta_0 + (6 s^5 - 15 s^4 + 10 s^3)(theta_f - theta_0)``, ``s = min(t/t_d, 1)``.
-
-    Parameters
-    ----------
-    t : array_like
-        Times (s), shape (N,).
-    theta_f, theta_0 : sequence of 2 floats
-        Final and initial joint angles (rad).
-    t_d : float
-        Duration of the move (s).
-
-    Returns
-    -------
-    theta, theta_dot, theta_ddot : numpy.ndarray
-        Each of shape (N, 2), in rad, rad/s and rad/s^2.
+    This is the reference the scenario runner offers every controller (tip angles).
     """
-    tt = np.atleast_1d(np.asarray(t, dtype=float))
-    s = np.clip(tt / t_d, 0.0, 1.0)
-    moving = (tt >= 0.0) & (tt < t_d)
-    span = np.asarray(theta_f, dtype=float) - np.asarray(theta_0, dtype=float)
-    pos = 6 * s**5 - 15 * s**4 + 10 * s**3
-    vel = np.where(moving, (30 * s**4 - 60 * s**3 + 30 * s**2) / t_d, 0.0)
-    acc = np.where(moving, (120 * s**3 - 180 * s**2 + 60 * s) / t_d**2, 0.0)
-    theta = np.asarray(theta_0, dtype=float) + pos[:, None] * span
-    return theta, vel[:, None] * span, acc[:, None] * span
+    return quintic_reference(t, target=target, td=td, start=start)[0]
