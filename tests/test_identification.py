@@ -8,6 +8,7 @@ import pickle
 import numpy as np
 import pytest
 from tlfm_rs import reference
+from tlfm_rs.backend import kernels
 from tlfm_rs.controllers import identify
 from tlfm_rs.errors import SettingError
 from tlfm_rs.identification import (
@@ -15,7 +16,6 @@ from tlfm_rs.identification import (
     IdentifiedModel,
     excitation_signal,
     identify_model,
-    kernels,
     run_experiment,
 )
 
@@ -167,6 +167,10 @@ def test_kernels_prefers_core() -> None:
     from tlfm_rs import _core
 
     assert kernels() is _core
+    assert kernels("core") is _core
+    assert kernels("reference") is reference
+    with pytest.raises(SettingError):
+        kernels("fortran")
 
 
 def test_sampling_field_and_default(model: IdentifiedModel) -> None:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from tlfm_rs import reference, run_scenario
+from tlfm_rs.backend import kernels
 from tlfm_rs.controllers import make_controller, model_options
-from tlfm_rs.controllers.nampc import NampcLoop, kernel_module, make_nampc
+from tlfm_rs.controllers.nampc import NampcLoop, make_nampc
 from tlfm_rs.errors import SettingError, ShapeError
 from tlfm_rs.identification import IdentifiedModel, identify_model
 from tlfm_rs.scenario import ScenarioResult
@@ -104,7 +105,7 @@ def test_core_backend_used_when_available(model: IdentifiedModel) -> None:
     loop = NampcLoop(model)
     if hasattr(_core, "NampcKernel"):
         assert loop.backend == "core"
-        assert kernel_module() is _core
+        assert kernels() is _core
     else:  # pragma: no cover - extension built without the controller
         assert loop.backend == "reference"
     assert NampcLoop(model, backend="reference").backend == "reference"

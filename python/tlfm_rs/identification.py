@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from tlfm_rs._validate import integer, real
+from tlfm_rs.backend import kernels
 from tlfm_rs.errors import SettingError
 
 __all__ = [
@@ -54,7 +55,6 @@ __all__ = [
     "LinearPart",
     "excitation_signal",
     "identify_model",
-    "kernels",
     "run_experiment",
 ]
 
@@ -75,20 +75,6 @@ SAMPLINGS: tuple[str, ...] = ("point", "mean")
 _HOLD_CHOICES = (2, 4, 8, 16, 32)
 _BANG_BANG_SPAN = 5.0  # s of the paper's bang-bang signal at the start of the record
 _FACTOR = re.compile(r"^(dy|y|u|e)(\d+)\[k-(\d+)\]$")
-
-
-def kernels() -> Any:
-    """The module with the NARMAX kernels: :mod:`tlfm_rs._core`, else :mod:`tlfm_rs.reference`."""
-    try:
-        from tlfm_rs import _core
-
-        if hasattr(_core, "NarmaxStructure") and hasattr(_core, "batch_least_squares"):
-            return _core
-    except ImportError:  # pragma: no cover - the extension is missing in a source checkout
-        pass
-    from tlfm_rs import reference
-
-    return reference
 
 
 @dataclass
@@ -201,27 +187,15 @@ class IdentifiedModel:
 
     def structures_core(self) -> list[Any]:
         """The structures as :class:`tlfm_rs._core.NarmaxStructure` objects (Rust)."""
-        from tlfm_rs import _core
-
-        return self._structures(_core)
+        return self._structures(kernels("core"))
 
     def structures_reference(self) -> list[Any]:
         """The structures as :class:`tlfm_rs.reference.NarmaxStructure` objects (numpy)."""
-        from tlfm_rs import reference
-
-        return self._structures(reference)
+        return self._structures(kernels("reference"))
 
     def system(self, *, backend: str = "auto") -> Any:
-        """A ``NarmaxSystem`` of the structures; ``backend`` is ``"auto"``, ``"core"`` or
-        ``"reference"`` (``"auto"`` prefers the Rust core)."""
-        if backend == "core":
-            from tlfm_rs import _core as module
-        elif backend == "reference":
-            from tlfm_rs import reference as module
-        elif backend == "auto":
-            module = kernels()
-        else:
-            raise SettingError(f"backend must be 'auto', 'core' or 'reference', got {backend!r}")
+        """A ``NarmaxSystem`` of the structures on ``backend`` (see :func:`tlfm_rs.backend.kernels`)."""
+        module = kernels(backend)
         return module.NarmaxSystem(self._structures(module))
 
     @property

@@ -33,13 +33,13 @@ from typing import Any, Union
 import numpy as np
 
 from tlfm_rs._validate import per_channel, reset_arguments
+from tlfm_rs.backend import kernels
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
 __all__ = [
     "DEFAULT_SETTINGS",
     "MODEL_OPTIONS",
     "NampcLoop",
-    "kernel_module",
     "make_nampc",
 ]
 
@@ -85,32 +85,6 @@ HORIZON_S = 0.3
 NOISE_WINDOW = 1000
 
 _FACTOR = re.compile(r"^(dy|y|u|e)(\d+)\[k-(\d+)\](?:\^(\d+))?$")
-
-
-def kernel_module(backend: str = "auto") -> Any:
-    """The module whose ``NampcKernel`` runs the loop.
-
-    Parameters
-    ----------
-    backend : {"auto", "core", "reference"}
-        ``"auto"`` takes :mod:`tlfm_rs._core` when it provides ``NampcKernel`` and falls
-        back to :mod:`tlfm_rs.reference`; the others force one.
-    """
-    if backend not in ("auto", "core", "reference"):
-        raise SettingError(f"backend must be 'auto', 'core' or 'reference', got {backend!r}")
-    if backend in ("auto", "core"):
-        try:
-            from tlfm_rs import _core
-
-            if hasattr(_core, "NampcKernel"):
-                return _core
-        except ImportError:  # pragma: no cover - source checkout without the extension
-            pass
-        if backend == "core":
-            raise SettingError("the compiled core does not provide NampcKernel")
-    from tlfm_rs import reference
-
-    return reference
 
 
 class NampcLoop:
@@ -169,7 +143,7 @@ class NampcLoop:
         of the ``decimation`` ticks ending there (anti-alias boxcar), with the reference
         averaged over the same windows so the loop tracks the averaged reference.
     backend : {"auto", "core", "reference"}
-        Kernel implementation, see :func:`kernel_module`.
+        Kernel implementation, see :func:`tlfm_rs.backend.kernels`.
     name : str
         Label in results.
     """
@@ -222,7 +196,7 @@ class NampcLoop:
             noise_std = float(noise_std)
             if not (math.isfinite(noise_std) and noise_std >= 0.0):
                 raise SettingError(f"noise_std must be finite and >= 0 rad, got {noise_std!r}")
-        self._module = kernel_module(backend)
+        self._module = kernels(backend)
         self.backend = "core" if self._module.__name__.endswith("_core") else "reference"
         self.settings: dict[str, Any] = {
             "horizon": (max(1, round(HORIZON_S / (self.decimation * float(self.model.tick))))
@@ -267,7 +241,7 @@ class NampcLoop:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         state = dict(state)
-        state["_module"] = kernel_module(state["backend"])
+        state["_module"] = kernels(state["backend"])
         self.__dict__.update(state)
 
     def _build(self) -> Any:
