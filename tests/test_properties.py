@@ -79,7 +79,7 @@ def term_names(draw, n_outputs=N_OUT, n_inputs=N_IN):
 
 def _canonical(name, n_outputs, n_inputs):
     """Equal products are one term (structures reject duplicates)."""
-    from tlfm_rs.reference.narmax import canonical_term, parse_term, term_name
+    from tlfm_rs.terms import canonical_term, parse_term, term_name
 
     return term_name(canonical_term(parse_term(name, n_outputs, n_inputs)))
 
