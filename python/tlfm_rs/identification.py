@@ -38,7 +38,6 @@ from __future__ import annotations
 import copy
 import functools
 import math
-import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +46,7 @@ import numpy as np
 from tlfm_rs._validate import integer, real
 from tlfm_rs.backend import kernels
 from tlfm_rs.errors import SettingError
+from tlfm_rs.terms import linear_factor
 
 __all__ = [
     "DEFAULT_PAYLOAD",
@@ -74,7 +74,6 @@ SAMPLINGS: tuple[str, ...] = ("point", "mean")
 
 _HOLD_CHOICES = (2, 4, 8, 16, 32)
 _BANG_BANG_SPAN = 5.0  # s of the paper's bang-bang signal at the start of the record
-_FACTOR = re.compile(r"^(dy|y|u|e)(\d+)\[k-(\d+)\]$")
 
 
 @dataclass
@@ -230,11 +229,11 @@ class IdentifiedModel:
         increment = self.targets[i] == "increment"
         own_kind = "dy" if increment else "y"
         for name, value in zip(self.structures[i], np.asarray(self.thetas[i], dtype=float)):
-            match = _FACTOR.match(name.replace(" ", ""))
-            if match is None:
+            factor = linear_factor(name, self.n_outputs, self.n_inputs)
+            if factor is None:
                 other.append(name)
                 continue
-            kind, channel, lag = match.group(1), int(match.group(2)) - 1, int(match.group(3))
+            kind, channel, lag = factor.kind, factor.channel, factor.lag
             if kind == "u":
                 b_terms[(channel, lag)] = b_terms.get((channel, lag), 0.0) + value
             elif kind == own_kind and channel == i:

@@ -16,7 +16,15 @@ from dataclasses import dataclass
 
 from tlfm_rs.errors import SettingError
 
-__all__ = ["Factor", "Term", "canonical_term", "canonical_terms", "parse_term", "term_name"]
+__all__ = [
+    "Factor",
+    "Term",
+    "canonical_term",
+    "canonical_terms",
+    "linear_factor",
+    "parse_term",
+    "term_name",
+]
 
 _FACTOR_RE = re.compile(r"^(dy|y|u|e)(\d+)\[k-(\d+)\](?:\^(\d+))?$")
 
@@ -125,3 +133,19 @@ def parse_term(text: str, n_outputs: int, n_inputs: int) -> Term:
             )
         factors.append(factor)
     return tuple(factors)
+
+
+def linear_factor(text: str, n_outputs: int, n_inputs: int) -> Factor | None:
+    """The factor of a linear term (a single lagged signal to the power 1), else None.
+
+    ``"u2[k-1]"`` gives ``Factor("u", 1, 1, 1)``; products, powers and the constant give None.
+
+    Raises
+    ------
+    SettingError
+        If ``text`` is not a term name (see :func:`parse_term`).
+    """
+    term = parse_term(text, n_outputs, n_inputs)
+    if len(term) == 1 and term[0].power == 1:
+        return term[0]
+    return None

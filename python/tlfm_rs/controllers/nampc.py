@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import copy
 import math
-import re
 from collections.abc import Sequence
 from typing import Any, Union
 
@@ -35,6 +34,7 @@ import numpy as np
 from tlfm_rs._validate import per_channel, reset_arguments
 from tlfm_rs.backend import kernels
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
+from tlfm_rs.terms import parse_term
 
 __all__ = [
     "DEFAULT_SETTINGS",
@@ -84,7 +84,6 @@ HORIZON_S = 0.3
 #: Forgetting time of the online measurement-noise estimate, loop ticks.
 NOISE_WINDOW = 1000
 
-_FACTOR = re.compile(r"^(dy|y|u|e)(\d+)\[k-(\d+)\](?:\^(\d+))?$")
 
 
 class NampcLoop:
@@ -457,18 +456,19 @@ def _noise_gains(model: Any) -> np.ndarray:
     squared coefficients.  Terms with powers or products (nonlinear) are left out.
     """
     n_out = int(getattr(model, "n_outputs", 2))
+    n_in = int(getattr(model, "n_inputs", 2))
     gains = np.zeros((n_out, n_out))
     for i, (names, target) in enumerate(zip(model.structures, model.targets)):
-        matches = [_FACTOR.match(n.replace(" ", "")) for n in names]
-        lags = 2 + max((int(mm.group(3)) for mm in matches if mm is not None), default=0)
+        terms = [parse_term(n, n_out, n_in) for n in names]
+        lags = 2 + max((t[0].lag for t in terms if len(t) == 1), default=0)
         w = np.zeros((n_out, lags + 1))
         w[i, 0] += 1.0
         if target == "increment":
             w[i, 1] -= 1.0
-        for match, value in zip(matches, np.asarray(model.thetas[i], dtype=float)):
-            if match is None or match.group(4) is not None:
+        for term, value in zip(terms, np.asarray(model.thetas[i], dtype=float)):
+            if len(term) != 1 or term[0].power != 1:
                 continue
-            kind, channel, lag = match.group(1), int(match.group(2)) - 1, int(match.group(3))
+            kind, channel, lag = term[0].kind, term[0].channel, term[0].lag
             if kind == "dy":
                 w[channel, lag] -= value
                 w[channel, lag + 1] += value
