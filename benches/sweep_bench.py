@@ -66,9 +66,9 @@ def run_loop(jobs) -> tuple[float, float]:
     """The plain loop: one identification per model spec, then every job in turn.
 
     Returns (wall s, CPU s of this process)."""
-    from tlfm_rs.controllers import identify
     from tlfm_rs.engine import model_key
     from tlfm_rs.identification import _identify_cached
+    from tlfm_rs.provider import identify
     from tlfm_rs.sweep import run_job
 
     _identify_cached.cache_clear()  # like a fresh worker: identify every model again

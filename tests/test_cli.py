@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from tlfm_rs import controllers
+from tlfm_rs import provider as provider_module
 from tlfm_rs.cli import main
 from tlfm_rs.errors import SettingError
 
@@ -186,8 +187,8 @@ def test_registry_one_line_lazy_registration_and_model_hook(monkeypatch):
 
     monkeypatch.setitem(controllers.CONTROLLERS, "pd2",
                         controllers.lazy("tlfm_rs.controllers:make_pd"))
-    monkeypatch.setattr(controllers, "_model_provider", [provider])
-    model = controllers.identify(payload_hint=0.457, seed=3)
+    monkeypatch.setattr(provider_module, "_model_provider", [provider])
+    model = provider_module.identify(payload_hint=0.457, seed=3)
     assert model == {"payload": 0.457, "seed": 3, "dt": 1e-3}
 
     def factory(*, payload_hint, model, **options):
@@ -204,11 +205,16 @@ def test_registry_one_line_lazy_registration_and_model_hook(monkeypatch):
         controllers.lazy("no_colon")
 
 
-def test_model_provider_default_is_none():
-    if controllers._model_provider[0] is None:
-        assert controllers.identify(payload_hint=0.157) is None
+def test_model_provider_default_is_identification(monkeypatch):
+    from tlfm_rs.identification import identify_model
+
+    assert provider_module.model_provider() is identify_model
+    monkeypatch.setattr(provider_module, "_model_provider", [identify_model])
+    provider_module.set_model_provider(None)
+    assert provider_module.identify(payload_hint=0.157) is None
     with pytest.raises(SettingError):
-        controllers.set_model_provider(42)  # type: ignore[arg-type]
+        provider_module.set_model_provider(42)  # type: ignore[arg-type]
+    assert provider_module.model_provider() is None
 
 
 # ---- report -----------------------------------------------------------------------------
@@ -400,3 +406,17 @@ def test_compare_prints_header_and_written_paths(tmp_path, capsys):
     assert str(tmp_path / "p" / "compare_pd.png") in wrote
     for path in wrote:
         assert Path(path).exists()
+
+
+def test_controllers_do_not_import_identification():
+    """The controllers take the identified model as an argument: importing every controller
+    module loads neither the identification nor the provider that wires it in."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, tlfm_rs.controllers.nampc, tlfm_rs.controllers.stc, tlfm_rs.controllers.nac;"
+        "print(sorted(m for m in sys.modules if m in ('tlfm_rs.identification', 'tlfm_rs.provider')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

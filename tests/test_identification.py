@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from tlfm_rs import reference
 from tlfm_rs.backend import kernels
-from tlfm_rs.controllers import identify
 from tlfm_rs.errors import SettingError
 from tlfm_rs.identification import (
     DEFAULT_PAYLOAD,
@@ -18,6 +17,7 @@ from tlfm_rs.identification import (
     identify_model,
     run_experiment,
 )
+from tlfm_rs.provider import identify
 
 
 def test_model_fields(model: IdentifiedModel) -> None:

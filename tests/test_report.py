@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 from tlfm_rs import controllers, report
+from tlfm_rs import provider as provider_module
 from tlfm_rs.controllers import PdController
 from tlfm_rs.errors import SettingError
 from tlfm_rs.report import (
@@ -56,7 +57,7 @@ def fake_provider(monkeypatch):
         calls.append(payload_hint)
         return _Model(payload_hint)
 
-    monkeypatch.setattr(controllers, "_model_provider", [provider])
+    monkeypatch.setattr(provider_module, "_model_provider", [provider])
     return calls
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import tlfm_rs
 from tlfm_rs import Sensors, controllers, identification, plant, run_scenario
+from tlfm_rs import provider as provider_module
 from tlfm_rs.controllers import available, make_controller
 from tlfm_rs.errors import SettingError, TlfmError
 from tlfm_rs.identification import identify_model, run_experiment
@@ -116,7 +117,7 @@ def test_comparison_identifies_under_the_scenario_sensors(monkeypatch) -> None:
     def provider(**kwargs):
         asked.append(kwargs)
 
-    monkeypatch.setattr(controllers, "_model_provider", [provider])
+    monkeypatch.setattr(provider_module, "_model_provider", [provider])
     meter = Sensors(noise=1e-4, quantization=4e-4, seed=2)
     kw = {"duration": 0.05, "td": 0.05, "target": (0.2, 0.3)}
     report.run_jobs([report.Job("a", "pd", {**kw, "sensors": meter}),
@@ -147,7 +148,7 @@ def test_factories_never_simulate_or_identify(monkeypatch) -> None:
     monkeypatch.setattr(identification, "run_experiment", _refuse)
     monkeypatch.setattr(identification, "identify_model", _refuse)
     monkeypatch.setattr(identification, "_identify_cached", _refuse)
-    monkeypatch.setattr(controllers, "_model_provider", [_refuse])
+    monkeypatch.setattr(provider_module, "_model_provider", [_refuse])
     for name in available():
         model = models[repr(sorted(controllers.model_options(name).items()))]
         ctrl = make_controller(name, payload_hint=0.157, model=model)

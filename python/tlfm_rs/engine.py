@@ -3,7 +3,7 @@
 A *task* is a key, a top-level function, a plain-data specification and an optional
 *model specification*.  Workers build everything from the specifications (no live controller
 or plant object is shipped): ``fn(spec, model)`` where ``model`` is the identified model built
-from the model specification by :func:`tlfm_rs.controllers.identify`.  Each distinct model
+from the model specification by :func:`tlfm_rs.provider.identify`.  Each distinct model
 specification is identified once per execution, as a Dask task of its own whose result the job
 tasks take as an argument: Dask keeps it in worker memory under its key and moves it to the
 workers that need it (nothing is identified twice).
@@ -86,7 +86,7 @@ class Task:
     spec : dict
         Plain data the function builds its run from.
     model_spec : dict or None
-        Keywords of :func:`tlfm_rs.controllers.identify` (``payload_hint``, ``seed``, ``dt``,
+        Keywords of :func:`tlfm_rs.provider.identify` (``payload_hint``, ``seed``, ``dt``,
         ``sensors`` and the controller's identification settings), or None for a task that
         needs no model.
     """
@@ -120,7 +120,7 @@ def work_cpu_seconds() -> float:
 
 def _identify(model_spec: Any) -> Any:
     """Identification task: the shared model of ``model_spec`` (None if no provider)."""
-    from tlfm_rs.controllers import identify
+    from tlfm_rs.provider import identify
 
     if isinstance(model_spec, _Leaf):
         model_spec = model_spec.value

@@ -1,7 +1,7 @@
 """Identification workflow: excitation experiment, offline least-squares fit, validation.
 
 Every controller of a comparison starts from the same :class:`IdentifiedModel`, produced by
-:func:`identify_model` (registered as the model provider of :mod:`tlfm_rs.controllers`).
+:func:`identify_model` (the default model provider of the commands, :mod:`tlfm_rs.provider`).
 The workflow follows what a prototype of the design found to work (``docs/model.md``,
 "Prototype findings"):
 
@@ -45,6 +45,7 @@ import numpy as np
 
 from tlfm_rs._validate import integer, real
 from tlfm_rs.backend import kernels
+from tlfm_rs.controllers.pd import PdController
 from tlfm_rs.errors import SettingError
 from tlfm_rs.terms import linear_factor
 
@@ -391,7 +392,6 @@ def run_experiment(
     u : numpy.ndarray, shape (N, 2)
         Total torque applied over each period (N m).
     """
-    from tlfm_rs.controllers.pd import PdController
     from tlfm_rs.params import PlantParams
     from tlfm_rs.plant import FlexibleArm
 

@@ -193,8 +193,8 @@ def _scenario_model(spec: dict[str, Any]) -> Any:
     The model does not depend on the controller's settings, so every trial of a study starts
     from the same identified model of its scenario.
     """
-    from tlfm_rs.controllers import identify
     from tlfm_rs.engine import model_key
+    from tlfm_rs.provider import identify
 
     key = model_key(spec)
     if key not in _MODELS:

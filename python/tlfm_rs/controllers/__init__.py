@@ -16,9 +16,9 @@ Arguments a factory receives:
     user who weighed the payload would; it is never told about a later switch.
 ``model``
     The identified model shared by all controllers of one comparison, produced once by the
-    *model provider* (see :func:`set_model_provider`, :func:`identify`), or None when no provider
-    is registered or the caller has none.  Factories that need a model should raise
-    :class:`~tlfm_rs.errors.SettingError` with a clear message when it is None.
+    caller (the commands use :func:`tlfm_rs.provider.identify`), or None when the caller has
+    none.  Factories that need a model should raise :class:`~tlfm_rs.errors.SettingError` with
+    a clear message when it is None.  This package never identifies a model itself.
 ``**options``
     Controller-specific settings.
 """
@@ -35,26 +35,17 @@ __all__ = [
     "CONTROLLERS",
     "MODEL_OPTIONS",
     "ControllerFactory",
-    "ModelProvider",
     "PdController",
     "PdffController",
     "available",
-    "identify",
     "lazy",
     "make_controller",
     "make_pd",
     "make_pdff",
     "model_options",
-    "set_model_provider",
 ]
 
 ControllerFactory = Callable[..., Any]
-#: ``provider(*, payload_hint: float | None, seed: int, dt: float, sensors: Sensors | None,
-#: **model_options) -> model`` (any object the factories understand, e.g. identified NARMAX
-#: models); must be deterministic in its arguments because parallel report runs call it once
-#: per worker process.  ``sensors`` is the scenario's sensor model: the identification
-#: experiment measures through it.
-ModelProvider = Callable[..., Any]
 
 
 def lazy(path: str) -> ControllerFactory:
@@ -104,48 +95,6 @@ CONTROLLERS["nampc"] = lazy("tlfm_rs.controllers.nampc:make_nampc")
 CONTROLLERS["stc"] = lazy("tlfm_rs.controllers.stc:make_stc")
 CONTROLLERS["nac"] = lazy("tlfm_rs.controllers.nac:make_nac")
 
-_model_provider: list[ModelProvider | None] = [None]
-
-
-def set_model_provider(provider: ModelProvider | None) -> None:
-    """Register (or clear, with None) the identification step that produces the shared model."""
-    if provider is not None and not callable(provider):
-        raise SettingError("model provider must be callable or None")
-    _model_provider[0] = provider
-
-
-def identify(
-    *,
-    payload_hint: float | None = None,
-    seed: int = 0,
-    dt: float = 1e-3,
-    sensors: Any = None,
-    **options: Any,
-) -> Any:
-    """Run the registered identification step, or return None if none is registered.
-
-    Parameters
-    ----------
-    payload_hint : float, optional
-        Payload on the arm during the experiment, kg.
-    seed : int
-        Seed of the excitation.
-    dt : float
-        Loop tick, s.
-    sensors : Sensors, optional
-        The scenario's sensor model; the experiment measures through it (passed on only when
-        given, so providers without sensor support keep working for ideal sensors).
-    **options
-        Identification settings of the controller (see :func:`model_options`).
-    """
-    provider = _model_provider[0]
-    if provider is None:
-        return None
-    if sensors is not None:
-        options["sensors"] = sensors
-    return provider(payload_hint=payload_hint, seed=seed, dt=dt, **options)
-
-
 #: Identification settings a controller's model needs beyond the provider's defaults
 #: (keyword arguments of :func:`tlfm_rs.identification.identify_model`), by controller name.
 #: A comparison identifies one model per distinct setting, from the same kind of experiment and
@@ -159,10 +108,6 @@ MODEL_OPTIONS: dict[str, dict[str, Any]] = {
 def model_options(name: str) -> dict[str, Any]:
     """The identification settings controller ``name`` asks for (a copy; ``{}`` = defaults)."""
     return dict(MODEL_OPTIONS.get(str(name).strip().lower(), {}))
-
-
-#: The shared identified model: excitation experiment + least-squares fit (tlfm_rs.identification).
-set_model_provider(lazy("tlfm_rs.identification:identify_model"))
 
 
 def available() -> list[str]:
