@@ -34,12 +34,7 @@ import numpy as np
 
 from tlfm_rs import _core
 from tlfm_rs._validate import per_channel, reset_arguments
-from tlfm_rs.controllers.stc import (
-    DEFAULT_BANDWIDTH_HZ,
-    Limits,
-    ModelTracker,
-    model_view,
-)
+from tlfm_rs.controllers.adaptive import DEFAULT_BANDWIDTH_HZ, Limits, ModelTracker, model_view
 from tlfm_rs.errors import SettingError, ShapeError
 
 __all__ = ["NacController", "horizon_for_bandwidth", "make_nac", "solve_inverse"]
@@ -158,7 +153,7 @@ class NacController:
     iterations : int
         Newton iterations per model tick.
     forgetting, p0, trace_max : float
-        RLS settings (see :class:`tlfm_rs.controllers.stc.ModelTracker`).
+        RLS settings (see :class:`tlfm_rs.controllers.adaptive.ModelTracker`).
     adapt : bool
         Adapt the models online.
     torque_limit : float or (2,) sequence
