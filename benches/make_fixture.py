@@ -68,7 +68,7 @@ def model_entry(model: Any) -> dict[str, Any]:
         "structures": [list(s) for s in model.structures],
         "targets": list(model.targets),
         "thetas": [[float(v) for v in t] for t in model.thetas],
-        "dt": float(model.dt),
+        "dt": float(model.model_period),
         "decimation": int(model.decimation),
         "family": str(model.family),
         "payload": float(model.payload),

@@ -24,7 +24,7 @@ def test_model_fields(model: IdentifiedModel) -> None:
     assert model.payload == DEFAULT_PAYLOAD
     assert model.decimation == 10
     assert model.tick == pytest.approx(1e-3)
-    assert model.dt == pytest.approx(0.01)
+    assert model.model_period == pytest.approx(0.01)
     assert len(model.structures) == len(model.thetas) == len(model.targets) == 2
     assert all(t == "increment" for t in model.targets)
     for names, theta in zip(model.structures, model.thetas):

@@ -120,7 +120,6 @@ class IdentifiedModel:
     ----------
     structures : list of list of str
         Term names of the structure of each output (``structures[i]`` predicts output ``i``).
-        Note ``dt`` below is the *model period*; the loop tick is ``tick``.
     targets : list of str
         ``"increment"`` or ``"level"`` per output.
     thetas : list of numpy.ndarray
@@ -129,7 +128,7 @@ class IdentifiedModel:
         Model period in loop ticks.
     tick : float
         Loop tick (s) of the experiment (the scenario's ``dt``).
-    dt : float
+    model_period : float
         Model period ``decimation * tick`` (s).
     payload : float
         Payload on the arm during the experiment (kg).
@@ -160,7 +159,7 @@ class IdentifiedModel:
     thetas: list[np.ndarray]
     decimation: int
     tick: float
-    dt: float
+    model_period: float
     payload: float
     seed: int = 0
     family: str = "increment"
@@ -296,7 +295,7 @@ class IdentifiedModel:
 
 def excitation_signal(
     n: int,
-    model_dt: float,
+    model_period: float,
     *,
     seed: int = 0,
     amplitude: tuple[float, float] = EXCITATION_AMPLITUDE,
@@ -307,7 +306,7 @@ def excitation_signal(
     ----------
     n : int
         Number of model periods.
-    model_dt : float
+    model_period : float
         Model period (s).
     seed : int
         Seed of :func:`numpy.random.default_rng` for the random binary part.
@@ -320,10 +319,10 @@ def excitation_signal(
     """
     from tlfm_rs.experiments import bang_bang_torques
 
-    t = np.arange(n) * model_dt
+    t = np.arange(n) * model_period
     out = np.asarray(bang_bang_torques(t, amplitude), dtype=float).reshape(n, 2)
     rng = np.random.default_rng(seed)
-    first = min(n, math.ceil(_BANG_BANG_SPAN / model_dt - 1e-9))
+    first = min(n, math.ceil(_BANG_BANG_SPAN / model_period - 1e-9))
     for j in range(2):
         i, sign = first, 1.0
         while i < n:
@@ -409,14 +408,14 @@ def run_experiment(
     def measure() -> np.ndarray:
         return meter.measure(arm.tip_angles(), rng)
 
-    model_dt = decimation * dt
-    n = math.ceil(duration / model_dt - 1e-9)
-    excitation = excitation_signal(n, model_dt, seed=seed, amplitude=amplitude)
+    model_period = decimation * dt
+    n = math.ceil(duration / model_period - 1e-9)
+    excitation = excitation_signal(n, model_period, seed=seed, amplitude=amplitude)
     centring = PdController(centring_kp, centring_kd, rate_filter_s=0.0, name="centring")
     y = np.empty((n, 2))
     u = np.empty((n, 2))
     y0 = measure()
-    centring.reset(y0, dt=model_dt)
+    centring.reset(y0, dt=model_period)
     hold = np.zeros((1, 2))
     window = np.tile(y0, (decimation, 1))  # the last `decimation` measurements, oldest first
     for t in range(n):
@@ -546,7 +545,7 @@ def _identify_cached(
         thetas=[],
         decimation=decimation,
         tick=dt,
-        dt=decimation * dt,
+        model_period=decimation * dt,
         payload=payload,
         seed=seed,
         family=structure,
@@ -571,7 +570,7 @@ def _identify_cached(
     if n_train <= lag + 1 or n - n_train <= lag + validation_horizon:
         raise SettingError(
             f"duration {duration} s is too short for a fit with holdout {holdout} "
-            f"at a {model.dt} s model period"
+            f"at a {model.model_period} s model period"
         )
     thetas = []
     for i, s in enumerate(structures):

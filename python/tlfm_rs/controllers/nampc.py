@@ -95,7 +95,7 @@ class NampcLoop:
         The identified models (structures, parameters, model period, ``sampling``); a deep copy
         is kept.
     horizon : int, optional
-        Prediction horizon Np in model periods (``horizon * model.dt`` s of preview); default
+        Prediction horizon Np in model periods (``horizon * model.model_period`` s of preview); default
         None: :data:`HORIZON_S` of preview at the model's period (15 periods at 20 ms).
     moves : int
         Control horizon Nc (moves per joint).
