@@ -145,9 +145,10 @@ def test_factories_never_simulate_or_identify(monkeypatch) -> None:
     arm = plant.FlexibleArm(PlantParams.quanser_2dsfl(payload=0.157))
     monkeypatch.setattr(plant, "FlexibleArm", _refuse)
     monkeypatch.setattr(tlfm_rs, "FlexibleArm", _refuse, raising=False)
-    monkeypatch.setattr(identification, "run_experiment", _refuse)
-    monkeypatch.setattr(identification, "identify_model", _refuse)
-    monkeypatch.setattr(identification, "_identify_cached", _refuse)
+    for module in (identification, identification.fit):
+        monkeypatch.setattr(module, "run_experiment", _refuse)
+        monkeypatch.setattr(module, "identify_model", _refuse)
+    monkeypatch.setattr(identification.fit, "_identify_cached", _refuse)
     monkeypatch.setattr(provider_module, "_model_provider", [_refuse])
     for name in available():
         model = models[repr(sorted(controllers.model_options(name).items()))]
