@@ -145,8 +145,9 @@ def test_factories_never_simulate_or_identify(monkeypatch) -> None:
     arm = plant.FlexibleArm(PlantParams.quanser_2dsfl(payload=0.157))
     monkeypatch.setattr(plant, "FlexibleArm", _refuse)
     monkeypatch.setattr(tlfm_rs, "FlexibleArm", _refuse, raising=False)
-    for module in (identification, identification.fit):
+    for module in (identification, identification.experiment, identification.fit):
         monkeypatch.setattr(module, "run_experiment", _refuse)
+    for module in (identification, identification.fit):
         monkeypatch.setattr(module, "identify_model", _refuse)
     monkeypatch.setattr(identification.fit, "_identify_cached", _refuse)
     monkeypatch.setattr(provider_module, "_model_provider", [_refuse])
