@@ -33,7 +33,6 @@ the kernel applies to the candidate set; a test holds them to the kernel's regre
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -41,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from tlfm_rs.errors import SettingError, ShapeError
+from tlfm_rs.terms import parse_term
 
 __all__ = [
     "CRITERIA",
@@ -55,7 +55,6 @@ __all__ = [
 #: Stopping criteria of :func:`frols`.
 CRITERIA: tuple[str, ...] = ("bic", "aic", "validation")
 
-_FACTOR = re.compile(r"^(dy|y|u|e)(\d+)\[k-(\d+)\](?:\^(\d+))?$")
 
 #: An orthogonalised column whose squared norm falls below this share of its original squared
 #: norm is numerically dependent on the chosen terms.
@@ -130,7 +129,7 @@ class FrolsResult:
 
 
 def _has_noise(term: str) -> bool:
-    return any(f.startswith("e") for f in term.split("*"))
+    return any(f.kind == "e" for f in parse_term(term))
 
 
 def candidate_terms(
@@ -210,30 +209,12 @@ def _products(a: Sequence[str], b: Sequence[str]) -> list[str]:
     return out
 
 
-def _parse(term: str) -> list[tuple[str, int, int, int]]:
-    """``[(kind, channel0, lag, power), ...]`` of a term name; ``[]`` for the constant."""
-    text = term.replace(" ", "")
-    if text == "1":
-        return []
-    factors = []
-    for part in text.split("*"):
-        match = _FACTOR.match(part)
-        if match is None:
-            raise SettingError(f"cannot read term {term!r} (factor {part!r})")
-        kind, ch, lag = match.group(1), int(match.group(2)) - 1, int(match.group(3))
-        power = int(match.group(4) or 1)
-        if ch < 0 or lag < 1 or power < 1:
-            raise SettingError(f"term {term!r}: channels and lags start at 1")
-        factors.append((kind, ch, lag, power))
-    return factors
-
-
 def max_lag(terms: Sequence[str], target: str = "level") -> int:
     """History length the terms (and an increment target) need, samples."""
     lag = 1 if target == "increment" else 0
     for term in terms:
-        for kind, _, l_, _ in _parse(term):
-            lag = max(lag, l_ + (1 if kind == "dy" else 0))
+        for factor in parse_term(term):
+            lag = max(lag, factor.reach)
     return lag
 
 
@@ -288,7 +269,8 @@ def regressors(
     signals = {"y": y, "u": u, "e": e}
     phi = np.ones((rows.size, len(terms)))
     for c, term in enumerate(terms):
-        for kind, ch, lag_, power in _parse(term):
+        for factor in parse_term(term):
+            kind, ch, lag_, power = factor.kind, factor.channel, factor.lag, factor.power
             if kind == "dy":
                 col = y[rows - lag_, ch] - y[rows - lag_ - 1, ch]
             else:
@@ -398,11 +380,11 @@ def noise_residuals(
     # each noise term: theta * (product of its non-e factors) * prod e(t - lag)^power
     mults, efactors = [], []
     for i in noisy:
-        factors = _parse(terms[i])
-        others = "*".join(_name(f) for f in factors if f[0] != "e") or "1"
+        factors = parse_term(terms[i])
+        others = "*".join(f.name for f in factors if f.kind != "e") or "1"
         col, _ = regressors([others], y, u, output=output, target=target, start=start)
         mults.append(theta[i] * col[:, 0])
-        efactors.append([(f[1], f[2], f[3]) for f in factors if f[0] == "e"])
+        efactors.append([(f.channel, f.lag, f.power) for f in factors if f.kind == "e"])
     out = e[:, output]
     channels_ok = all(ch == output for fs in efactors for ch, _, _ in fs)
     if not channels_ok:
@@ -420,11 +402,6 @@ def noise_residuals(
             raise SettingError("the noise model is unstable: its prediction errors diverge")
         out[t] = acc
     return out
-
-
-def _name(factor: tuple[str, int, int, int]) -> str:
-    kind, ch, lag, power = factor
-    return f"{kind}{ch + 1}[k-{lag}]" + (f"^{power}" if power > 1 else "")
 
 
 def extended_least_squares(

@@ -102,8 +102,16 @@ def canonical_terms(terms: Sequence[Term], names: Sequence[str]) -> list[Term]:
     return out
 
 
-def parse_term(text: str, n_outputs: int, n_inputs: int) -> Term:
+def parse_term(text: str, n_outputs: int | None = None, n_inputs: int | None = None) -> Term:
     """Parse a canonical term name (whitespace ignored) into its factors.
+
+    Parameters
+    ----------
+    text : str
+        The term name, e.g. ``"dy1[k-1]*u2[k-2]^2"`` or ``"1"``.
+    n_outputs, n_inputs : int, optional
+        Channel counts; a factor's channel must exist (``u``: inputs, others: outputs).  None
+        leaves that kind of channel unchecked.
 
     Raises
     ------
@@ -127,7 +135,7 @@ def parse_term(text: str, n_outputs: int, n_inputs: int) -> Term:
         if factor.name != piece:  # rejects leading zeros and a written ^1
             raise SettingError(f"terms: factor {piece!r} of {text!r} is not canonical")
         limit = n_inputs if kind == "u" else n_outputs
-        if not 0 <= factor.channel < limit:
+        if limit is not None and not 0 <= factor.channel < limit:
             raise SettingError(
                 f"terms: channel {factor.channel + 1} of {piece!r} is outside 1..{limit}"
             )
