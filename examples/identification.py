@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
     fig = Figure(figsize=(8, 6), constrained_layout=True)
     top, bottom = fig.subplots(2, 1)
     k0 = len(y) // 2  # a window from the middle of the fresh record
-    t = np.arange(args.horizon) * model.dt
+    t = np.arange(args.horizon) * model.model_period
     lag = model.max_lag
     yhat = model.free_run(y[k0 - lag : k0], u[k0 - lag : k0], u[k0 : k0 + args.horizon])
     for i, color in enumerate(("C0", "C1")):
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
         bottom.plot(t, 1e3 * np.sqrt(np.mean(errors[:, :, i] ** 2, axis=0)), color=color,
                     label=f"link {i + 1}")
     top.set_ylabel("tip angle (mrad)")
-    top.set_title(f"free run from t = {k0 * model.dt:.2f} s of the fresh record")
+    top.set_title(f"free run from t = {k0 * model.model_period:.2f} s of the fresh record")
     top.legend(fontsize="small")
     bottom.set_xlabel("prediction time (s)")
     bottom.set_ylabel("RMS error (mrad)")
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     summary = {
         "terms_per_output": [len(s) for s in model.structures],
-        "model_period_s": model.dt,
+        "model_period_s": model.model_period,
         "held_out_diagnostics": {k: v for k, v in model.diagnostics.items()
                                  if k.endswith("_mrad")},
         "fresh_record_free_run_rms_mrad": rms.tolist(),
