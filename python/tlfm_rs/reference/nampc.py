@@ -26,13 +26,8 @@ import numpy as np
 
 from tlfm_rs._validate import as_matrix, as_vector, integer, per_channel
 from tlfm_rs.errors import NonFiniteError, SettingError
-from tlfm_rs.reference.narmax import (
-    NarmaxStructure,
-    NarmaxSystem,
-    check_moves,
-    input_trajectory,
-    move_sensitivity,
-)
+from tlfm_rs.reference.moves import check_moves, input_trajectory, move_sensitivity
+from tlfm_rs.reference.narmax import NarmaxStructure, NarmaxSystem
 from tlfm_rs.reference.qp import QpFailure, solve_qp
 from tlfm_rs.reference.rls import Rls
 
