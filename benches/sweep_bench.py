@@ -67,7 +67,7 @@ def run_loop(jobs) -> tuple[float, float]:
 
     Returns (wall s, CPU s of this process)."""
     from tlfm_rs.engine import model_key
-    from tlfm_rs.identification import _identify_cached
+    from tlfm_rs.identification.fit import _identify_cached
     from tlfm_rs.provider import identify
     from tlfm_rs.sweep import run_job
 

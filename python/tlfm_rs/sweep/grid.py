@@ -306,7 +306,9 @@ def controller_defaults(name: str) -> dict[str, Any]:
         defaults.update(_module_constants(cls.__module__))
     else:
         defaults.update(_module_constants(getattr(fn, "__module__", "")))
-    provider = controllers._model_provider[0]
+    from tlfm_rs.provider import model_provider
+
+    provider = model_provider()
     identification = {} if provider is None else _keyword_defaults(_built_by(provider)[0])
     return _canonical({"preset": tuning.tuned_options(key), "defaults": defaults,
                        "identification": identification})
