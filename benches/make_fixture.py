@@ -10,7 +10,7 @@ really uses, without identifying them again:
   32 parameters) and ``"study-1ms"`` (the increment form identified at the 1 ms tick, for the
   1 ms-rate NAMPC with a 300-step horizon);
 - ``controller``: the kernel settings of the study's NAMPC (the defaults of
-  :class:`tlfm_rs.controllers.nampc.NampcLoop`), on which the benchmark cases are built;
+  :class:`tlfm_rs.controllers.nampc.NampcController`), on which the benchmark cases are built;
 - ``cases``: per case, the tip angles measured in a closed loop of the compiled kernel (one
   solve per call) on :class:`tlfm_rs.FlexibleArm` tracking the paper's quintic reference, one
   row per control tick (rad, rounded to 1e-10 rad), so a benchmark can replay the study's

@@ -7,13 +7,13 @@ import pytest
 from tlfm_rs import reference, run_scenario
 from tlfm_rs.backend import kernels
 from tlfm_rs.controllers import make_controller, model_options
-from tlfm_rs.controllers.nampc import NampcLoop, make_nampc
+from tlfm_rs.controllers.nampc import NampcController, make_nampc
 from tlfm_rs.errors import SettingError, ShapeError
 from tlfm_rs.identification import IdentifiedModel, identify_model
 from tlfm_rs.scenario import ScenarioResult
 
 
-def _bare_kernel(model: IdentifiedModel, loop: NampcLoop) -> reference.NampcKernel:
+def _bare_kernel(model: IdentifiedModel, loop: NampcController) -> reference.NampcKernel:
     """The numpy kernel with the loop's settings (horizon 5), fed by hand in the tests."""
     return reference.NampcKernel(
         model.structures_reference(),
@@ -63,7 +63,7 @@ def _late_ripple_mm(result: ScenarioResult) -> float:
 
 def test_payload_mismatch_is_stable(model: IdentifiedModel) -> None:
     """Model identified at 0.157 kg, arm carrying 0.457 kg from the start: RLS copes."""
-    result = run_scenario(NampcLoop(model), payload=0.457)
+    result = run_scenario(NampcController(model), payload=0.457)
     metrics = result.metrics()
     assert metrics["stable"]
     assert max(metrics["final_tracking_error_mrad"]) < 5.0
@@ -72,7 +72,7 @@ def test_payload_mismatch_is_stable(model: IdentifiedModel) -> None:
 def test_preview_subsampled_at_the_model_rate(model: IdentifiedModel) -> None:
     """The wrapper feeds the kernel r(k + (j+1) m) for j = 0..Np-1, and holds between."""
     # dead_zone=0: the kernel adapts on every model step, as the bare kernel below
-    loop = NampcLoop(model, backend="reference", horizon=5, dead_zone=0.0)
+    loop = NampcController(model, backend="reference", horizon=5, dead_zone=0.0)
     m = model.decimation
     assert loop.preview == 5 * m
     kernel = _bare_kernel(model, loop)
@@ -91,7 +91,7 @@ def test_preview_subsampled_at_the_model_rate(model: IdentifiedModel) -> None:
 
 
 def test_reset_restarts_from_the_identified_model(model: IdentifiedModel) -> None:
-    loop = NampcLoop(model, dead_zone=0.0)  # adapt on every model step
+    loop = NampcController(model, dead_zone=0.0)  # adapt on every model step
     a = run_scenario(loop, duration=1.0)
     adapted = [t.copy() for t in loop.thetas]
     b = run_scenario(loop, duration=1.0)
@@ -102,34 +102,34 @@ def test_reset_restarts_from_the_identified_model(model: IdentifiedModel) -> Non
 def test_core_backend_used_when_available(model: IdentifiedModel) -> None:
     from tlfm_rs import _core
 
-    loop = NampcLoop(model)
+    loop = NampcController(model)
     if hasattr(_core, "NampcKernel"):
         assert loop.backend == "core"
         assert kernels() is _core
     else:  # pragma: no cover - extension built without the controller
         assert loop.backend == "reference"
-    assert NampcLoop(model, backend="reference").backend == "reference"
+    assert NampcController(model, backend="reference").backend == "reference"
 
 
 def test_settings_validated(model: IdentifiedModel) -> None:
     with pytest.raises(SettingError):
-        NampcLoop(model, horizon=3, moves=5)
+        NampcController(model, horizon=3, moves=5)
     with pytest.raises(SettingError):
-        NampcLoop(model, u_min=1.0, u_max=-1.0)
+        NampcController(model, u_min=1.0, u_max=-1.0)
     with pytest.raises(SettingError):
-        NampcLoop(model, backend="fortran")
+        NampcController(model, backend="fortran")
     with pytest.raises(SettingError):
-        NampcLoop(object())
+        NampcController(object())
 
 
 def test_dt_must_match_the_model(model: IdentifiedModel) -> None:
-    loop = NampcLoop(model)
+    loop = NampcController(model)
     with pytest.raises(SettingError):
         loop.reset(np.zeros(2), dt=2e-3)
 
 
 def test_short_preview_rejected(model: IdentifiedModel) -> None:
-    loop = NampcLoop(model)
+    loop = NampcController(model)
     loop.reset(np.zeros(2), dt=1e-3)
     with pytest.raises(ShapeError):
         loop.step(0, np.zeros(2), np.zeros((loop.preview - 1, 2)))
@@ -142,7 +142,7 @@ def test_noise_estimate_from_the_1ms_samples(model: IdentifiedModel) -> None:
     """White noise of 0.1 mrad on a slow ramp is recovered from the second differences."""
     rng = np.random.default_rng(5)
     for sigma in (1e-4, 0.0):
-        loop = NampcLoop(model, adapt=False)
+        loop = NampcController(model, adapt=False)
         loop.reset(np.zeros(2), dt=1e-3)
         window = np.zeros((loop.preview, 2))
         for k in range(3000):
@@ -156,13 +156,13 @@ def test_noise_estimate_from_the_1ms_samples(model: IdentifiedModel) -> None:
 
 def test_dead_zone_gates_the_rls(model: IdentifiedModel) -> None:
     # a huge declared noise level: every error is inside the dead zone, nothing adapts
-    loop = NampcLoop(model, noise_std=1.0)
+    loop = NampcController(model, noise_std=1.0)
     run_scenario(loop, duration=1.0)
     assert loop.updates == 0 and loop.skipped == 101
     for a, b in zip(loop.thetas, model.thetas):
         np.testing.assert_array_equal(a, b)
     # no dead zone: every model step adapts
-    loop = NampcLoop(model, dead_zone=0.0)
+    loop = NampcController(model, dead_zone=0.0)
     run_scenario(loop, duration=1.0)
     assert loop.updates == 101 and loop.skipped == 0
 
@@ -172,18 +172,18 @@ def test_factory_takes_the_model_and_validates() -> None:
         make_nampc(payload_hint=0.157)
     point = identify_model(payload_hint=0.157)
     with pytest.raises(SettingError, match="sampling='mean'"):
-        NampcLoop(point, filter="mean")
+        NampcController(point, filter="mean")
     with pytest.raises(SettingError):
-        NampcLoop(point, dead_zone=-1.0)
+        NampcController(point, dead_zone=-1.0)
     with pytest.raises(SettingError):
-        NampcLoop(point, noise_std=float("nan"))
+        NampcController(point, noise_std=float("nan"))
 
 
 def test_mean_filter_feeds_period_averages() -> None:
     """filter="mean": the kernel sees the average of the last m measurements and the
     reference averaged over the same windows."""
     m_model = identify_model(payload_hint=0.157, sampling="mean")
-    loop = NampcLoop(m_model, backend="reference", horizon=5, dead_zone=0.0)
+    loop = NampcController(m_model, backend="reference", horizon=5, dead_zone=0.0)
     assert loop.filter == "mean"
     m = m_model.decimation
     kernel = _bare_kernel(m_model, loop)
@@ -210,8 +210,8 @@ def test_short_run_sees_the_long_runs_preview(model: IdentifiedModel) -> None:
     The preview beyond the run's end continues the analytic reference, so NAMPC is not told to
     stop at t = 2 s; holding the reference there made it brake with about 6x the torque.
     """
-    short = run_scenario(NampcLoop(model), payload=0.157, duration=2.0)
-    full = run_scenario(NampcLoop(model), payload=0.157, duration=8.0)
+    short = run_scenario(NampcController(model), payload=0.157, duration=2.0)
+    full = run_scenario(NampcController(model), payload=0.157, duration=8.0)
     window = full.t <= 2.0 + 1e-9
     assert short.t.shape == full.t[window].shape
     peak_short = np.abs(short.torque).max(axis=0)

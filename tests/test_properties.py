@@ -480,7 +480,7 @@ def test_controller_prediction_errors_validate_y(lib):
 
 
 def _old_loop_errors(loop, y_hist, u_hist, e_hist, sample):
-    """``NampcLoop._errors`` as it was before the loop asked its kernel: the loop's own copies
+    """``NampcController._errors`` as it was before the loop asked its kernel: the loop's own copies
     of the histories, the kernel's current thetas."""
     errors = np.zeros(2)
     for i, (s, theta) in enumerate(zip(loop._structures, loop.kernel.thetas)):
@@ -491,7 +491,7 @@ def _old_loop_errors(loop, y_hist, u_hist, e_hist, sample):
 
 
 class _GateSpy:
-    """Wraps a NampcLoop in the runner: at every model tick, the kernel's prediction errors
+    """Wraps a NampcController in the runner: at every model tick, the kernel's prediction errors
     against the loop-side computation (from histories kept here, as the loop used to)."""
 
     def __init__(self, loop):
@@ -525,17 +525,17 @@ class _GateSpy:
 
 
 @pytest.mark.parametrize("backend", ["core", "reference"])
-def test_nampc_loop_gates_on_the_kernels_prediction_errors(backend):
+def test_nampc_controller_gates_on_the_kernels_prediction_errors(backend):
     """The loop's dead-zone errors (the kernel's ``prediction_errors``) equal the loop-side
     computation they replaced, over a closed-loop run with noise (dead zone active)."""
     from tlfm_rs import run_scenario
-    from tlfm_rs.controllers.nampc import NampcLoop
+    from tlfm_rs.controllers.nampc import NampcController
     from tlfm_rs.identification import identify_model
 
     if backend == "core":
         rust("NampcKernel")
     model = identify_model(payload_hint=0.157)
-    loop = NampcLoop(model, horizon=10, backend=backend, dead_zone=3.0)
+    loop = NampcController(model, horizon=10, backend=backend, dead_zone=3.0)
     spy = _GateSpy(loop)
     result = run_scenario(spy, duration=1.0, noise=1e-5, seed=4)
     assert result.stopped_at is None

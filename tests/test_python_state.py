@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from tlfm_rs import _core
 from tlfm_rs.controllers import make_controller
-from tlfm_rs.controllers.nampc import NampcLoop
+from tlfm_rs.controllers.nampc import NampcController
 from tlfm_rs.errors import SettingError, TlfmError
 from tlfm_rs.identification import IdentifiedModel, identify_model
 from tlfm_rs.params import PlantParams
@@ -31,7 +31,7 @@ COPIES = {
 
 
 def _nampc_core_pickles(m: IdentifiedModel) -> bool:
-    loop = NampcLoop(m)
+    loop = NampcController(m)
     try:
         pickle.dumps(loop.kernel)
     except TypeError:
@@ -100,7 +100,7 @@ CONTROLLERS = ["pd", "stc", "nac", "nampc", "nampc-reference"]
 
 def _controller(name: str, model: IdentifiedModel):
     if name == "nampc-reference":
-        return NampcLoop(model, backend="reference", horizon=5)
+        return NampcController(model, backend="reference", horizon=5)
     if name == "nampc" and not _nampc_core_pickles(model):
         pytest.skip("the compiled NampcKernel does not pickle in this build")
     return make_controller(name, payload_hint=0.157, model=model)

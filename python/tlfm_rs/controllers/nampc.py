@@ -1,7 +1,7 @@
 """NAMPC: nonlinear adaptive MPC on the identified NARMAX models, as a scenario controller.
 
-:class:`NampcLoop` wraps the streaming kernel ``NampcKernel`` (the Rust core's
-:class:`tlfm_rs._core.NampcKernel` when the extension provides it, else the numpy twin
+:class:`NampcController` wraps the streaming kernel ``NampcKernel`` (the Rust core's
+:class:`tlfm_rs._core.NampcKernel`, or with ``backend="reference"`` the numpy twin
 :class:`tlfm_rs.reference.NampcKernel`, same API and semantics, ``docs/core-spec.md``) in
 the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
 
@@ -11,8 +11,8 @@ the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
 - the runner's 1 ms preview ``reference[i] = r(t_{k+1+i})`` is subsampled at the model rate:
   the reference of model step ``j + 1`` is ``reference[(j + 1) * decimation - 1]``, so
   ``preview = horizon * decimation`` ticks;
-- every :meth:`NampcLoop.reset` rebuilds the kernel from the identified parameters, so each run
-  starts from the same model and adapts its own copy online;
+- every :meth:`NampcController.reset` rebuilds the kernel from the identified parameters, so
+  each run starts from the same model and adapts its own copy online;
 - measurement noise: an RLS dead zone (on by default, its level from an online noise estimate),
   optional anti-alias averaging of the 1 ms samples over each model period
   (``filter="mean"``, on a model identified with ``sampling="mean"``);
@@ -39,7 +39,7 @@ from tlfm_rs.terms import parse_term
 __all__ = [
     "DEFAULT_SETTINGS",
     "MODEL_OPTIONS",
-    "NampcLoop",
+    "NampcController",
     "make_nampc",
 ]
 
@@ -53,7 +53,7 @@ Weights = Union[float, Sequence[float]]
 #: linear increment structure fitted by least squares (docs/nampc.md, "Structure").
 MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration": 40.0}
 
-#: :class:`NampcLoop` constructor defaults: one setting for every scenario (noise-free, noisy,
+#: :class:`NampcController` constructor defaults: one setting for every scenario (noise-free, noisy,
 #: quantised, payload changes), on the :data:`MODEL_OPTIONS` model.  ``horizon = None``
 #: (:data:`HORIZON_S` = 0.3 s, 15 model periods at 20 ms), a move weight ``r_du = 0.3`` and a light torque weight ``r_u = 1e-4``
 #: (the move weight is what keeps sensor noise out of the torque), RLS ``p0 = 1000`` and a dead
@@ -86,7 +86,7 @@ NOISE_WINDOW = 1000
 
 
 
-class NampcLoop:
+class NampcController:
     """Adaptive NAMPC on identified NARMAX models, following the runner's Controller protocol.
 
     Parameters
@@ -228,7 +228,7 @@ class NampcLoop:
         self._kernel = self._build()  # validates every setting now, not at the first tick
         self._start(np.zeros(2))
 
-    def __copy__(self) -> NampcLoop:
+    def __copy__(self) -> NampcController:
         """An independent copy (as :func:`copy.deepcopy`): the run state is nested mutable
         data, and a shallow copy would share it with the original."""
         return copy.deepcopy(self)
@@ -405,8 +405,8 @@ def make_nampc(
     payload_hint: float | None = None,
     model: Any = None,
     **options: Any,
-) -> NampcLoop:
-    """Registry factory of :class:`NampcLoop`: the loop on the given identified model.
+) -> NampcController:
+    """Registry factory of :class:`NampcController`: the loop on the given identified model.
 
     It never runs the plant or identifies anything: the model it gets is the only thing it
     knows about the arm.
@@ -419,7 +419,7 @@ def make_nampc(
         The identified model of the comparison (from
         :func:`tlfm_rs.identification.identify_model` under the scenario's sensors).
     **options
-        :class:`NampcLoop` settings over :data:`DEFAULT_SETTINGS`.
+        :class:`NampcController` settings over :data:`DEFAULT_SETTINGS`.
 
     Raises
     ------
@@ -432,7 +432,7 @@ def make_nampc(
             "tlfm_rs.identification.identify_model"
         )
     _check_model(model)
-    return NampcLoop(model, **options)
+    return NampcController(model, **options)
 
 
 def _set_adapt(kernel: Any, adapt: bool) -> None:
