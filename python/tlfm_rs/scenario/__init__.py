@@ -1,0 +1,45 @@
+"""Closed-loop scenarios: the controller protocol, the runner and its results."""
+
+from __future__ import annotations
+
+from tlfm_rs.scenario.runner import (
+    DIVERGENCE_DEFLECTION,
+    DIVERGENCE_RAD,
+    GROWTH_LIMIT,
+    GROWTH_MIN_SAMPLES,
+    MAX_DURATION_S,
+    REFERENCE_PREVIEW_S,
+    SATURATION_FRACTION,
+    SETTLING_FRACTION,
+    SETTLING_HOLD_S,
+    STABLE_ERROR_RAD,
+    TORQUE_LIMIT_NM,
+    Controller,
+    Plant,
+    ScenarioResult,
+    growth_ratio,
+    paper_reference,
+    rigid_tip_position,
+    run_scenario,
+)
+
+__all__ = [
+    "DIVERGENCE_DEFLECTION",
+    "DIVERGENCE_RAD",
+    "GROWTH_LIMIT",
+    "GROWTH_MIN_SAMPLES",
+    "MAX_DURATION_S",
+    "REFERENCE_PREVIEW_S",
+    "SATURATION_FRACTION",
+    "SETTLING_FRACTION",
+    "SETTLING_HOLD_S",
+    "STABLE_ERROR_RAD",
+    "TORQUE_LIMIT_NM",
+    "Controller",
+    "Plant",
+    "ScenarioResult",
+    "growth_ratio",
+    "paper_reference",
+    "rigid_tip_position",
+    "run_scenario",
+]
