@@ -31,7 +31,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from tlfm_rs.scenario import ScenarioResult, paper_reference, run_scenario
-from tlfm_rs.scenario.runner import _scenario_label
+from tlfm_rs.scenario.result import _scenario_label
 from tlfm_rs.sensors import Sensors, resolve
 
 __all__ = [

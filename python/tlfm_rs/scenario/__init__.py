@@ -2,26 +2,28 @@
 
 from __future__ import annotations
 
-from tlfm_rs.scenario.runner import (
-    DIVERGENCE_DEFLECTION,
-    DIVERGENCE_RAD,
+from tlfm_rs.scenario.result import (
     GROWTH_LIMIT,
     GROWTH_MIN_SAMPLES,
-    MAX_DURATION_S,
-    REFERENCE_PREVIEW_S,
     SATURATION_FRACTION,
     SETTLING_FRACTION,
     SETTLING_HOLD_S,
     STABLE_ERROR_RAD,
     TORQUE_LIMIT_NM,
-    Controller,
-    Plant,
     ScenarioResult,
     growth_ratio,
-    paper_reference,
     rigid_tip_position,
+)
+from tlfm_rs.scenario.runner import (
+    DIVERGENCE_DEFLECTION,
+    DIVERGENCE_RAD,
+    MAX_DURATION_S,
+    REFERENCE_PREVIEW_S,
+    Controller,
+    Plant,
     run_scenario,
 )
+from tlfm_rs.trajectory import paper_reference
 
 __all__ = [
     "DIVERGENCE_DEFLECTION",
