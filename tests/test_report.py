@@ -16,11 +16,11 @@ from tlfm_rs.report import (
     EXTRA_SCENARIOS,
     PAPER_SCENARIOS,
     Job,
-    _ranking_lines,
     run_jobs,
     study_jobs,
     write_report,
 )
+from tlfm_rs.report.markdown import _ranking_lines
 from tlfm_rs.scenario import ScenarioResult, run_scenario
 from tlfm_rs.sensors import Sensors
 
@@ -320,10 +320,10 @@ def test_figures_without_spread_have_one_panel_and_no_clipping(tmp_path, drawn):
 
 def test_plot_order_and_scale_helpers():
     res = {n: _synthetic(n, 1.0) for n in ("nampc", "stc", "nac")}
-    assert report._plot_order(res) == ["stc", "nac", "nampc"]
+    assert report.figures._plot_order(res) == ["stc", "nac", "nampc"]
     peaks = {"nampc": 0.01, "stc": 0.8, "nac": 0.4}
-    assert report._off_scale(res, peaks) == set()
-    assert report._zoomed(list(peaks), peaks) == ["nampc"]
-    assert report._zoomed(["stc", "nac"], peaks) == []  # within 10x: no zoom
+    assert report.figures._off_scale(res, peaks) == set()
+    assert report.figures._zoomed(list(peaks), peaks) == ["nampc"]
+    assert report.figures._zoomed(["stc", "nac"], peaks) == []  # within 10x: no zoom
     peaks["stc"] = 1e3
-    assert report._off_scale(res, peaks) == {"stc"}
+    assert report.figures._off_scale(res, peaks) == {"stc"}

@@ -78,13 +78,13 @@ def test_tiny_real_tuning_resumes_and_never_sees_a_report_scenario(tmp_path, mon
     from tlfm_rs import report
 
     seen: list[dict] = []
-    real_run = report.run_scenario
+    real_run = report.jobs.run_scenario
 
     def spy(ctrl, **kwargs):
         seen.append(dict(kwargs))
         return real_run(ctrl, **kwargs)
 
-    monkeypatch.setattr(report, "run_scenario", spy)
+    monkeypatch.setattr(report.jobs, "run_scenario", spy)
     out, study = tmp_path / "tuned.json", tmp_path / "pd.journal"
     log = io.StringIO()
     entry = tuning.tune("pd", trials=2, storage=study, out=out, duration=SHORT, progress=log)

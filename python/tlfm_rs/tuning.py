@@ -218,7 +218,7 @@ def evaluate(
     (float, dict)
         The mean objective (mm) and the per-scenario values.
     """
-    from tlfm_rs.report import Job, _model_spec, _run_job
+    from tlfm_rs.report.jobs import Job, _model_spec, _run_job
 
     kw_all = scenarios if scenarios is not None else _scenario_kwargs(duration)
     check_path = _CHECKS.get(name)
