@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from tlfm_rs.params import PlantParams
+from tlfm_rs.plant import FlexibleArm
 from tlfm_rs.report.jobs import SEED_TAG, ExtraScenario, _variants
 from tlfm_rs.report.paper import PAPER_RESULTS
 from tlfm_rs.scenario import ScenarioResult, paper_reference
@@ -28,7 +30,7 @@ def deflection_floor(
     td: float = 4.0,
     duration: float = 8.0,
     grid_s: float = 5e-3,
-) -> float | None:
+) -> float:
     """Smallest link-2 peak tip deflection (mm) that following the reference forces.
 
     The plant's quasi-static estimate (:meth:`tlfm_rs.plant.FlexibleArm.deflection_floor`) along
@@ -37,20 +39,12 @@ def deflection_floor(
 
     Returns
     -------
-    float or None
-        The floor in mm, or None when the plant does not provide the estimate.
+    float
+        The floor in mm.
     """
-    try:
-        from tlfm_rs.params import PlantParams
-        from tlfm_rs.plant import FlexibleArm
-    except ImportError:
-        return None
     arm = FlexibleArm(PlantParams.quanser_2dsfl(payload=payload))
-    fn = getattr(arm, "deflection_floor", None)
-    if not callable(fn):
-        return None
     tt = np.arange(round(duration / grid_s) + 1) * grid_s
-    return float(fn(tt, paper_reference(tt, target=target, td=td))) * 1e3
+    return float(arm.deflection_floor(tt, paper_reference(tt, target=target, td=td))) * 1e3
 
 
 # --------------------------------------------------------------------------------------------
