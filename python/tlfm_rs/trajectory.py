@@ -19,9 +19,9 @@ ArrayLike = Union[np.ndarray, Sequence[float]]
 def quintic_reference(
     t: float | ArrayLike,
     *,
-    target: Sequence[float] = (math.pi / 4, math.pi / 6),
+    target: Sequence[float] | np.ndarray = (math.pi / 4, math.pi / 6),
     td: float = 4.0,
-    start: Sequence[float] = (0.0, 0.0),
+    start: Sequence[float] | np.ndarray = (0.0, 0.0),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The paper's quintic point-to-point reference (its eq. 62) and its exact derivatives.
 
@@ -69,9 +69,9 @@ def quintic_reference(
 def paper_reference(
     t: float | ArrayLike,
     *,
-    target: Sequence[float] = (math.pi / 4, math.pi / 6),
+    target: Sequence[float] | np.ndarray = (math.pi / 4, math.pi / 6),
     td: float = 4.0,
-    start: Sequence[float] = (0.0, 0.0),
+    start: Sequence[float] | np.ndarray = (0.0, 0.0),
 ) -> np.ndarray:
     """The angles of :func:`quintic_reference` alone: shape ``(N, 2)``, rad.
 

@@ -190,7 +190,9 @@ class NarmaxSystem:
         horizon, starts = check_moves(horizon, n_moves, blocks)
         u_future = input_trajectory(u[-1], du, starts, horizon)
         sens = move_sensitivity(self._n_inputs, starts, horizon)
-        return self._simulate(thetas, y, u, e, u_future, sens)
+        yhat, jac = self._simulate(thetas, y, u, e, u_future, sens)
+        assert jac is not None  # with sensitivities the Jacobian is always propagated
+        return yhat, jac
 
     def _simulate(
         self,

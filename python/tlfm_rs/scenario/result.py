@@ -58,7 +58,9 @@ GROWTH_LIMIT = 0.2
 GROWTH_MIN_SAMPLES = 20
 
 
-def rigid_tip_position(angles: np.ndarray, link_lengths: Sequence[float]) -> np.ndarray:
+def rigid_tip_position(
+    angles: np.ndarray, link_lengths: Sequence[float] | np.ndarray
+) -> np.ndarray:
     """End-point position (m) of a rigid two-link arm at tip angles ``angles`` (rad).
 
     Parameters

@@ -320,10 +320,7 @@ def run_scenario(
     for k in range(n):
         y = np.asarray(arm.tip_angles(), dtype=float)
         d = np.asarray(arm.tip_deflections(), dtype=float)
-        if k == 0:
-            y_meas = y0_meas
-        else:
-            y_meas = meter.measure(y, rng)
+        y_meas = y0_meas if k == 0 else meter.measure(y, rng)
         if (
             not (np.all(np.isfinite(y)) and np.all(np.isfinite(d)))
             or np.any(np.abs(ref_all[k] - y) > DIVERGENCE_RAD)
