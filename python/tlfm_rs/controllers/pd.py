@@ -55,8 +55,9 @@ __all__ = [
 #: below the first flexible modes (3-5 Hz).
 DEFAULT_KP: tuple[float, float] = (6.0, 0.6)
 #: Default derivative gains (N m s/rad).  With the tip-angle (non-collocated) feedback the rate
-#: path excites link 2's first mode: the former (0.5, 0.04) with a 5 ms rate filter left a
-#: 9.5 Hz mode with damping ratio -0.004 at 0.157 kg (a slowly growing oscillation).
+#: path excites link 2's first mode: kd = (0.5, 0.04) with a 5 ms rate filter leaves a 9.5 Hz
+#: mode with damping ratio -0.004 at 0.157 kg, a slowly growing oscillation
+#: (:func:`closed_loop_poles`).
 DEFAULT_KD: tuple[float, float] = (0.3, 0.04)
 #: Default time constant of the rate filter, s: 20 ms rolls the derivative off below link 2's
 #: first mode; with the default gains every closed-loop eigenvalue, linearised about the paper's
