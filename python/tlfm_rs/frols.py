@@ -317,8 +317,8 @@ def _select(
     for _ in range(max_terms):
         ww = np.sum(w * w, axis=0)
         dependent = alive & (ww <= RANK_TOL * np.maximum(norm0, 1e-300))
-        for j in np.flatnonzero(dependent):
-            dropped.append(names[j])
+        for dep in np.flatnonzero(dependent):
+            dropped.append(names[int(dep)])
         alive &= ~dependent
         if not alive.any():
             break

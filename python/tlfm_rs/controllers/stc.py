@@ -312,7 +312,8 @@ class StcController:
         self.decouple = bool(decouple)
         self.torque_limit = _limits(torque_limit, "torque_limit")
         self.name = str(name)
-        self._rls = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max, "adapt": adapt}
+        self._rls: dict[str, Any] = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max,
+                                     "adapt": adapt}
         self.tracker = ModelTracker(self.view, **self._rls)
         # r(t+1) for the PID and r(t+2) for the model-based feedforward
         self.preview = 2 * self.view.decimation
