@@ -21,6 +21,7 @@ METRIC_KEYS = {
     "torque_at_limit_fraction",
     "settled",
     "growth_ratio",
+    "growth_p",
     "max_tip_deflection_mm",
     "max_tracking_error_mm",
     "max_tracking_error_mrad",

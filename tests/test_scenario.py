@@ -23,6 +23,7 @@ METRIC_KEYS = {
     "torque_at_limit_fraction",
     "settled",
     "growth_ratio",
+    "growth_p",
     "max_tip_deflection_mm",
     "max_tracking_error_mm",
     "max_tracking_error_mrad",
@@ -504,40 +505,121 @@ def test_stable_false_when_torque_sits_at_its_limit():
     assert r.metrics()["stable"] is False
 
 
+def _fit_growth(t: np.ndarray, x: np.ndarray, start: float, end: float) -> float:
+    """Hand computation of the full-span fitted growth: 8 Hann-weighted sub-windows."""
+    edges = np.linspace(start, end, 9)
+    c, y = [], []
+    for i in range(8):
+        m = (t >= edges[i]) & ((t < edges[i + 1]) if i < 7 else (t <= end))
+        w = np.sin(np.pi * (np.arange(m.sum()) + 0.5) / m.sum()) ** 2
+        y.append(0.5 * math.log(w @ x[m] ** 2 / w.sum()))
+        c.append(0.5 * (edges[i] + edges[i + 1]))
+    slope = np.polyfit(c, y, 1)[0]
+    return math.exp(slope * (end - start))
+
+
 def test_stable_false_when_an_oscillation_grows_whatever_its_amplitude():
+    rng = np.random.default_rng(0)
     for amp in (1e-9, 1e-3):
         r = _long_result()
         t = r.t
-        # a 9.6 Hz deflection growing by 30 % per 2.5 s (the last two quarters of 10 s)
-        r.tip_deflection[:, 1] = amp * np.exp(t * math.log(1.3) / 2.5) * np.sin(2 * np.pi * 9.6 * t)
+        # a 9.6 Hz deflection growing by 30 % per 2.5 s: x 1.69 over the judged span [5, 10]
+        grow = amp * np.exp(t * math.log(1.3) / 2.5) * np.sin(2 * np.pi * 9.6 * t)
+        r.tip_deflection[:, 1] = grow
         m = r.metrics()
-        before = (t >= 5.0) & (t < 7.5)
-        last = t >= 7.5
-        d2 = r.tip_deflection[:, 1]
-        ratio = np.sqrt(np.mean(d2[last] ** 2)) / np.sqrt(np.mean(d2[before] ** 2))
-        assert ratio == pytest.approx(1.3, rel=0.02)
-        assert m["growth_ratio"] == pytest.approx(ratio, rel=1e-12)
-        assert m["stable"] is False
-        # the same oscillation growing by 10 % only: stable
-        r.tip_deflection[:, 1] = amp * np.exp(t * math.log(1.1) / 2.5) * np.sin(2 * np.pi * 9.6 * t)
-        assert r.metrics()["stable"] is True
+        assert m["growth_ratio"] == pytest.approx(_fit_growth(t, grow, 5.0, 10.0), rel=1e-9)
+        assert m["growth_ratio"] == pytest.approx(1.69, rel=0.02)
+        assert m["growth_p"] < 1e-6 and m["stable"] is False
+        # doubling per 2.5 s under white noise of 30 % of its starting amplitude: flagged
+        # (seeds 0-4)
+        fast = amp * np.exp(t * math.log(2.0) / 2.5) * np.sin(2 * np.pi * 9.6 * t)
+        for _ in range(5):
+            r.tip_deflection[:, 1] = fast + 0.3 * amp * rng.standard_normal(t.size)
+            assert r.metrics()["stable"] is False
+        # growing by 10 % over the span only: stable
+        r.tip_deflection[:, 1] = amp * np.exp(t * math.log(1.1) / 5.0) * np.sin(2 * np.pi * 9.6 * t)
+        m = r.metrics()
+        assert m["growth_ratio"] == pytest.approx(1.1, rel=0.02)
+        assert m["growth_p"] == 1.0 and m["stable"] is True
     # a growing tracking error counts too
     r = _long_result()
     r.tip_angle[:, 0] = r.reference[:, 0] - 1e-6 * np.exp(r.t / 4.0) * np.cos(30 * r.t)
     assert r.metrics()["stable"] is False
 
 
+def test_growth_after_a_transient_is_flagged():
+    """A transient decaying at the start of the span does not hide a growth after it (the
+    paper's switch at 4 s excites one just as the move ends)."""
+    from tlfm_rs.scenario import growth_test
+
+    t = np.arange(2001) * 0.005
+    kick = 1e-4 * np.exp(-4.0 * (t - 5.0)) * np.sin(2 * np.pi * 6.0 * t) * (t >= 5.0)
+    grow = 1e-7 * np.exp(0.8 * (t - 5.0)) * np.sin(2 * np.pi * 9.6 * t)
+    g = growth_test(t, (kick + grow)[:, None], move_end=5.0)
+    assert g.growing and g.p_value < 1e-3
+    # the transient alone decays: not growing
+    g = growth_test(t, (kick + 1e-9 * np.sin(2 * np.pi * 9.6 * t))[:, None], move_end=5.0)
+    assert not g.growing and g.p_value == 1.0
+
+
+def _narrow_band(seed: int, f_hz: float, zeta: float, t: np.ndarray) -> np.ndarray:
+    """Stationary response of a lightly damped 2nd-order filter to white noise."""
+    from scipy import signal
+
+    dt = float(t[1] - t[0])
+    w = 2 * np.pi * f_hz
+    b, a, _ = signal.cont2discrete(([w * w], [1.0, 2 * zeta * w, w * w]), dt, method="bilinear")
+    warm = int(20.0 / dt)
+    u = np.random.default_rng(seed).standard_normal(warm + t.size)
+    return signal.lfilter(np.ravel(b), a, u)[-t.size:]
+
+
+@pytest.mark.parametrize("f_hz, zeta", [(9.6, 0.01), (2.0, 0.02)])
+def test_stationary_narrow_band_noise_is_rarely_flagged(f_hz, zeta):
+    """200 fixed seeds of an 8 s run, move ending at 4 s: the envelope time constants
+    (1.7 s, 4 s) are comparable with the 4 s judged span, so the RMS of its last quarter often
+    differs from the quarter before by more than 20 %; the test flags 1 and 3 of them
+    (scripts/growth_test_rates.py)."""
+    from tlfm_rs.scenario import growth_test
+
+    t = np.arange(8001) * 1e-3
+    old_rule = flagged = 0
+    for seed in range(200):
+        x = _narrow_band(seed, f_hz, zeta, t)
+        flagged += growth_test(t, x[:, None], move_end=4.0).growing
+        before, last = x[(t >= 4) & (t < 6)], x[t >= 6]
+        old_rule += np.sqrt(np.mean(last**2)) > 1.2 * np.sqrt(np.mean(before**2))
+    assert flagged <= 4  # at most 2 %
+    assert old_rule >= 20  # the quarter-to-quarter RMS ratio would have flagged >= 10 %
+
+
+def test_growth_from_rest_and_not_judged():
+    from tlfm_rs.scenario import growth_test
+
+    t = np.arange(2001) * 0.005
+    x = np.where(t < 8.0, 0.0, 1e-12 * np.sin(40 * t))[:, None]  # zero, then not
+    g = growth_test(t, x, move_end=4.0)
+    assert g.growing and g.ratio == math.inf and g.p_value == 0.0
+    g = growth_test(t, np.zeros((t.size, 2)), move_end=4.0)  # zero throughout
+    assert not g.growing and g.ratio == 0.0
+    g = growth_test(t, x, move_end=9.9)  # 0.1 s after the move: 2-3 samples per sub-window
+    assert math.isnan(g.ratio) and math.isnan(g.p_value) and not g.growing
+
+
 def test_growth_windows_follow_the_move_end():
     from tlfm_rs.scenario import growth_ratio
 
     t = np.arange(1001) * 0.01  # 10 s
-    x = np.where(t < 8.0, 1.0, 2.0)[:, None]  # steps up at 8 s
-    # move ends at 4 s < T/2: windows [5, 7.5) and [7.5, 10]
-    expect = np.sqrt(np.mean(x[t >= 7.5] ** 2)) / np.sqrt(np.mean(x[(t >= 5) & (t < 7.5)] ** 2))
-    assert growth_ratio(t, x, move_end=4.0) == pytest.approx(expect)
-    # move ends at 7 s: windows [7, 8.5) and [8.5, 10]
-    expect = np.sqrt(np.mean(x[t >= 8.5] ** 2)) / np.sqrt(np.mean(x[(t >= 7) & (t < 8.5)] ** 2))
-    assert growth_ratio(t, x, move_end=7.0) == pytest.approx(expect)
+    x = (np.exp(0.5 * np.minimum(t, 5.0)) * np.sin(2 * np.pi * 3.0 * t))[:, None]
+    # grows until 5 s only, then steady: the span [5, 10] (move ending at 4 s) sees no growth
+    assert growth_ratio(t, x, move_end=4.0) == pytest.approx(1.0, abs=0.02)
+    # move ends at 2 s: still [5, 10] (the last half of the run)
+    assert growth_ratio(t, x, move_end=2.0) == pytest.approx(1.0, abs=0.02)
+    # growing until 8 s: the span [7, 10] of a move ending at 7 s sees it
+    y = (np.exp(0.5 * np.minimum(t, 8.0)) * np.sin(2 * np.pi * 3.0 * t))[:, None]
+    assert growth_ratio(t, y, move_end=7.0) == pytest.approx(_fit_growth(t, y[:, 0], 7.0, 10.0),
+                                                             rel=1e-9)
+    assert growth_ratio(t, y, move_end=7.0) > 1.4
     assert math.isnan(growth_ratio(t, x, move_end=9.9))  # too little after the move
 
 
@@ -548,6 +630,6 @@ def test_shipped_pd_old_gains_judged_unstable_over_30_s(duration, stable):
     old = PdController(kp=(6.0, 0.6), kd=(0.5, 0.04), rate_filter_s=0.005)
     m = run_scenario(old, duration=duration).metrics()
     assert m["stable"] is stable
-    assert m["growth_ratio"] > 1.2
+    assert m["growth_ratio"] > 1.2 and m["growth_p"] < 0.01
     # the finite, |e| < 0.5 rad test alone passed it
     assert max(m["max_tracking_error_mrad"]) < 500 and m["torque_at_limit_fraction"] == 0.0

@@ -26,8 +26,13 @@ __all__ = [
     "SETTLING_HOLD_S",
     "STABLE_ERROR_RAD",
     "TORQUE_LIMIT_NM",
+    "GROWTH_ALPHA",
+    "GROWTH_STARTS",
+    "GROWTH_WINDOWS",
+    "GrowthTest",
     "ScenarioResult",
     "growth_ratio",
+    "growth_test",
     "rigid_tip_position",
 ]
 
@@ -49,12 +54,23 @@ SETTLING_HOLD_S = 0.5
 #: A run is unstable when a torque sits at its limit for more than this share of the samples.
 SATURATION_FRACTION = 0.01
 
-#: A run is unstable when, after the move, the RMS of the link-2 deflection or of a tracking
-#: error over the last quarter of the run exceeds the RMS over the quarter before it by more
-#: than this fraction (a growing oscillation, whatever its amplitude).
+#: A run is unstable when, after the move, the link-2 deflection or a tracking error grows by
+#: more than this fraction over the judged span (a growing oscillation, whatever its
+#: amplitude), significantly against its own fluctuation: see :func:`growth_test`.
 GROWTH_LIMIT = 0.2
 
-#: Fewest samples per window for the growth test (shorter post-move records are not judged).
+#: Sub-windows of the judged span whose log-RMS the growth test follows.
+GROWTH_WINDOWS = 8
+
+#: The growth test tries segments starting at each of the first this many sub-windows, so a
+#: transient at the start of the span (a payload switch as the move ends) does not hide the
+#: growth after it.
+GROWTH_STARTS = 4
+
+#: Significance level of the growth test (over the segments tried and per signal).
+GROWTH_ALPHA = 0.01
+
+#: Fewest samples per sub-window for the growth test (shorter post-move records are not judged).
 GROWTH_MIN_SAMPLES = 20
 
 
@@ -82,12 +98,75 @@ def rigid_tip_position(
                             l1 * np.sin(a[:, 0]) + l2 * np.sin(g)])
 
 
-def growth_ratio(t: np.ndarray, signals: np.ndarray, *, move_end: float) -> float:
-    """Largest RMS ratio "last window / window before" over the columns of ``signals``.
+@dataclass(frozen=True)
+class GrowthTest:
+    """Outcome of :func:`growth_test`.
 
-    The windows are the last two quarters of the run when the move ends before half of it,
-    otherwise the two halves of the record after the move: with ``T = t[-1]`` and
-    ``s = max(T/2, move_end)``, ``[s, (s+T)/2)`` and ``[(s+T)/2, T]``.
+    Attributes
+    ----------
+    ratio : float
+        Fitted growth factor over the judged span (``exp(b·L)``, ``b`` the fitted slope of the
+        log-RMS in 1/s, ``L`` the span in s) of the decisive signal and segment (see
+        :func:`growth_test`); ``inf`` when a signal grows from exactly zero; NaN when not judged.
+    p_value : float
+        Significance of that growth (one-sided, adjusted for the segments tried): small means
+        the rise of the log-RMS is consistent from sub-window to sub-window; 1.0 when no
+        segment grows by more than :data:`GROWTH_LIMIT`; NaN when not judged.
+    growing : bool
+        ``ratio > 1 + GROWTH_LIMIT`` and ``p_value < GROWTH_ALPHA`` (False when not judged).
+    """
+
+    ratio: float
+    p_value: float
+    growing: bool
+
+
+def _subwindow_log_rms(t: np.ndarray, x: np.ndarray, start: float, end: float,
+                       k: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Centres (s) and log-RMS (Hann-weighted) of ``k`` equal sub-windows of ``[start, end]``."""
+    edges = np.linspace(start, end, k + 1)
+    cuts = np.searchsorted(t, edges, side="left")
+    cuts[-1] = t.size
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    ms = np.empty((k, x.shape[1]))
+    for i in range(k):
+        seg = x[cuts[i]:cuts[i + 1]]
+        n = seg.shape[0]
+        if n < GROWTH_MIN_SAMPLES:
+            return None
+        # a Hann taper: the mean square of a sinusoid no longer depends on where its periods
+        # fall in the window (the rectangular window's ripple would read as scatter)
+        w = np.sin(np.pi * (np.arange(n) + 0.5) / n) ** 2
+        ms[i] = (w @ seg**2) / w.sum()
+    return centres, ms
+
+
+def growth_test(t: np.ndarray, signals: np.ndarray, *, move_end: float) -> GrowthTest:
+    """Does a signal grow after the move, beyond what its own fluctuation explains?
+
+    The judged span is ``[s, T]`` with ``T = t[-1]`` and ``s = max(T/2, move_end)``: the last
+    half of the run, or all of the record after the move when the move ends later.  It is cut
+    into :data:`GROWTH_WINDOWS` equal sub-windows; ``y_i`` is the log of the RMS of a signal
+    over sub-window ``i`` (Hann-weighted), ``t_i`` its centre.  For each segment of
+    sub-windows ``i0 .. K-1``, ``i0 < GROWTH_STARTS``:
+
+    - the fitted growth is ``G = exp(b·L)``, ``b`` the least-squares slope of ``y_i`` on
+      ``t_i`` over the segment and ``L = T - s`` (the growth that rate gives over the span);
+    - its significance is the one-sided t-test of the mean of the ``n = K - i0 - 1``
+      increments ``d_i = y_{i+1} - y_i`` (``n - 1`` degrees of freedom), their scatter
+      the smaller of ``std(d_i)`` and ``std(d_{i+1} - d_i) / √2``, so that the smooth
+      curvature of a deterministic record (a decaying transient beside the growth) does not
+      count as scatter.  Testing increments rather than the residuals of the fit keeps the
+      level when the sub-window values are strongly correlated, as for the slowly wandering
+      envelope of a lightly damped mode driven by noise (sub-windows shorter than its
+      correlation time are few effective samples: at worst a random walk, whose increments
+      are independent); for less correlated values it is conservative.  The p-value is
+      multiplied by the number of segments tried (Bonferroni).
+
+    A signal is growing when some segment has ``G > 1 + GROWTH_LIMIT`` and an adjusted p-value
+    below :data:`GROWTH_ALPHA`.  A signal exactly zero over a sub-window and not over a later
+    one grows from rest (``ratio = inf``, ``p_value = 0``); a signal zero throughout does not
+    grow.  Measured false-alarm and detection rates are in ``docs/study.md``.
 
     Parameters
     ----------
@@ -100,33 +179,71 @@ def growth_ratio(t: np.ndarray, signals: np.ndarray, *, move_end: float) -> floa
 
     Returns
     -------
-    float
-        ``max_j rms(last_j) / rms(before_j)``; ``inf`` when a column grows from exactly zero;
-        NaN when a window holds fewer than :data:`GROWTH_MIN_SAMPLES` samples or a value is
-        non-finite.  Columns that are zero in both windows count as ratio 0.
+    GrowthTest
+        The decisive signal's result: the segment with the smallest adjusted p-value among
+        those growing by more than :data:`GROWTH_LIMIT`, over every column; when none does,
+        ``ratio`` is the largest full-span fitted growth and ``p_value`` 1.0.  Not judged
+        (NaN, NaN, False) when a sub-window holds fewer than :data:`GROWTH_MIN_SAMPLES` samples
+        or a value is non-finite.
     """
+    from scipy.special import stdtr
+
+    nan = GrowthTest(float("nan"), float("nan"), False)
     t = np.asarray(t, dtype=float)
     x = np.asarray(signals, dtype=float).reshape(t.size, -1)
     if t.size == 0:
-        return float("nan")
+        return nan
     end = float(t[-1])
     start = max(0.5 * end, float(move_end))
-    mid = 0.5 * (start + end)
-    before = (t >= start) & (t < mid)
-    last = t >= mid
-    if before.sum() < GROWTH_MIN_SAMPLES or last.sum() < GROWTH_MIN_SAMPLES:
-        return float("nan")
-    if not (np.all(np.isfinite(x[before])) and np.all(np.isfinite(x[last]))):
-        return float("nan")
-    rms_b = np.sqrt(np.mean(x[before] ** 2, axis=0))
-    rms_l = np.sqrt(np.mean(x[last] ** 2, axis=0))
-    ratios = []
-    for b, a in zip(rms_b, rms_l):
-        if b > 0:
-            ratios.append(a / b)
-        else:
-            ratios.append(math.inf if a > 0 else 0.0)
-    return float(max(ratios))
+    judged = t >= start
+    if not np.all(np.isfinite(x[judged])):
+        return nan
+    sub = _subwindow_log_rms(t[judged], x[judged], start, end, GROWTH_WINDOWS)
+    if sub is None:
+        return nan
+    centres, ms = sub
+    span = end - start
+    limit = math.log1p(GROWTH_LIMIT)
+    n_starts = min(GROWTH_STARTS, GROWTH_WINDOWS - 2)
+    best: tuple[float, float] | None = None  # (p, ratio) of the decisive segment
+    full = 0.0
+    for col in ms.T:
+        nonzero = col > 0
+        if not nonzero.any():
+            continue
+        if not nonzero.all() and nonzero[int(np.argmin(nonzero)):].any():
+            return GrowthTest(math.inf, 0.0, True)  # zero, then not: grows from rest
+        y = 0.5 * np.log(col)
+        for i0 in range(n_starts):
+            tc, yc = centres[i0:], y[i0:]
+            dt = tc - tc.mean()
+            slope = float(dt @ yc / (dt @ dt))
+            log_g = slope * span
+            if i0 == 0:
+                full = max(full, math.exp(log_g))
+            if log_g <= limit:
+                continue
+            d = np.diff(yc)
+            # the increments' scatter, or the scatter of their differences when smaller: a
+            # smooth curvature (a decaying transient beside the growth) is not scatter
+            sd = min(float(np.std(np.diff(d), ddof=1)) / math.sqrt(2.0), float(np.std(d, ddof=1)))
+            if sd == 0.0:
+                p = 0.0 if d.mean() > 0 else 1.0
+            else:
+                t_stat = float(d.mean()) / (sd / math.sqrt(d.size))
+                p = float(1.0 - stdtr(d.size - 1, t_stat))
+            p = min(1.0, p * n_starts)
+            if best is None or p < best[0]:
+                best = (p, math.exp(log_g))
+    if best is None:
+        return GrowthTest(full, 1.0, False)
+    p, ratio = best
+    return GrowthTest(ratio, p, bool(p < GROWTH_ALPHA))
+
+
+def growth_ratio(t: np.ndarray, signals: np.ndarray, *, move_end: float) -> float:
+    """The fitted growth factor of :func:`growth_test` (NaN when the record is not judged)."""
+    return growth_test(t, signals, move_end=move_end).ratio
 
 
 # --------------------------------------------------------------------------------------------
@@ -231,8 +348,11 @@ class ScenarioResult:
             run never settles),
             ``settled`` (bool: the deflection stays inside the 5 % band for the last
             :data:`SETTLING_HOLD_S` s of the run, or the last 10 % of it if shorter),
-            ``growth_ratio`` (float or None: the largest RMS ratio of the growth test, see
-            :func:`growth_ratio`; None when the record after the move is too short to judge),
+            ``growth_ratio`` (float or None: the fitted growth factor over the judged span of
+            the growth test, :func:`growth_test`; None when the record after the move is too
+            short to judge),
+            ``growth_p`` (float or None: that growth's significance, the test's adjusted
+            one-sided p-value; 1.0 when nothing grows by more than 20 %),
             ``controller_step_us`` ({``median``, ``p99``} wall time of ``controller.step``),
             ``stable`` (bool: see Notes).
 
@@ -244,11 +364,19 @@ class ScenarioResult:
           :data:`STABLE_ERROR_RAD`;
         - a torque sits at its limit (``scenario["torque_limit"]``, default
           :data:`TORQUE_LIMIT_NM`) for more than :data:`SATURATION_FRACTION` of the samples;
-        - an oscillation grows: after the move (``scenario["td"]``; a result without it is not
-          judged on growth), the RMS of the link-2
-          deflection or of either tracking error over the last quarter of the run exceeds the
-          RMS over the quarter before it by more than :data:`GROWTH_LIMIT` (20 %), whatever
-          the amplitude (:func:`growth_ratio`).
+        - an oscillation grows (:func:`growth_test`): after the move (``scenario["td"]``; a
+          result without it is not judged on growth), over the judged span ``[s, T]``,
+          ``s = max(T/2, td)``, the log-RMS of the link-2 deflection or of either tracking
+          error over :data:`GROWTH_WINDOWS` (8) sub-windows, fitted by a straight line in time,
+          gives a growth of more than :data:`GROWTH_LIMIT` (20 %) over the span, and the rise
+          is significant against the scatter of the sub-window values: the one-sided t-test
+          of the mean increment between consecutive sub-windows, which holds its level for
+          the strongly correlated values of a noise-driven, lightly damped mode, gives an
+          adjusted p-value below :data:`GROWTH_ALPHA` (0.01).  The segment judged may start
+          at any of the first :data:`GROWTH_STARTS` (4) sub-windows (p-values multiplied by 4),
+          so a transient after the move does not hide a growth after it.  A growing
+          oscillation is flagged whatever its amplitude; stationary fluctuation is flagged in
+          at most about 1 % of runs per signal (measured, ``docs/study.md``).
 
         On a run stopped early (``stopped_at`` set) the extrema, RMS and final values are taken
         over the samples recorded before the stop.
@@ -297,7 +425,7 @@ class ScenarioResult:
             at_limit = np.any(np.abs(tau) >= limit * (1.0 - 1e-9), axis=1)
         sat_fraction = float(np.mean(at_limit)) if at_limit.size else 0.0
         td = self.scenario.get("td")
-        growth = float("nan") if td is None else growth_ratio(
+        growth = GrowthTest(float("nan"), float("nan"), False) if td is None else growth_test(
             t_valid, np.column_stack([self.tip_deflection[sl, 1], e]), move_end=float(td)
         )
         with np.errstate(invalid="ignore"):
@@ -305,7 +433,7 @@ class ScenarioResult:
                 finite
                 and np.all(np.abs(self.tracking_error) < STABLE_ERROR_RAD)
                 and sat_fraction <= SATURATION_FRACTION
-                and not (growth > 1.0 + GROWTH_LIMIT)
+                and not growth.growing
             )
         with np.errstate(all="ignore"):
             rms = np.sqrt(np.nanmean(e**2, axis=0))
@@ -325,7 +453,8 @@ class ScenarioResult:
             "torque_at_limit_fraction": sat_fraction,
             "deflection_settling_s": settling,
             "settled": settled,
-            "growth_ratio": None if math.isnan(growth) else float(growth),
+            "growth_ratio": None if math.isnan(growth.ratio) else float(growth.ratio),
+            "growth_p": None if math.isnan(growth.p_value) else float(growth.p_value),
             "controller_step_us": step_us,
             "stable": stable,
         }
