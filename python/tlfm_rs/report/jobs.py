@@ -109,7 +109,8 @@ EXTRA_SCENARIOS: dict[str, ExtraScenario] = {
 #: Rows added to every scenario (paper and extra): row label -> (display name, controller,
 #: factory options).  The STC's tuned preset grows an oscillation at 0.157 kg after the move
 #: (a payload lighter than its tuning scenarios'), so its untuned class defaults are shown
-#: beside it, and the claim check counts both.
+#: beside it (they grow one there too, more slowly: docs/tuning.md), and the claim check counts
+#: both.
 COMMON_VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "stc_untuned": ("STC (untuned class defaults)", "stc", {"preset": False}),
 }
