@@ -19,16 +19,16 @@ import numpy as np
 from tlfm_rs.errors import ShapeError
 
 __all__ = [
+    "GROWTH_ALPHA",
     "GROWTH_LIMIT",
     "GROWTH_MIN_SAMPLES",
+    "GROWTH_STARTS",
+    "GROWTH_WINDOWS",
     "SATURATION_FRACTION",
     "SETTLING_FRACTION",
     "SETTLING_HOLD_S",
     "STABLE_ERROR_RAD",
     "TORQUE_LIMIT_NM",
-    "GROWTH_ALPHA",
-    "GROWTH_STARTS",
-    "GROWTH_WINDOWS",
     "GrowthTest",
     "ScenarioResult",
     "growth_ratio",
