@@ -87,7 +87,7 @@ def test_noise_free_paper_scenarios(label: str) -> None:
 # ---- white noise and quantisation -----------------------------------------------------------
 
 #: Sensor settings of the noise checks: (kind, level rad).  5 s runs (the 4 s move and 1 s of
-#: holding): the checks are about the move; the 8 s runs are in docs/nampc.md.
+#: holding): the checks are about the move; the 8 s runs are in scripts/nampc_checks.py.
 NOISY = [("noise", v) for v in (5e-5, 1e-4, 2e-4, 3e-4)] + [("quantization", v)
                                                              for v in (1e-4, 4e-4)]
 
