@@ -14,6 +14,7 @@ from tlfm_rs.params import PlantParams
 from tlfm_rs.plant import (
     FlexibleArm,
     clamped_mass_modes,
+    complex_step,
     frequency_determinant,
     frequency_equation,
     quintic_reference,
@@ -311,7 +312,7 @@ def test_static_tip_deflection_beam_theory(n):
     for k in range(N):
         qc = q.astype(complex)
         qc[k] += 1e-30j
-        J[:, k] = arm._positions(qc)[3].imag / 1e-30
+        J[:, k] = complex_step._positions(arm, qc)[3].imag / 1e-30
     normal = np.array([-math.sin(q[1]), math.cos(q[1])])
     Qf = J.T @ (F * normal)
     f = slice(2, N)
