@@ -844,26 +844,8 @@ class FlexibleArm:
         theta_r_dot: ArrayLike | None = None,
         theta_r_ddot: ArrayLike | None = None,
     ) -> DeflectionFloor:
-        """Deflection that merely following a joint reference forces (quasi-static).
-
-        The flexible rows of the equations of motion solved along the reference with the
-        elastic rates neglected: a floor for a controller that makes the joints follow the
-        reference, not a prediction (method: :func:`tlfm_rs.plant.statics.solve_quasi_static`).
-
-        Parameters
-        ----------
-        t : array_like, optional
-            Times (s), shape (M,); default the paper's 8 s run at 1 ms.
-        theta_r : array_like, optional
-            Joint reference (rad), shape (M, 2); default the paper's quintic
-            (:func:`quintic_reference`, exact derivatives).
-        theta_r_dot, theta_r_ddot : array_like, optional
-            Its derivatives (rad/s, rad/s^2), shape (M, 2); by finite differences if not given.
-
-        Returns
-        -------
-        DeflectionFloor
-        """
+        """Deflection that merely following a joint reference forces (quasi-static): see
+        :func:`tlfm_rs.plant.statics.solve_quasi_static` (method, parameters and defaults)."""
         return solve_quasi_static(self, t, theta_r, theta_r_dot, theta_r_ddot)
 
     def deflection_floor(
