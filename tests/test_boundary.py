@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -258,3 +259,60 @@ def test_finite_inputs_with_non_finite_results_raise():
         sys.predict([np.array([1e300])], h, h, h, np.zeros((3, 1)))
     with pytest.raises(NonFiniteError, match="predict"):
         _core.Rls(1, theta0=[1e300]).predict([1e300])
+
+
+# ------------------------------------------------------ Python-side settings of the wrong type
+
+
+def _stc(model, **kw):
+    from tlfm_rs.controllers.stc import StcController
+    return StcController(model, **kw)
+
+
+def _nac(model, **kw):
+    from tlfm_rs.controllers.nac import NacController
+    return NacController(model, **kw)
+
+
+_NOT_REAL = ["1", True, math.nan, None]
+
+
+@pytest.mark.parametrize(
+    ("make", "name", "bad"),
+    [
+        (lambda m, v: _stc(m, damping=v), "damping", [*_NOT_REAL, 0.0, -1.0]),
+        (lambda m, v: _stc(m, extra_pole_factor=v), "extra_pole_factor", [*_NOT_REAL, 0.0]),
+        (lambda m, v: _stc(m, feedforward_gain=v), "feedforward_gain", [*_NOT_REAL, -0.1]),
+        (lambda m, v: _stc(m, setpoint_weight=v), "setpoint_weight", [*_NOT_REAL, 1.5, -0.1]),
+        (lambda m, v: _stc(m, derivative_weight=v), "derivative_weight", [*_NOT_REAL, 1.01]),
+        (lambda m, v: _nac(m, rho=v), "rho", [*_NOT_REAL, -1e-3]),
+        (lambda m, v: _nac(m, horizon=v), "horizon", ["3", True, 2.5, 3.0, 0]),
+        (lambda m, v: _nac(m, iterations=v), "iterations", ["3", True, 2.5, 0]),
+    ],
+)
+def test_python_controller_settings_are_strict(model, make, name, bad):
+    """Strings, bools, NaN, non-integers and out-of-range values are SettingErrors that name
+    the setting, never a TypeError from numpy or a silently truncated number."""
+    for value in bad:
+        with pytest.raises(SettingError, match=name):
+            make(model, value)
+
+
+def test_per_link_settings_are_strict():
+    from tlfm_rs.controllers.pd import PdController
+    from tlfm_rs.controllers.stc import design_polynomial
+    from tlfm_rs.sensors import Sensors
+
+    for bad in ["1", True, [0.1, "1"], [True, 0.1], np.array(["1", "2"]), [0.1, 0.2, 0.3],
+                [math.nan, 0.1], -0.1]:
+        with pytest.raises(SettingError, match="kp"):
+            PdController(kp=bad, kd=0.1)
+        with pytest.raises(SettingError, match="noise"):
+            Sensors(noise=bad)
+    assert Sensors(bias=[-1e-3, 2e-3]).bias == (-1e-3, 2e-3)
+    np.testing.assert_array_equal(PdController(kp=np.float32(2.0), kd=[0.1, 0.2]).kp, [2.0, 2.0])
+    for bad in ["3", 2.5, True, 1]:
+        with pytest.raises(SettingError, match="degree"):
+            design_polynomial(bad, period=0.005)
+    with pytest.raises(SettingError, match="period"):
+        design_polynomial(3, period="0.005")

@@ -30,6 +30,7 @@ __all__ = [
     "as_matrix",
     "as_scalar",
     "as_vector",
+    "fraction",
     "integer",
     "non_negative",
     "pair",
@@ -97,6 +98,14 @@ def non_negative(value: Any, name: str) -> float:
     v = real(value, name)
     if v < 0:
         raise SettingError(f"{name} must be >= 0, got {value!r}")
+    return v
+
+
+def fraction(value: Any, name: str) -> float:
+    """``value`` as a float in ``[0, 1]`` (see :func:`real`)."""
+    v = real(value, name)
+    if not 0.0 <= v <= 1.0:
+        raise SettingError(f"{name} must be in [0, 1], got {value!r}")
     return v
 
 
@@ -182,10 +191,16 @@ def per_channel(
     ``lower`` bounds the values from below (``>`` if ``strict``, else ``>=``); ``allow_inf``
     admits +-infinity (used for limits), NaN is never admitted.
     """
+    entries = value if isinstance(value, (list, tuple)) else [value]
+    if any(isinstance(v, (bool, np.bool_, str, bytes)) for v in entries) or (
+            isinstance(value, np.ndarray) and value.dtype.kind not in "iuf"):
+        raise SettingError(f"{name} must be a number or a sequence of {length} numbers, "
+                           f"got {value!r}")
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise SettingError(f"{name} must be a number or a sequence of {length} numbers") from exc
+        raise SettingError(f"{name} must be a number or a sequence of {length} numbers, "
+                           f"got {value!r}") from exc
     if array.ndim == 0:
         array = np.full(length, float(array))
     if array.ndim != 1 or array.shape[0] != length:

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from tlfm_rs._validate import per_channel
 from tlfm_rs.errors import SettingError
 
 __all__ = ["ENCODER_COUNTS", "Sensors"]
@@ -30,27 +31,6 @@ ENCODER_COUNTS = 2**14
 
 #: Independent random streams of one seed: closed-loop run and identification experiment.
 _STREAMS = {"run": None, "identification": 1}
-
-
-def _per_link(value: Any, name: str) -> tuple[float, float]:
-    """Two finite, non-negative (or any sign for ``bias``) floats from a number or a pair."""
-    if isinstance(value, bool):
-        raise SettingError(f"{name} must be a number or two numbers (rad), got {value!r}")
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise SettingError(f"{name} must be a number or two numbers (rad), got {value!r}") from None
-    if arr.ndim == 0:
-        arr = np.full(2, float(arr))
-    if arr.shape != (2,):
-        raise SettingError(
-            f"{name} must be a number or two numbers (one per link, rad), got {value!r}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise SettingError(f"{name} must be finite, got {value!r}")
-    if name != "bias" and np.any(arr < 0.0):
-        raise SettingError(f"{name} must be >= 0 rad, got {value!r}")
-    return (float(arr[0]), float(arr[1]))
 
 
 @dataclass(frozen=True)
@@ -82,7 +62,9 @@ class Sensors:
 
     def __post_init__(self) -> None:
         for name in ("noise", "quantization", "bias"):
-            object.__setattr__(self, name, _per_link(getattr(self, name), name))
+            per_link = per_channel(getattr(self, name), name, 2,
+                                   lower=None if name == "bias" else 0.0)
+            object.__setattr__(self, name, (float(per_link[0]), float(per_link[1])))
         seed = self.seed
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise SettingError(f"seed must be an integer >= 0, got {seed!r}")

@@ -33,9 +33,9 @@ from typing import Any
 import numpy as np
 
 from tlfm_rs import _core
-from tlfm_rs._validate import per_channel, reset_arguments
+from tlfm_rs._validate import integer, non_negative, per_channel, positive, reset_arguments
 from tlfm_rs.controllers.adaptive import DEFAULT_BANDWIDTH_HZ, Limits, ModelTracker, model_view
-from tlfm_rs.errors import SettingError, ShapeError
+from tlfm_rs.errors import ShapeError
 
 __all__ = ["NacController", "horizon_for_bandwidth", "make_nac", "solve_inverse"]
 
@@ -57,8 +57,8 @@ def horizon_for_bandwidth(bandwidth_hz: float, period: float) -> int:
     int
         ``max(2, round(√2 / (2π·bandwidth_hz·T)))``.
     """
-    if not (np.isfinite(bandwidth_hz) and bandwidth_hz > 0 and np.isfinite(period) and period > 0):
-        raise SettingError("bandwidth_hz and period must be finite and > 0")
+    bandwidth_hz = positive(bandwidth_hz, "bandwidth_hz")
+    period = positive(period, "period")
     return max(2, round(math.sqrt(2.0) / (2 * math.pi * bandwidth_hz * period)))
 
 
@@ -180,15 +180,9 @@ class NacController:
         self.view = model_view(model)
         if horizon is None:
             horizon = horizon_for_bandwidth(bandwidth_hz, self.view.period)
-        if int(horizon) != horizon or horizon < 1:
-            raise SettingError(f"horizon must be an integer >= 1, got {horizon!r}")
-        if not (np.isfinite(rho) and rho >= 0):
-            raise SettingError(f"rho must be finite and >= 0, got {rho!r}")
-        if int(iterations) != iterations or iterations < 1:
-            raise SettingError(f"iterations must be an integer >= 1, got {iterations!r}")
-        self.horizon = int(horizon)
-        self.rho = float(rho)
-        self.iterations = int(iterations)
+        self.horizon = integer(horizon, "horizon", 1)
+        self.rho = non_negative(rho, "rho")
+        self.iterations = integer(iterations, "iterations", 1)
         self.torque_limit = per_channel(torque_limit, "torque_limit", 2, lower=0.0, strict=True)
         self.name = str(name)
         self._rls: dict[str, Any] = {"forgetting": forgetting, "p0": p0, "trace_max": trace_max,

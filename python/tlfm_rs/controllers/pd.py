@@ -34,7 +34,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs._validate import reset_arguments
+from tlfm_rs._validate import per_channel, reset_arguments
 from tlfm_rs.errors import SettingError, ShapeError
 
 __all__ = [
@@ -65,17 +65,6 @@ DEFAULT_KD: tuple[float, float] = (0.3, 0.04)
 DEFAULT_RATE_FILTER_S = 0.02
 
 Gains = Union[float, Sequence[float]]
-
-
-def _gain(value: Gains, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(2, float(arr))
-    if arr.shape != (2,):
-        raise SettingError(f"{name} must be a number or two numbers, got {value!r}")
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise SettingError(f"{name} must be finite and >= 0, got {value!r}")
-    return arr
 
 
 class PdController:
@@ -109,13 +98,13 @@ class PdController:
         torque_limit: Gains | None = None,
         name: str = "pd",
     ) -> None:
-        self.kp = _gain(kp, "kp")
-        self.kd = _gain(kd, "kd")
-        self.ki = _gain(ki, "ki")
+        self.kp = per_channel(kp, "kp", 2, lower=0.0)
+        self.kd = per_channel(kd, "kd", 2, lower=0.0)
+        self.ki = per_channel(ki, "ki", 2, lower=0.0)
         if not (np.isfinite(rate_filter_s) and rate_filter_s >= 0):
             raise SettingError(f"rate_filter_s must be finite and >= 0, got {rate_filter_s!r}")
         self.rate_filter_s = float(rate_filter_s)
-        self.torque_limit = None if torque_limit is None else _gain(torque_limit, "torque_limit")
+        self.torque_limit = None if torque_limit is None else per_channel(torque_limit, "torque_limit", 2, lower=0.0)
         if not isinstance(name, str) or not name:
             raise SettingError("name must be a non-empty string")
         self.name = name
@@ -329,8 +318,8 @@ def closed_loop_poles(
 
     if not (np.isfinite(rate_filter_s) and rate_filter_s > 0):
         raise SettingError(f"rate_filter_s must be finite and > 0, got {rate_filter_s!r}")
-    kp_m = np.diag(_gain(kp, "kp"))
-    kd_m = np.diag(_gain(kd, "kd"))
+    kp_m = np.diag(per_channel(kp, "kp", 2, lower=0.0))
+    kd_m = np.diag(per_channel(kd, "kd", 2, lower=0.0))
     if params is None:
         params = PlantParams.quanser_2dsfl(payload=float(payload))
     arm = FlexibleArm(params, modes_per_link=modes_per_link)  # type: ignore[arg-type]

@@ -56,7 +56,14 @@ from typing import Any
 import numpy as np
 
 from tlfm_rs import _core
-from tlfm_rs._validate import per_channel, reset_arguments
+from tlfm_rs._validate import (
+    fraction,
+    integer,
+    non_negative,
+    per_channel,
+    positive,
+    reset_arguments,
+)
 from tlfm_rs.controllers.adaptive import (
     DEFAULT_BANDWIDTH_HZ,
     Limits,
@@ -183,16 +190,11 @@ def design_polynomial(
     numpy.ndarray
         ``[1, p1, …, p_degree]``.
     """
-    if int(degree) != degree or int(degree) < 2:
-        raise SettingError(f"degree must be an integer >= 2, got {degree!r}")
-    for nm, v in (
-        ("period", period),
-        ("bandwidth_hz", bandwidth_hz),
-        ("damping", damping),
-        ("extra_pole_factor", extra_pole_factor),
-    ):
-        if not (np.isfinite(v) and v > 0):
-            raise SettingError(f"{nm} must be finite and > 0, got {v!r}")
+    degree = integer(degree, "degree", 2)
+    period = positive(period, "period")
+    bandwidth_hz = positive(bandwidth_hz, "bandwidth_hz")
+    damping = positive(damping, "damping")
+    extra_pole_factor = positive(extra_pole_factor, "extra_pole_factor")
     w = 2 * math.pi * bandwidth_hz
     s = np.roots([1.0, 2 * damping * w, w * w])
     poles = list(np.exp(s * period))
@@ -292,23 +294,12 @@ class StcController:
         name: str = "stc",
     ) -> None:
         self.view = reduced_model(model_view(model))
-        if not (np.isfinite(feedforward_gain) and feedforward_gain >= 0):
-            raise SettingError(
-                f"feedforward_gain must be finite and >= 0, got {feedforward_gain!r}")
-        self.feedforward_gain = float(feedforward_gain)
+        self.feedforward_gain = non_negative(feedforward_gain, "feedforward_gain")
         self.bandwidth_hz = _limits(bandwidth_hz, "bandwidth_hz")
-        if not (np.isfinite(damping) and damping > 0):
-            raise SettingError(f"damping must be finite and > 0, got {damping!r}")
-        if not (np.isfinite(extra_pole_factor) and extra_pole_factor > 0):
-            raise SettingError(f"extra_pole_factor must be > 0, got {extra_pole_factor!r}")
-        if not (0.0 <= setpoint_weight <= 1.0):
-            raise SettingError(f"setpoint_weight must be in [0, 1], got {setpoint_weight!r}")
-        self.damping = float(damping)
-        self.extra_pole_factor = float(extra_pole_factor)
-        self.setpoint_weight = float(setpoint_weight)
-        if not (0.0 <= derivative_weight <= 1.0):
-            raise SettingError(f"derivative_weight must be in [0, 1], got {derivative_weight!r}")
-        self.derivative_weight = float(derivative_weight)
+        self.damping = positive(damping, "damping")
+        self.extra_pole_factor = positive(extra_pole_factor, "extra_pole_factor")
+        self.setpoint_weight = fraction(setpoint_weight, "setpoint_weight")
+        self.derivative_weight = fraction(derivative_weight, "derivative_weight")
         self.decouple = bool(decouple)
         self.torque_limit = _limits(torque_limit, "torque_limit")
         self.name = str(name)
