@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import pickle
 
 import numpy as np
@@ -205,3 +206,19 @@ def test_mean_sampled_model_predicts_its_record() -> None:
     assert m.sampling == "mean"
     assert all(v < 0.01 for v in m.diagnostics["one_step_rms_mrad"])
     assert all(v < 1.0 for v in m.diagnostics["free_run_rms_mrad"])
+
+
+@pytest.mark.parametrize(("name", "bad"), [
+    ("payload_hint", "0.157"), ("payload_hint", -0.1), ("payload_hint", math.nan),
+    ("seed", 1.5), ("seed", "1"), ("seed", -1), ("decimation", 0), ("decimation", 2.0),
+    ("dt", 0.0), ("dt", 0.2), ("duration", -1.0), ("ridge", "0"), ("ny", 0),
+])
+def test_identify_model_names_a_bad_setting_before_it_runs(monkeypatch, name, bad):
+    from tlfm_rs.identification import fit
+
+    def no_experiment(*args, **kwargs):
+        raise AssertionError("the experiment ran before the settings were checked")
+
+    monkeypatch.setattr(fit, "run_experiment", no_experiment)
+    with pytest.raises(SettingError, match=name):
+        identify_model(**{name: bad})

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from tlfm_rs._validate import integer, real
+from tlfm_rs._validate import integer, non_negative, positive, real
 from tlfm_rs.backend import kernels
 from tlfm_rs.errors import SettingError
 from tlfm_rs.identification.experiment import DEFAULT_PAYLOAD, SAMPLINGS, run_experiment
@@ -290,34 +290,21 @@ def identify_model(
     SettingError
         On an argument out of range or a record too short for the fit.
     """
-    payload_hint = None if payload_hint is None else real(payload_hint, "payload_hint")
-    seed = integer(seed, "seed")
-    dt = real(dt, "dt")
-    decimation = integer(decimation, "decimation")
-    ny, nu = integer(ny, "ny"), integer(nu, "nu")
-    validation_horizon = integer(validation_horizon, "validation_horizon")
-    duration = real(duration, "duration")
+    dt = positive(dt, "dt")
+    decimation = integer(decimation, "decimation", 1)
+    ny, nu = integer(ny, "ny", 1), integer(nu, "nu", 1)
+    validation_horizon = integer(validation_horizon, "validation_horizon", 1)
+    duration = positive(duration, "duration")
     holdout = real(holdout, "holdout")
-    ridge = real(ridge, "ridge")
+    ridge = non_negative(ridge, "ridge")
     noise = real(noise, "noise")
-    payload = DEFAULT_PAYLOAD if payload_hint is None else payload_hint
-    if not (math.isfinite(payload) and payload >= 0.0):
-        raise SettingError(f"payload_hint must be finite and >= 0, got {payload_hint!r}")
-    if int(seed) != seed or seed < 0:
-        raise SettingError(f"seed must be an integer >= 0, got {seed!r}")
-    if not (math.isfinite(dt) and 0.0 < dt <= 0.1):
+    payload = (DEFAULT_PAYLOAD if payload_hint is None
+               else non_negative(payload_hint, "payload_hint"))
+    seed = integer(seed, "seed", 0)
+    if dt > 0.1:
         raise SettingError(f"dt must be in (0, 0.1] s, got {dt!r}")
-    if int(decimation) != decimation or decimation < 1:
-        raise SettingError(f"decimation must be an integer >= 1, got {decimation!r}")
-    for name, value in (("ny", ny), ("nu", nu), ("validation_horizon", validation_horizon)):
-        if int(value) != value or value < 1:
-            raise SettingError(f"{name} must be an integer >= 1, got {value!r}")
-    if not (math.isfinite(duration) and duration > 0.0):
-        raise SettingError(f"duration must be > 0 s, got {duration!r}")
     if not 0.0 < holdout < 1.0:
         raise SettingError(f"holdout must be in (0, 1), got {holdout!r}")
-    if not (math.isfinite(ridge) and ridge >= 0.0):
-        raise SettingError(f"ridge must be finite and >= 0, got {ridge!r}")
     if sampling not in SAMPLINGS:
         raise SettingError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
     if method not in ("ls", "els", "frols"):

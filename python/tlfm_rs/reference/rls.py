@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from tlfm_rs._validate import as_matrix, as_scalar, as_vector, integer
+from tlfm_rs._validate import as_matrix, as_scalar, as_vector, integer, non_negative
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 
 __all__ = ["Rls", "batch_least_squares"]
@@ -321,12 +321,7 @@ def batch_least_squares(phi: np.ndarray, y: np.ndarray, *, ridge: float = 0.0) -
     if phi.shape[0] < 1 or phi.shape[1] < 1:
         raise ShapeError(f"phi needs at least one row and one column, got {phi.shape}")
     y = as_vector(y, "y", phi.shape[0])
-    try:
-        ridge = float(ridge)
-    except (TypeError, ValueError) as exc:
-        raise SettingError("ridge must be a number >= 0") from exc
-    if not math.isfinite(ridge) or ridge < 0.0:
-        raise SettingError(f"ridge must be finite and >= 0, got {ridge}")
+    ridge = non_negative(ridge, "ridge")
     if ridge == 0.0:
         theta, *_ = np.linalg.lstsq(phi, y, rcond=None)
         return theta
