@@ -60,3 +60,24 @@ def _fake_result(name: str, scale: float, *, stable: bool = True, **scenario: An
 def fake_result() -> Callable[..., Any]:
     """Factory of synthetic ScenarioResults (see the module docstring)."""
     return _fake_result
+
+
+#: Every key of ``ScenarioResult.metrics()`` (tests of the CLI and the runner check the set).
+METRIC_KEYS = {
+    "max_cartesian_error_mm",
+    "rms_cartesian_error_mm",
+    "max_link2_error_mm",
+    "torque_at_limit_fraction",
+    "settled",
+    "growth_ratio",
+    "growth_p",
+    "max_tip_deflection_mm",
+    "max_tracking_error_mm",
+    "max_tracking_error_mrad",
+    "rms_tracking_error_mrad",
+    "final_tracking_error_mrad",
+    "max_torque_nm",
+    "deflection_settling_s",
+    "controller_step_us",
+    "stable",
+}

@@ -9,31 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import METRIC_KEYS
 from tlfm_rs import controllers
 from tlfm_rs import provider as provider_module
 from tlfm_rs.cli import main
 from tlfm_rs.errors import SettingError
-
-METRIC_KEYS = {
-    "max_cartesian_error_mm",
-    "rms_cartesian_error_mm",
-    "max_link2_error_mm",
-    "torque_at_limit_fraction",
-    "settled",
-    "growth_ratio",
-    "growth_p",
-    "max_tip_deflection_mm",
-    "max_tracking_error_mm",
-    "max_tracking_error_mrad",
-    "rms_tracking_error_mrad",
-    "final_tracking_error_mrad",
-    "max_torque_nm",
-    "deflection_settling_s",
-    "controller_step_us",
-    "stable",
-}
-
-
 
 
 @pytest.mark.parametrize(

@@ -387,12 +387,21 @@ def check_controller(case, seed):
     for k in range(ticks):
         y = y + rng.normal(scale=0.02, size=N_OUT)
         reference = np.tile(rng.uniform(-0.5, 0.5, N_OUT), (kw["horizon"], 1))
-        if py.counter % py.decimation == 0:
+        solves = py.counter % py.decimation == 0
+        if solves:
             u_prev = py.held_input  # u(k-1) of the step this tick solves
         out_py = py.tick(y, reference)
         out_rs = rs.tick(y, reference)
         assert_close(out_rs, out_py, f"input at tick {k}")
         assert rs.counter == py.counter == k + 1
+        if solves:
+            # The next step starts from the same held input in both kernels (the twin takes
+            # the kernel's, just checked to agree), so each tick is compared from one state.
+            # Without this, a closed loop that sits on an unstable stationary point (an input
+            # that enters only squared, at 0, where the cost has a maximum) amplifies a
+            # one-ulp difference of the solve by a constant factor per tick.
+            py._u[-1] = out_rs
+            py._held = np.array(out_rs, dtype=float)
     for a, b in zip(rs.thetas, py.thetas):
         assert_close(a, b, "theta")
     for a, b in zip(rs.covariances, py.covariances):

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import METRIC_KEYS
 from tlfm_rs.controllers import PdController
 from tlfm_rs.errors import SettingError, ShapeError
 from tlfm_rs.scenario import (
@@ -15,25 +16,6 @@ from tlfm_rs.scenario import (
     paper_reference,
     run_scenario,
 )
-
-METRIC_KEYS = {
-    "max_cartesian_error_mm",
-    "rms_cartesian_error_mm",
-    "max_link2_error_mm",
-    "torque_at_limit_fraction",
-    "settled",
-    "growth_ratio",
-    "growth_p",
-    "max_tip_deflection_mm",
-    "max_tracking_error_mm",
-    "max_tracking_error_mrad",
-    "rms_tracking_error_mrad",
-    "final_tracking_error_mrad",
-    "max_torque_nm",
-    "deflection_settling_s",
-    "controller_step_us",
-    "stable",
-}
 
 
 class StandInPlant:
@@ -407,8 +389,6 @@ def test_plot_writes_png(tmp_path):
 
 
 # ---- the real plant ------------------------------------------------------------------------
-
-
 
 
 def test_pd_on_real_plant_short_run():
