@@ -1,15 +1,25 @@
 """Timing of the assumed-modes plant (not a test).
 
-Measures one ``FlexibleArm.step`` at 1 ms (RK4, 4 dynamics evaluations), the plain reference
-form of the same step (``FlexibleArm._rk4_reference``) in the same run, and an 8 s run
-(8000 steps) of the paper's quintic reference under a simple joint PD, each as the median of
-several repetitions.  Run with ``python benches/plant_bench.py [--repeat 7] [--modes 2]``.
+Measures one ``FlexibleArm.step`` at 1 ms (RK4, 4 dynamics evaluations) in wall time and in
+CPU time of the thread (less sensitive to a shared machine), one evaluation, the plain
+reference form of the same step (``FlexibleArm._rk4_reference``) in the same run, and an 8 s
+run (8000 steps) of the paper's quintic reference under a simple joint PD, each as the median
+of several repetitions, with the load average before and after.  Run with
+``python benches/plant_bench.py [--repeat 11] [--modes 2]``.
+
+Target: <= 20 us per step.  Measured with ``--repeat 11`` at load average 8.8-9.3 on the
+shared 2-core machine: 22.6 us median CPU time per step (79 us wall; the reference form 1.9x
+slower in the same run), so missed by about 10 % in CPU time; not measured quiet.  Where the
+time goes (``perf record`` of 1e5 steps): 57 % Python interpreter (about 60 float operations
+per evaluation and the lists they travel in), 16 % numpy call and conversion overhead, 13 %
+OpenBLAS; each evaluation makes five small numpy / LAPACK calls (docs/plant.md, "Speed").
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import statistics
 import time
@@ -63,6 +73,8 @@ def main() -> None:
         f"{sub} RK4 sub-step(s) (stiffest free mode {f_max:.0f} Hz)"
     )
 
+    print("load average (1, 5, 15 min): {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
+
     # one step (state kept small so the numbers do not drift)
     tau = np.array([0.01, 0.002])
     arm.reset()
@@ -70,6 +82,14 @@ def main() -> None:
     per_step = [
         t / number * 1e6
         for t in timeit.repeat(lambda: arm.step(tau, DT, sub), number=number, repeat=args.repeat)
+    ]
+    # the same in CPU time of this thread: what the step costs when the machine is shared
+    cpu_step = [
+        t / number * 1e6
+        for t in timeit.repeat(
+            lambda: arm.step(tau, DT, sub), number=number, repeat=args.repeat,
+            timer=time.thread_time,
+        )
     ]
     x = arm.state
     out = np.empty_like(x)
@@ -90,7 +110,8 @@ def main() -> None:
     ]
     print(
         f"one step (RK4):        median {statistics.median(per_step):7.1f} us "
-        f"(min {min(per_step):.1f})"
+        f"(min {min(per_step):.1f}); thread CPU time median "
+        f"{statistics.median(cpu_step):.1f} us (min {min(cpu_step):.1f})"
     )
     print(
         f"one dynamics eval:     median {statistics.median(per_eval):7.1f} us "
@@ -110,6 +131,7 @@ def main() -> None:
         f"8 s PD run (8000 steps): median {med:.3f} s (min {min(runs):.3f}, "
         f"max {max(runs):.3f}) -> {med / 8000 * 1e6:.1f} us/step incl. controller"
     )
+    print("load average (1, 5, 15 min): {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     err = np.degrees(np.abs(arm.joint_angles() - th_r[-1]))
     print(
         f"final joint error {err[0]:.3f} / {err[1]:.3f} deg, "

@@ -48,7 +48,7 @@ from tlfm_rs.errors import (
     TlfmError,
 )
 from tlfm_rs.params import PlantParams
-from tlfm_rs.plant import complex_step, linear
+from tlfm_rs.plant import complex_step, linear, rk4
 from tlfm_rs.plant.modes import ClampedMassModes, _gauss, clamped_mass_modes
 from tlfm_rs.plant.statics import DeflectionFloor, solve_quasi_static
 
@@ -109,6 +109,8 @@ class FlexibleArm:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state.pop("_lapack_posv", None)  # a LAPACK routine: looked up again on unpickling
+        state.pop("_rk4", None)  # the step path's closures: made again on unpickling
+        state.pop("_deriv_into", None)
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -116,6 +118,7 @@ class FlexibleArm:
         self._lapack_posv = lapack.dposv
         if "_lengths" not in state:  # pickled before the read-outs kept the link lengths
             self._lengths = np.array([self._params.l1, self._params.l2])
+        self._rk4, self._deriv_into = rk4.step_path(self)
 
     # ------------------------------------------------------------------ construction
     def _checked_build(self, params: PlantParams) -> dict:
@@ -294,18 +297,9 @@ class FlexibleArm:
         for j in range(n):
             rcols.append(np.eye(N)[2 + n + j])
         self._R = np.column_stack(rcols)
-        # The step's form of the same maps: one matrix gives the mass matrix (row-major) and
-        # the right-hand side at once, [vec B; rhs] = G @ [S, coef, -(Kq + Dq'), 1], so an
-        # evaluation costs two small products (L @ x and G @ ...) instead of four.
-        NN, nc = N * N, self._R.shape[1]
-        G = np.zeros((NN + N, 6 + nc + N + 1))
-        G[:NN, :6] = self._Smap
-        G[:NN, -1] = self._B0flat
-        G[NN:, 6 : 6 + nc] = self._R
-        G[NN:, 6 + nc : 6 + nc + N] = np.eye(N)
-        self._G = G
         self._lapack_posv = lapack.dposv
         self._lengths = np.array([p.l1, p.l2])
+        self._rk4, self._deriv_into = rk4.step_path(self)
 
     # ------------------------------------------------------------------ core evaluation
     def _terms(self, x: np.ndarray, tau1: float, tau2: float) -> tuple[list, np.ndarray]:
@@ -364,82 +358,6 @@ class FlexibleArm:
     def _mass(self, S: list) -> np.ndarray:
         N = self._N
         return (self._B0flat + self._Smap @ np.array(S)).reshape(N, N)
-
-    def _deriv_into(self, x: np.ndarray, tau1: float, tau2: float, out: np.ndarray) -> None:
-        """State derivative ``[q', q'']`` of ``x`` written into ``out`` (the step's form).
-
-        The same equations as :meth:`_deriv` (the reference form, kept for the tests) with the
-        mass matrix and the right-hand side from one product with ``G`` and the solve in
-        place; results agree to rounding (~1e-15).
-        """
-        n, N = self._n, self._N
-        lin = (self._L @ x).tolist()
-        xs = x.tolist()
-        w1e, W, psi, om1, gam, b, nu, eta, psid = lin[:9]
-        if n == 2:  # the default: the loop below, unrolled (same sums in the same order)
-            y1 = lin[9:11]
-            y2 = lin[11:13]
-            Q1 = xs[2] * y1[0] + xs[3] * y1[1]
-            Q2 = xs[4] * y2[0] + xs[5] * y2[1]
-            Q1d = xs[8] * y1[0] + xs[9] * y1[1]
-            Q2d = xs[10] * y2[0] + xs[11] * y2[1]
-        else:
-            y1 = lin[9 : 9 + n]
-            y2 = lin[9 + n : 9 + 2 * n]
-            Q1 = Q2 = Q1d = Q2d = 0.0
-            for j in range(n):
-                Q1 += xs[2 + j] * y1[j]
-                Q2 += xs[2 + n + j] * y2[j]
-                Q1d += xs[N + 2 + j] * y1[j]
-                Q2d += xs[N + 2 + n + j] * y2[j]
-        Q1d *= 2.0
-        Q2d *= 2.0
-        m_r, s2 = self._consts
-        cp, sp = math.cos(psi), math.sin(psi)
-        a = W * cp + s2 * sp
-        c12 = s2 * cp - W * sp
-        d12 = s2 * sp + W * cp
-        Sd00 = Q1d + 2.0 * m_r * w1e * eta
-        Sd01 = eta * a + w1e * (nu * cp + c12 * psid)
-        Sd12 = -d12 * psid - nu * sp
-        Sd23 = -sp * psid
-        Sd03 = eta * sp + w1e * cp * psid
-        og = om1 * gam
-        bg = b * gam
-        om2 = om1 * om1
-        gm2 = gam * gam
-        if n == 2:
-            scaled = (om2 * y1[0], om2 * y1[1], gm2 * y2[0], gm2 * y2[1])
-        else:
-            scaled = (*[om2 * v for v in y1], *[gm2 * v for v in y2])
-        # [S (6), coef (9 + 2n), -(Kq + Dq') (N), 1] as in _terms / _mass
-        v = self._G @ np.array(
-            [
-                Q1 + m_r * w1e * w1e, Q2, w1e * a, c12, cp, w1e * sp,
-                tau1, tau2,
-                Sd00 * om1 + Sd01 * gam + Sd03 * nu,
-                Sd01 * om1 + Q2d * gam + Sd12 * b,
-                Sd12 * gam + Sd23 * nu,
-                Sd03 * om1 + Sd23 * b,
-                m_r * w1e * om1 * om1 + a * og + sp * om1 * nu,
-                w1e * cp * og - sp * bg,
-                w1e * c12 * og - d12 * bg - sp * b * nu + w1e * cp * om1 * nu,
-                *scaled,
-                *lin[self._n_lin :],
-                1.0,
-            ]
-        )  # fmt: skip
-        NN = N * N
-        # B is exactly symmetric, so its transpose is the Fortran-ordered B LAPACK wants
-        # positional (lower=0, overwrite_a=1, overwrite_b=1): keywords cost more to parse
-        _, qdd, info = self._lapack_posv(v[:NN].reshape(N, N).T, v[NN:], 0, 1, 1)
-        if info != 0:
-            raise NonFiniteError(
-                f"plant integration diverged (mass matrix lost positive definiteness, LAPACK "
-                f"dposv info={info}); is the step above max_stable_step()?"
-            )
-        out[:N] = x[N:]
-        out[N:] = qdd
 
     def _deriv(self, x: np.ndarray, tau1: float, tau2: float) -> np.ndarray:
         """State derivative ``[q', q'']`` (RK4 right-hand side; the reference form)."""
@@ -663,37 +581,17 @@ class FlexibleArm:
         if substeps < 1:
             raise SettingError(f"substeps must be >= 1, got {substeps}")
         x = self._rk4(self._x, t1, t2, dt / substeps, substeps)
-        if not math.isfinite(x @ x):
+        if not math.isfinite(x.dot(x)):
             raise NonFiniteError("the plant state became non-finite (step too large?)")
         self._x = x
         self._t += dt
         return x
 
-    def _rk4(self, x: np.ndarray, t1: float, t2: float, h: float, substeps: int) -> np.ndarray:
-        """``substeps`` RK4 steps of ``h`` from ``x`` (a new array; ``x`` is not modified).
-
-        The four stage derivatives go into the rows of one buffer and are combined by one
-        product with the RK4 weights.
-        """
-        f = self._deriv_into
-        k = np.empty((4, 2 * self._N))
-        k1, k2, k3, k4 = k
-        xs = np.empty(2 * self._N)  # the stage state, rewritten in place
-        mul, add = np.multiply, np.add
-        w = np.array([h / 6.0, h / 3.0, h / 3.0, h / 6.0])
-        half = 0.5 * h
-        for _ in range(substeps):
-            f(x, t1, t2, k1)
-            f(add(x, mul(k1, half, out=xs), out=xs), t1, t2, k2)
-            f(add(x, mul(k2, half, out=xs), out=xs), t1, t2, k3)
-            f(add(x, mul(k3, h, out=xs), out=xs), t1, t2, k4)
-            x = x + w @ k
-        return x
-
     def _rk4_reference(
         self, x: np.ndarray, t1: float, t2: float, h: float, substeps: int
     ) -> np.ndarray:
-        """:meth:`_rk4` written plainly on :meth:`_deriv` (the reference for the tests)."""
+        """The step path's RK4 (:func:`tlfm_rs.plant.rk4.step_path`) written plainly on
+        :meth:`_deriv` (the reference for the tests)."""
         f = self._deriv
         for _ in range(substeps):
             k1 = f(x, t1, t2)
