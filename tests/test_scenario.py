@@ -173,6 +173,53 @@ def test_diverging_run_stops_early_without_garbage():
     assert math.isfinite(m["max_tracking_error_mrad"][0])
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("where", ["angle", "deflection"])
+def test_a_non_finite_measurement_stops_the_run(bad, where):
+    class BreaksAt(StandInPlant):
+        ticks = 0
+
+        def step(self, tau, dt, substeps=1):
+            super().step(tau, dt, substeps)
+            self.ticks += 1
+
+        def tip_angles(self):
+            y = super().tip_angles()
+            return np.array([y[0], bad]) if where == "angle" and self.ticks >= 30 else y
+
+        def tip_deflections(self):
+            d = super().tip_deflections()
+            return np.array([bad, d[1]]) if where == "deflection" and self.ticks >= 30 else d
+
+    res = run_scenario(ConstantController((0.01, 0.01)), plant=BreaksAt(), duration=0.1)
+    assert res.stopped_at == pytest.approx(0.029)
+    assert np.all(np.isfinite(res.tip_angle[:30])) and np.all(np.isnan(res.tip_angle[30:]))
+    assert np.all(np.isnan(res.torque[30:])) and res.metrics()["stable"] is False
+
+
+def test_torques_are_clipped_per_joint_and_recorded_as_applied():
+    applied = []
+
+    class Records(StandInPlant):
+        def step(self, tau, dt, substeps=1):
+            applied.append(np.array(tau, dtype=float))
+            super().step(tau, dt, substeps)
+
+    res = run_scenario(ConstantController((5.0, -5.0)), plant=Records(), duration=0.01,
+                       torque_limit=(0.5, 2.0))
+    np.testing.assert_array_equal(res.torque, np.tile([0.5, -2.0], (11, 1)))
+    np.testing.assert_array_equal(np.array(applied), np.tile([0.5, -2.0], (10, 1)))
+
+
+def test_a_plant_of_the_wrong_shape_is_a_shape_error():
+    class ThreeAngles(StandInPlant):
+        def tip_angles(self):
+            return np.zeros(3)
+
+    with pytest.raises(ShapeError, match="tip_angles"):
+        run_scenario(ConstantController(), plant=ThreeAngles(), duration=0.01)
+
+
 def test_nan_torque_stops_the_run():
     class NanAfter(ConstantController):
         def step(self, k, y, reference):

@@ -163,3 +163,42 @@ def test_registry_model_options_match_nampc() -> None:
 
     assert controllers.model_options("NAMPC") == nampc.MODEL_OPTIONS
     assert controllers.model_options("stc") == {}
+
+
+def _measure_on_arrays(sensors, y_true, rng):
+    """The measurement written on numpy arrays: the oracle of the scalar fast path."""
+    y = np.array(y_true, dtype=float)
+    if any(sensors.bias):
+        y += sensors.bias
+    if any(sensors.noise):
+        y += rng.normal(0.0, 1.0, 2) * np.asarray(sensors.noise)
+    for i, step in enumerate(sensors.quantization):
+        if step > 0.0:
+            y[i] = step * np.round(y[i] / step)
+    return y
+
+
+@pytest.mark.parametrize("sensors", [
+    Sensors.realistic(seed=3),
+    Sensors(noise=(1e-4, 0.0), quantization=(0.0, 4e-4), bias=(1e-3, -2e-3), seed=2),
+    Sensors(quantization=1e-4),
+    Sensors(),
+])
+def test_measure_is_bit_identical_to_the_array_form(sensors):
+    """Same draws, same rounding (half to even) and the same sign of a zero reading."""
+    g = np.random.default_rng(11)
+    fast, slow = sensors.generator("run"), sensors.generator("run")
+    step = max(sensors.quantization) or 1e-4
+    for i in range(20000):
+        kind = i % 4
+        if kind == 0:
+            y = g.uniform(-4.0, 4.0, 2)
+        elif kind == 1:  # exactly half-way between two steps, before the noise
+            y = (np.round(g.uniform(-4.0, 4.0, 2) / step) + 0.5) * step
+        elif kind == 2:  # rounds to zero from either side
+            y = g.uniform(-0.5, 0.5, 2) * step
+        else:
+            y = np.array([-0.0, 0.0])
+        a = sensors.measure(y, fast)
+        b = _measure_on_arrays(sensors, y, slow)
+        assert a.tobytes() == b.tobytes(), (i, y, a, b)

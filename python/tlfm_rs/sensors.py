@@ -33,6 +33,13 @@ ENCODER_COUNTS = 2**14
 _STREAMS = {"run": None, "identification": 1}
 
 
+def _snap(value: float, step: float) -> float:
+    """``step * np.round(value / step)`` on Python floats: ``round`` also rounds half to even,
+    and a result of zero keeps the sign numpy gives it."""
+    count = round(value / step)
+    return step * (count if count else math.copysign(0.0, value))
+
+
 @dataclass(frozen=True)
 class Sensors:
     """What the rig's sensors make of the true tip angles (immutable, hashable, picklable).
@@ -151,15 +158,22 @@ class Sensors:
         numpy.ndarray, shape (2,)
             Measured tip angles, rad.
         """
-        y = np.array(y_true, dtype=float)
+        # Python floats: numpy's scalar arithmetic on two elements costs several times more.
+        # The same IEEE operations in the same order as on arrays, so the values are the same.
+        if not any(self.bias + self.noise + self.quantization):
+            return np.array(y_true, dtype=float)
+        y1, y2 = np.asarray(y_true, dtype=float).tolist()
         if self.bias[0] or self.bias[1]:
-            y += self.bias
+            y1, y2 = y1 + self.bias[0], y2 + self.bias[1]
         if self.noise[0] or self.noise[1]:
-            y += rng.normal(0.0, 1.0, 2) * self.noise
-        for i, step in enumerate(self.quantization):
-            if step > 0.0:
-                y[i] = step * np.round(y[i] / step)
-        return y
+            z1, z2 = rng.normal(0.0, 1.0, 2).tolist()
+            y1, y2 = y1 + z1 * self.noise[0], y2 + z2 * self.noise[1]
+        q1, q2 = self.quantization
+        if q1 > 0.0:
+            y1 = _snap(y1, q1)
+        if q2 > 0.0:
+            y2 = _snap(y2, q2)
+        return np.array((y1, y2))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready description (lists of floats, rad)."""

@@ -311,27 +311,36 @@ def run_scenario(
     switch_tick = None if switch is None else math.ceil(switch[0] / dt - 1e-9)
 
     y0 = np.asarray(arm.tip_angles(), dtype=float)
+    for what, value in (("tip_angles", y0), ("tip_deflections", arm.tip_deflections())):
+        if np.shape(value) != (2,):
+            raise ShapeError(f"plant.{what}() must return 2 values, got shape "
+                             f"{np.shape(value)}")
     y0_meas = meter.measure(y0, rng)
     controller.reset(y0_meas, dt=dt)
 
     stopped_at: float | None = None
+    # The per-tick checks run on Python floats: numpy's reductions on two-element arrays cost
+    # more than the rest of the runner's tick.  A NaN fails every comparison, so the bounds
+    # below also stop the run on a non-finite angle or deflection.
     defl_bound = DIVERGENCE_DEFLECTION * lengths
+    bound_d1, bound_d2 = float(defl_bound[0]), float(defl_bound[1])
+    lim1, lim2 = float(limit[0]), float(limit[1])
+    ref_rows = ref_all[:n].tolist()
+    joint_fn = getattr(arm, "joint_angles", None) if joint is not None else None
     perf = time.perf_counter_ns
     for k in range(n):
         y = np.asarray(arm.tip_angles(), dtype=float)
         d = np.asarray(arm.tip_deflections(), dtype=float)
         y_meas = y0_meas if k == 0 else meter.measure(y, rng)
-        if (
-            not (np.all(np.isfinite(y)) and np.all(np.isfinite(d)))
-            or np.any(np.abs(ref_all[k] - y) > DIVERGENCE_RAD)
-            or np.any(np.abs(d) > defl_bound)
-        ):
+        (y1, y2), (d1, d2), (r1, r2) = y.tolist(), d.tolist(), ref_rows[k]
+        if not (abs(r1 - y1) <= DIVERGENCE_RAD and abs(r2 - y2) <= DIVERGENCE_RAD
+                and abs(d1) <= bound_d1 and abs(d2) <= bound_d2):
             stopped_at = float(t[k])
             break
         tip[k] = y
         defl[k] = d
         if joint is not None:
-            joint[k] = _joint_angles(arm)
+            joint[k] = joint_fn()  # type: ignore[misc]
         if pos is not None:
             pos[k] = pos_fn()  # type: ignore[misc]
         window = ref_all[k + 1 : k + 1 + preview]
@@ -342,17 +351,18 @@ def run_scenario(
         if u.shape != (2,):
             raise ShapeError(f"controller {name!r} returned torques of shape {u.shape}, "
                              "expected (2,)")
-        if not np.all(np.isfinite(u)):
+        u1, u2 = u.tolist()
+        if not (math.isfinite(u1) and math.isfinite(u2)):
             stopped_at = float(t[k])
             break
-        u = np.clip(u, -limit, limit)
-        tau_rec[k] = u
+        tau = (min(max(u1, -lim1), lim1), min(max(u2, -lim2), lim2))
+        tau_rec[k] = tau
         if k == n - 1:
             break
         if switch_tick is not None and k == switch_tick:
             arm.set_payload(switch[1])  # type: ignore[index]
         try:
-            arm.step(u, dt, substeps=substeps)
+            arm.step(np.array(tau), dt, substeps=substeps)
         except (NonFiniteError, FloatingPointError, OverflowError):
             stopped_at = float(t[k + 1])
             break
