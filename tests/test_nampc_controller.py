@@ -165,6 +165,45 @@ def test_noise_estimate_from_the_1ms_samples(model: IdentifiedModel) -> None:
             assert np.all(loop.noise_estimate < 1e-9)
 
 
+def test_resolution_estimate_from_the_1ms_samples(model: IdentifiedModel) -> None:
+    """A quantised move from rest gives its step; a continuous one a negligible step (the
+    smallest change, made as it leaves rest); a declared resolution is used as given."""
+    for step in (4e-4, 0.0):
+        loop = NampcController(model, adapt=False)
+        loop.reset(np.zeros(2), dt=1e-3)
+        window = np.zeros((loop.preview, 2))
+        for k in range(3000):
+            y = np.array([0.3, -0.15]) * (k / 3000) ** 3
+            if step:
+                y = step * np.round(y / step)
+            loop.step(k, y, window)
+        if step:
+            np.testing.assert_allclose(loop.resolution_estimate, step, rtol=1e-9)
+        else:
+            assert np.all(loop.resolution_estimate < 1e-6)
+    assert np.all(NampcController(model, resolution=1e-3).resolution_estimate == 1e-3)
+
+
+def test_dead_zone_waits_for_a_changed_measurement(model: IdentifiedModel) -> None:
+    """Until both measured angles have changed the record says nothing of the sensor's
+    resolution (a quantised angle sits on one level): no update, whatever the errors."""
+    loop = NampcController(model)
+    loop.reset(np.zeros(2), dt=1e-3)
+    window = np.full((loop.preview, 2), 0.1)  # a far reference: the model predicts motion
+    for k in range(200):
+        loop.step(k, np.zeros(2), window)
+    assert loop.updates == 0 and loop.skipped == 20
+    for a, b in zip(loop.thetas, model.thetas):
+        np.testing.assert_array_equal(a, b)
+    # a declared resolution (here none) or no dead zone: the updates run
+    for kwargs in ({"resolution": 0.0}, {"dead_zone": 0.0}):
+        loop = NampcController(model, **kwargs)
+        loop.reset(np.zeros(2), dt=1e-3)
+        for k in range(200):
+            loop.step(k, np.zeros(2), window)
+        assert loop.updates > 0
+
+
 def test_dead_zone_gates_the_rls(model: IdentifiedModel) -> None:
     # a huge declared noise level: every error is inside the dead zone, nothing adapts
     loop = NampcController(model, noise_std=1.0)
@@ -188,6 +227,9 @@ def test_factory_takes_the_model_and_validates() -> None:
         NampcController(point, dead_zone=-1.0)
     with pytest.raises(SettingError):
         NampcController(point, noise_std=float("nan"))
+    for bad in (-1e-4, float("nan"), float("inf")):
+        with pytest.raises(SettingError, match="resolution"):
+            NampcController(point, resolution=bad)
 
 
 def test_mean_filter_feeds_period_averages() -> None:

@@ -76,6 +76,7 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "adapt": True,
     "dead_zone": 6.0,
     "noise_std": None,
+    "resolution": None,
 }
 
 #: Default preview of the prediction horizon, s (``horizon=None``).
@@ -136,6 +137,14 @@ class NampcController:
         online from the second differences of the 1 ms measurements
         (``var(y_k - 2 y_{k-1} + y_{k-2}) = 6 sigma²`` for white noise, forgotten over
         :data:`NOISE_WINDOW` ticks).
+    resolution : float, optional
+        Quantisation step of the tip-angle measurements (rad, ``≥ 0``; ``0``: none).  Default
+        None: estimated online as the smallest nonzero change between two consecutive 1 ms
+        measurements of each tip angle since the reset (an upper bound of the step, equal to
+        it once the angle has moved by a single step, as a quantised angle does leaving rest;
+        negligible for a continuous sensor on an arm that starts at rest).  Its share of the dead zone is the uniform rounding error
+        ``resolution² / 12`` per sample, not divided by the averaging of ``filter="mean"``
+        (a slowly moving angle keeps the same rounding error over a whole model period).
     filter : {"point", "mean"}, optional
         How the 1 ms measurements become model samples; must match ``model.sampling`` (the
         default follows it).  ``"point"``: the tick of the model step; ``"mean"``: the average
@@ -167,6 +176,7 @@ class NampcController:
         adapt: bool = DEFAULT_SETTINGS["adapt"],
         dead_zone: float = DEFAULT_SETTINGS["dead_zone"],
         noise_std: float | None = DEFAULT_SETTINGS["noise_std"],
+        resolution: float | None = DEFAULT_SETTINGS["resolution"],
         filter: str | None = None,
         backend: str = "auto",
         name: str = "nampc",
@@ -195,6 +205,12 @@ class NampcController:
             noise_std = float(noise_std)
             if not (math.isfinite(noise_std) and noise_std >= 0.0):
                 raise SettingError(f"noise_std must be finite and >= 0 rad, got {noise_std!r}")
+        if resolution is not None:
+            resolution = float(resolution)
+            if not (math.isfinite(resolution) and resolution >= 0.0):
+                raise SettingError(
+                    f"resolution must be finite and >= 0 rad, got {resolution!r}"
+                )
         self._module = kernels(backend)
         self.backend = "core" if self._module.__name__.endswith("_core") else "reference"
         self.settings: dict[str, Any] = {
@@ -216,12 +232,16 @@ class NampcController:
             "trace_max": None if trace_max is None else float(trace_max),
             "adapt": bool(adapt),
         }
-        self.noise_settings: dict[str, Any] = {"dead_zone": dead_zone, "noise_std": noise_std}
+        self.noise_settings: dict[str, Any] = {
+            "dead_zone": dead_zone, "noise_std": noise_std, "resolution": resolution,
+        }
         self.preview = self.settings["horizon"] * self.decimation
         self._dt = float(self.model.tick)
         self._index = (np.arange(1, self.settings["horizon"] + 1) * self.decimation) - 1
         self._structures = self.model._structures(self._module)
-        self._gains = _noise_gains(self.model)
+        # quantisation error: not averaged out (a slow angle keeps its rounding error)
+        self._quant_gains = _noise_gains(self.model)
+        self._gains = self._quant_gains
         if self.filter == "mean":
             # white noise averaged over the period: sigma / sqrt(m) per model sample
             self._gains = self._gains / self.decimation
@@ -266,6 +286,7 @@ class NampcController:
         self._last2 = [a, b, a, b]  # y1(t-2), y2(t-2), y1(t-1), y2(t-1)
         self._noise_ms = [0.0, 0.0]
         self._noise_n = 0
+        self._step = [math.inf, math.inf]  # smallest nonzero 1 ms change per tip angle, rad
         self._r_model = np.zeros((self.settings["horizon"], 2))  # passed on hold ticks
         self._counter = 0
         self.updates = 0  # model steps with an RLS update since the reset
@@ -344,6 +365,13 @@ class NampcController:
         d1 = y1 - 2.0 * q1 + p1
         d2 = y2 - 2.0 * q2 + p2
         self._last2 = [q1, q2, y1, y2]
+        if self._counter >= 1:
+            c1, c2 = abs(y1 - q1), abs(y2 - q2)
+            step = self._step
+            if 0.0 < c1 < step[0]:
+                step[0] = c1
+            if 0.0 < c2 < step[1]:
+                step[1] = c2
         if self._counter < 2:
             return
         self._noise_n += 1
@@ -358,14 +386,29 @@ class NampcController:
             return np.full(2, self.noise_settings["noise_std"])
         return np.sqrt(np.asarray(self._noise_ms) / 6.0)
 
+    @property
+    def resolution_estimate(self) -> np.ndarray:
+        """Quantisation step per tip angle (rad) the dead zone uses (0 before the first
+        change of a measurement)."""
+        if self.noise_settings["resolution"] is not None:
+            return np.full(2, self.noise_settings["resolution"])
+        return np.asarray([0.0 if math.isinf(v) else v for v in self._step])
+
     def _gate(self, errors: np.ndarray) -> None:
         """Dead zone: let the kernel's RLS update this model step only if some output's a-priori
-        error leaves its noise band ``dead_zone · sigma_eps_i``."""
+        error leaves its noise band ``dead_zone · sigma_eps_i`` (and, with the resolution
+        estimated online, once both measured angles have changed since the reset)."""
         dead_zone = self.noise_settings["dead_zone"]
         adapt = True
         if dead_zone > 0.0:
-            threshold = dead_zone * np.sqrt(self._gains @ (self.noise_estimate**2))
-            adapt = bool(np.any(np.abs(errors) > threshold))
+            variance = (self._gains @ (self.noise_estimate**2)
+                        + self._quant_gains @ (self.resolution_estimate**2 / 12.0))
+            threshold = dead_zone * np.sqrt(variance)
+            # a tip angle that has not changed since the reset says nothing yet about its
+            # sensor's resolution (a quantised angle sits on one level until the arm has
+            # moved a step): no update on that record
+            unseen = self.noise_settings["resolution"] is None and math.isinf(max(self._step))
+            adapt = not unseen and bool(np.any(np.abs(errors) > threshold))
             _set_adapt(self._kernel, adapt)
         if adapt:
             self.updates += 1
