@@ -56,11 +56,19 @@ def test_copies_and_pickles_step_on_their_own_buffers() -> None:
     x = random_state(arm, rng)
     arm.set_state(x[: arm.n_coords], x[arm.n_coords :])
     others = [copy.copy(arm), copy.deepcopy(arm), pickle.loads(pickle.dumps(arm))]
+    # a pickle of an older version lacks the step path's and read-outs' blocks: rebuilt
+    state = copy.deepcopy(arm).__getstate__()
+    for name in ("_T_defl", "_T_tip", "_T_pos", "_lengths"):
+        del state[name]
+    old = FlexibleArm.__new__(FlexibleArm)
+    old.__setstate__(state)
+    others.append(old)
     taus = rng.uniform(-0.3, 0.3, size=(50, 2))
     ref = [arm.step(t, 1e-3).copy() for t in taus]
     for other in others:
         got = [other.step(t, 1e-3).copy() for t in taus]
         np.testing.assert_array_equal(np.array(got), np.array(ref))
+        np.testing.assert_array_equal(other.tip_position(), arm.tip_position())
 
 
 def test_a_diverged_step_leaves_the_arm_usable() -> None:
@@ -133,5 +141,10 @@ def test_one_state_read_outs_equal_the_vectorised_ones(modes: int) -> None:
             got = getattr(arm, f)(x)
             assert got.shape == (2,), f
             np.testing.assert_allclose(got, want[i], rtol=1e-14, atol=1e-18, err_msg=f)
-    arm.set_state(states[3, : arm.n_coords], states[3, arm.n_coords :])
-    np.testing.assert_allclose(arm.tip_angles(), batch["tip_angles"][3], rtol=1e-14)
+    for i in (3, 7):  # the current state's read-outs (their own products)
+        arm.set_state(states[i, : arm.n_coords], states[i, arm.n_coords :])
+        for f, want in batch.items():
+            got = getattr(arm, f)()
+            assert got.shape == (2,), f
+            np.testing.assert_allclose(got, want[i], rtol=1e-14, atol=1e-18, err_msg=f)
+        np.testing.assert_array_equal(arm.joint_angles(), states[i, :2])

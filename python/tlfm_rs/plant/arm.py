@@ -116,8 +116,8 @@ class FlexibleArm:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._lapack_posv = lapack.dposv
-        if "_lengths" not in state:  # pickled before the read-outs kept the link lengths
-            self._lengths = np.array([self._params.l1, self._params.l2])
+        if "_T_pos" not in state:  # pickled before the read-outs had their own maps
+            self.__dict__.update(self._checked_build(self._params))
         self._rk4, self._deriv_into = rk4.step_path(self)
 
     # ------------------------------------------------------------------ construction
@@ -300,6 +300,14 @@ class FlexibleArm:
         self._lapack_posv = lapack.dposv
         self._lengths = np.array([p.l1, p.l2])
         self._rk4, self._deriv_into = rk4.step_path(self)
+        # the read-outs of the current state as products with the state [q, q']:
+        # tip deflections; tip angles; theta1, gamma, w1(l1), w2(l2) for the tip position
+        z2 = np.zeros(N)
+        self._T_defl = np.vstack([np.r_[vec(d1=Phi1), z2], np.r_[vec(d2=Phi2), z2]])
+        self._T_tip = np.vstack(
+            [np.r_[vec(1.0, d1=Phi1 / p.l1), z2], np.r_[vec(0.0, 1.0, d2=Phi2 / p.l2), z2]]
+        )
+        self._T_pos = np.vstack([np.r_[vec(1.0), z2], np.r_[g, z2], self._T_defl])
 
     # ------------------------------------------------------------------ core evaluation
     def _terms(self, x: np.ndarray, tau1: float, tau2: float) -> tuple[list, np.ndarray]:
@@ -562,6 +570,11 @@ class FlexibleArm:
         -------
         numpy.ndarray
             The new state ``[q, q']`` (a view of the internal state: do not modify).
+
+        Notes
+        -----
+        Each arm (and each copy) steps on its own preallocated buffers
+        (:mod:`tlfm_rs.plant.rk4`), so one arm must not be stepped from two threads at once.
         """
         if isinstance(tau, np.ndarray) and tau.shape == (2,):
             t1, t2 = tau.tolist()
@@ -631,7 +644,9 @@ class FlexibleArm:
         With ``state`` of shape (..., 2N) (or (..., N)) the read-out is vectorised over the
         leading axes.
         """
-        x = self._x if state is None else np.asarray(state, dtype=float)
+        if state is None:  # the current state: one product (a loop calls this every tick)
+            return self._T_defl.dot(self._x)
+        x = np.asarray(state, dtype=float)
         d1 = x[..., self._i1] @ self._Phi1
         d2 = x[..., self._i2] @ self._Phi2
         if x.ndim == 1:
@@ -640,7 +655,9 @@ class FlexibleArm:
 
     def tip_angles(self, state: np.ndarray | None = None) -> np.ndarray:
         """Tip angles ``y_i = theta_i + d_i(l_i)/l_i`` (rad), shape (2,) (or (..., 2))."""
-        x = self._x if state is None else np.asarray(state, dtype=float)
+        if state is None:
+            return self._T_tip.dot(self._x)
+        x = np.asarray(state, dtype=float)
         return x[..., 0:2] + self.tip_deflections(x) / self._lengths
 
     def joint_angles(self, state: np.ndarray | None = None) -> np.ndarray:
@@ -650,8 +667,15 @@ class FlexibleArm:
 
     def tip_position(self, state: np.ndarray | None = None) -> np.ndarray:
         """Cartesian position (m) of the end effector (link 2's tip), shape (2,) (or (..., 2))."""
-        x = self._x if state is None else np.asarray(state, dtype=float)
         p = self._params
+        if state is None:
+            th1, gam, w1e, w2e = self._T_pos.dot(self._x).tolist()
+            c1, s1, cg, sg = math.cos(th1), math.sin(th1), math.cos(gam), math.sin(gam)
+            return np.array(
+                [c1 * p.l1 - s1 * w1e + cg * p.l2 - sg * w2e,
+                 s1 * p.l1 + c1 * w1e + sg * p.l2 + cg * w2e]
+            )  # fmt: skip
+        x = np.asarray(state, dtype=float)
         q = x[..., : self._N]
         w1e = q[..., self._i1] @ self._Phi1
         w2e = q[..., self._i2] @ self._Phi2
