@@ -257,14 +257,26 @@ def client():
 def test_two_worker_cluster_equals_in_process(client, reference_dir, tmp_path):
     stats = run_sweep(Grid.from_axes(**AXES), tmp_path, client=client, progress=False)
     assert stats["ran"] == 8 and stats["workers"] == 2 and stats["models"] == 4
+    assert stats["batch"] == 1 and stats["batches"] == 8  # 8 jobs, 2 threads: one by one
     _assert_same_dataset(_rows(tmp_path), _rows(reference_dir))
     workers = {r["worker"] for r in load_results(tmp_path).to_pylist()}
     assert len(workers) == 2  # both processes ran jobs
 
 
 @pytest.mark.slow
-def test_killed_worker_jobs_are_retried_every_row_once(client, tmp_path):
-    axes = {**AXES, "seeds": "1"}  # new keys, new models: nothing cached from other tests
+def test_batched_cluster_sweep_equals_in_process(client, reference_dir, tmp_path):
+    # pd and stc share each (payload, noise) model: 4 batches of 2 jobs
+    stats = run_sweep(Grid.from_axes(**AXES), tmp_path, client=client, progress=False,
+                      batch=2)
+    assert stats["ran"] == 8 and stats["batch"] == 2 and stats["batches"] == 4
+    _assert_same_dataset(_rows(tmp_path), _rows(reference_dir))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("batch", [None, 2])
+def test_killed_worker_jobs_are_retried_every_row_once(client, tmp_path, batch):
+    # new keys, new models: nothing cached from other tests
+    axes = {**AXES, "seeds": "1" if batch is None else "2"}
     out = tmp_path / "killed"
     pids_before = set(client.run(os.getpid).values())
     killed: list[int] = []
@@ -282,7 +294,8 @@ def test_killed_worker_jobs_are_retried_every_row_once(client, tmp_path):
 
     thread = threading.Thread(target=killer)
     thread.start()
-    stats = run_sweep(Grid.from_axes(**axes), out, client=client, progress=False)
+    stats = run_sweep(Grid.from_axes(**axes), out, client=client, progress=False,
+                      batch=batch)
     thread.join()
     assert killed and killed[0] < 8, "the worker was not killed mid-sweep"
     assert stats["ran"] == 8 and stats["errors"] == 0
@@ -307,6 +320,59 @@ def test_a_model_that_raises_on_a_worker_makes_error_rows(client, tmp_path, monk
 
 def _echo(spec: dict, model: object) -> object:
     return spec["i"]
+
+
+def _echo_or_raise(spec: dict, model: object) -> object:
+    if spec["raise"]:
+        raise RuntimeError(f"task {spec['i']} raised")
+    return spec["i"]
+
+
+def test_batches_deliver_every_task_once_with_its_own_result(client):
+    from tlfm_rs.engine import Task, TaskError, execute
+
+    calls: list[str] = []
+    got: dict[str, object] = {}
+
+    def on_result(task, result):
+        calls.append(task.key)
+        got[task.key] = result
+
+    tasks = [Task(key=f"b{i}", fn=_echo_or_raise, spec={"i": i, "raise": i == 4})
+             for i in range(7)] + [Task(key="other", fn=_echo, spec={"i": 70})]
+    stats = execute(tasks, on_result, client=client, progress=False, batch=3)
+    # 7 tasks of one function in batches of 3, 2, 2; the other function's task alone
+    assert stats["batch"] == 3 and stats["batches"] == 4 and stats["errors"] == 1
+    assert sorted(calls) == sorted(t.key for t in tasks)  # every task once
+    assert isinstance(got["b4"], TaskError) and got["b4"].error == "RuntimeError: task 4 raised"
+    assert {k: v for k, v in got.items() if k != "b4"} == {
+        **{f"b{i}": i for i in range(7) if i != 4}, "other": 70}
+
+
+def test_automatic_batches_keep_every_worker_busy():
+    from tlfm_rs.engine import BATCHES_PER_THREAD, MAX_BATCH, Task, _batches, auto_batch
+
+    assert auto_batch(40, 2) == 5 and auto_batch(40, 1) == MAX_BATCH == 8
+    assert auto_batch(8, 2) == 1 and auto_batch(0, 2) == 1 and auto_batch(10_000, 4) == 8
+    for n, threads in ((40, 2), (41, 2), (9, 1), (300, 2)):
+        assert n // auto_batch(n, threads) >= min(n, BATCHES_PER_THREAD * threads)
+    tasks = [Task(key=f"t{i}", fn=_echo, spec={"i": i}) for i in range(7)]
+    models = ["m1", "m2", "m1", "m1", None, "m1", "m2"]
+    # grouped by model (m1: 0 2 3 5, m2: 1 6, none: 4), near-equal lengths, first-task order
+    assert _batches(tasks, models, 3) == [[0, 2], [1, 6], [3, 5], [4]]
+    assert _batches(tasks, models, 1) == [[i] for i in range(7)]
+    assert sorted(i for b in _batches(tasks, models, 8) for i in b) == list(range(7))
+
+
+def test_a_batch_size_below_one_is_refused_before_anything_runs():
+    from tlfm_rs.engine import Task, execute
+
+    ran: list[str] = []
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(SettingError, match="batch must be an integer >= 1"):
+            execute([Task(key="t", fn=_echo, spec={"i": 1})], lambda t, r: ran.append(t.key),
+                    workers=0, batch=bad)
+    assert not ran
 
 
 # ---- storage -------------------------------------------------------------------------------
@@ -412,6 +478,14 @@ def test_cli_sweep_bad_axes_exit_2_before_running(bad, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_cli_sweep_batch_below_one_exits_2_before_running(tmp_path, capsys):
+    out = tmp_path / "never"
+    assert main(["sweep", "--out", str(out), "--batch", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "argument --batch: must be >= 1" in err and "\n" not in err
+    assert not out.exists()
+
+
 def test_cli_sweep_help_comes_from_the_registry(capsys, monkeypatch):
     from tlfm_rs.sweep import DEFAULT_METRIC
 
@@ -422,3 +496,35 @@ def test_cli_sweep_help_comes_from_the_registry(capsys, monkeypatch):
         assert name in text
     assert f"(default: {','.join(Grid().controllers)})" in text
     assert f"(default {DEFAULT_METRIC})" in text
+
+
+# ---- tlfm-rs paper on the same engine ------------------------------------------------------
+
+
+def test_paper_runs_its_jobs_through_the_engine(monkeypatch):
+    from tlfm_rs import engine
+    from tlfm_rs import provider as provider_module
+    from tlfm_rs.report import Job, run_jobs
+
+    class _Model:
+        def __init__(self, payload: float) -> None:
+            self.payload = payload
+
+    def provider(*, payload_hint, seed, dt):
+        return _Model(payload_hint)
+
+    monkeypatch.setattr(provider_module, "_model_provider", [provider])
+    real, calls = engine.execute, []
+
+    def spy(tasks, on_result, **kwargs):
+        calls.append(([t.key for t in tasks], kwargs["workers"], kwargs["scheduler"]))
+        return real(tasks, on_result, **{**kwargs, "workers": 0})  # here, not on a cluster
+
+    monkeypatch.setattr(engine, "execute", spy)
+    short = {"payload": 0.157, "duration": 0.1, "td": 0.05, "target": (0.2, 0.3)}
+    res = run_jobs([Job("a", "pd", short), Job("b", "pd", {**short, "payload": 0.457})],
+                   workers=2)
+    # one engine call with every job and the worker count; the results come back from it
+    assert len(calls) == 1 and len(calls[0][0]) == 2 and calls[0][1:] == (2, None)
+    assert res["a"]["pd"].scenario["payload"] == 0.157
+    assert res["b"]["pd"].scenario["payload"] == 0.457

@@ -99,6 +99,13 @@ def _jobs(text: str) -> int:
     return value
 
 
+def _positive_count(text: str) -> int:
+    value = _count(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return value
+
+
 def _max_payload() -> float:
     from tlfm_rs.plant import MAX_PAYLOAD_KG
 
@@ -288,6 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "0: run in this process)")
     swp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                      help="address of an existing Dask scheduler (e.g. tcp://host:8786)")
+    swp.add_argument("--batch", type=_positive_count, default=None, metavar="N",
+                     help="jobs per Dask task (default: at most 8, at least 4 batches per "
+                     "worker; 1: one task per job); rows are stored as each batch finishes")
     swp.add_argument("--out", type=str, default="out/sweep", metavar="DIR",
                      help="sweep directory (default out/sweep)")
     swp.add_argument("--metric", default=None, metavar="NAME",
@@ -592,7 +602,7 @@ def _sweep(args: argparse.Namespace) -> int:
     out = _output_dir(args.out, "--out")
     stats = run_sweep(grid, out, workers=args.workers, scheduler=args.scheduler,
                       progress=not args.no_progress and not args.json,
-                      retry_errors=args.retry_errors)
+                      retry_errors=args.retry_errors, batch=args.batch)
     summary = write_summary(out, metric=metric, x_axis=args.x_axis, y_axis=args.y_axis,
                             stats=stats)
     if args.json:

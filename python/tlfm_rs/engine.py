@@ -17,6 +17,16 @@ A task whose function raises does not stop the execution: the error is handed to
 instead of a result.  A task on a worker that dies is re-run elsewhere by the scheduler (up to
 ``distributed.scheduler.allowed-failures`` times, 3 by default, then reported as an error);
 results are delivered to the callback exactly once per key.
+
+On a cluster, tasks that share their function and model specification are sent to the workers
+in *batches*: one Dask task runs several of them in turn and returns their results together
+(:data:`MAX_BATCH` at most, and at least :data:`BATCHES_PER_THREAD` batches per worker thread,
+so that the workers stay balanced).  A Dask task costs several milliseconds of scheduler,
+client and worker CPU; a batch pays it once.  Results arrive when their batch finishes: a
+worker that dies loses (and the scheduler re-runs) its whole batch, and an execution that is
+itself killed loses the results of the batches in flight, at most one per worker thread.
+By default (``batch=1``, what ``tlfm-rs paper`` and ``compare`` use: their runs take seconds
+each) every task is a Dask task of its own; sweeps batch automatically (``batch=None``).
 """
 
 from __future__ import annotations
@@ -33,9 +43,12 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 __all__ = [
+    "BATCHES_PER_THREAD",
+    "MAX_BATCH",
     "QUIET_CLUSTER",
     "Task",
     "TaskError",
+    "auto_batch",
     "execute",
     "local_cluster",
     "model_key",
@@ -163,6 +176,58 @@ def _call(fn: Callable[..., Any], spec: Any, model: Any, key: str) -> Any:
                          wall_s=time.perf_counter() - start, exception=_portable(exc))
 
 
+def _call_batch(fn: Callable[..., Any], items: Any, model: Any) -> list[Any]:
+    """Run a batch of tasks on a worker, in turn: ``items`` is a :class:`_Leaf` of
+    ``[(key, spec), ...]``; returns their results (or :class:`TaskError`) in that order."""
+    if isinstance(items, _Leaf):
+        items = items.value
+    return [_call(fn, spec, model, key) for key, spec in items]
+
+
+#: Most tasks one Dask task runs (see :func:`auto_batch`).
+MAX_BATCH = 8
+#: Fewest batches per worker thread the automatic batch size leaves (see :func:`auto_batch`).
+BATCHES_PER_THREAD = 4
+
+
+def auto_batch(n_tasks: int, threads: int) -> int:
+    """The batch size :func:`execute` uses on a cluster by default.
+
+    The largest size up to :data:`MAX_BATCH` that still leaves at least
+    :data:`BATCHES_PER_THREAD` batches per worker thread (at least 1): 40 tasks on 2 threads
+    run in batches of 5, on 1 thread in batches of 8; 8 tasks on 2 threads one by one.
+
+    Parameters
+    ----------
+    n_tasks : int
+        Tasks to run.
+    threads : int
+        Worker threads of the cluster.
+    """
+    return max(1, min(MAX_BATCH, int(n_tasks) // (BATCHES_PER_THREAD * max(int(threads), 1))))
+
+
+def _batches(tasks: Sequence[Task], task_models: Sequence[str | None],
+             size: int) -> list[list[int]]:
+    """Indices of ``tasks`` in batches of at most ``size``: tasks that share their function
+    and model key together, each such group cut into as few batches of near-equal length as
+    ``size`` allows; batches in the order of their first task."""
+    groups: dict[tuple[int, str | None], list[int]] = {}
+    for i, (task, mk) in enumerate(zip(tasks, task_models)):
+        groups.setdefault((id(task.fn), mk), []).append(i)
+    out: list[list[int]] = []
+    for idx in groups.values():
+        n = -(-len(idx) // max(size, 1))
+        q, r = divmod(len(idx), n)
+        start = 0
+        for j in range(n):
+            stop = start + q + (j < r)
+            out.append(idx[start:stop])
+            start = stop
+    out.sort(key=lambda b: b[0])
+    return out
+
+
 def _portable(exc: BaseException) -> BaseException | None:
     """``exc`` if it survives pickling (to travel back from a worker), else None."""
     import pickle
@@ -242,6 +307,7 @@ def execute(
     progress: bool = True,
     desc: str = "runs",
     retries: int = 2,
+    batch: int | None = 1,
 ) -> dict[str, Any]:
     """Run ``tasks`` and call ``on_result(task, result)`` once per task as each finishes.
 
@@ -267,21 +333,30 @@ def execute(
     retries : int
         Dask retries of a task that fails outside the job function (the job function's own
         exceptions are recorded, not retried).
+    batch : int or None
+        Tasks per Dask task on a cluster (default 1: one Dask task per task; None:
+        :func:`auto_batch` of the number of tasks and the cluster's worker threads, what
+        :func:`tlfm_rs.sweep.run_sweep` uses).  Ignored in this process.
 
     Returns
     -------
     dict
         ``{"tasks": n, "models": distinct model specifications, "errors": n,
-        "wall_s": s, "workers": n}``.
+        "wall_s": s, "workers": n, "batch": tasks per Dask task (0 in this process),
+        "batches": Dask tasks that ran the tasks}``.
     """
     from tlfm_rs.errors import SettingError
 
     keys = [t.key for t in tasks]
     if len(set(keys)) != len(keys):
         raise SettingError("task keys must be unique")
+    if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int)
+                              or batch < 1):
+        raise SettingError(f"batch must be an integer >= 1, got {batch!r}")
     start = time.perf_counter()
     bar = _progress_bar(len(tasks), progress and len(tasks) > 0, desc)
     errors = 0
+    size, n_batches = 0, 0
     # one hash per task: the model key of each task, and the distinct model specifications
     task_models = [model_key(t.model_spec) if t.model_spec else None for t in tasks]
     model_specs = {mk: t.model_spec for mk, t in zip(task_models, tasks)
@@ -313,8 +388,11 @@ def execute(
             if own:
                 client, cluster = _make_client(workers, scheduler)
             try:
-                n_workers = len(client.scheduler_info().get("workers", {}))
-                n_workers = _run_on(client, tasks, task_models, model_specs, deliver, retries)
+                info = client.scheduler_info().get("workers", {})
+                threads = sum(int(w.get("nthreads", 1)) for w in info.values()) or 1
+                size = auto_batch(len(tasks), threads) if batch is None else batch
+                n_workers, n_batches = _run_on(client, tasks, task_models, model_specs,
+                                               deliver, retries, size)
             finally:
                 if own:
                     client.close()
@@ -324,34 +402,46 @@ def execute(
         if bar is not None:
             bar.close()
     return {"tasks": len(tasks), "models": len(model_specs), "errors": errors,
-            "wall_s": time.perf_counter() - start, "workers": n_workers}
+            "wall_s": time.perf_counter() - start, "workers": n_workers, "batch": size,
+            "batches": n_batches}
 
 
 def _run_on(client: Any, tasks: Sequence[Task], task_models: Sequence[str | None],
             model_specs: dict[str, dict[str, Any]], deliver: Callable[[Task, Any], None],
-            retries: int) -> int:
+            retries: int, size: int) -> tuple[int, int]:
+    """Run ``tasks`` on ``client``'s cluster in batches of ``size``; (workers, batches)."""
     from distributed import as_completed
 
     models = {mk: client.submit(_identify, _Leaf(spec), key=mk, pure=False, retries=retries)
               for mk, spec in model_specs.items()}
     futures = {}
-    for task, mk in zip(tasks, task_models):
+    batches = _batches(tasks, task_models, size)
+    for idx in batches:
+        first = tasks[idx[0]]
+        mk = task_models[idx[0]]
         model = None if mk is None else models[mk]
-        fut = client.submit(_call, task.fn, _Leaf(task.spec), model, task.key, key=task.key,
-                            pure=False, retries=retries)
-        futures[fut.key] = (fut, task)
+        # a lone task keeps its own key; a batch is keyed by its tasks' keys
+        key = first.key if len(idx) == 1 else "batch-" + stable_hash([tasks[i].key for i in idx])
+        fut = client.submit(_call_batch, first.fn,
+                            _Leaf([(tasks[i].key, tasks[i].spec) for i in idx]), model,
+                            key=key, pure=False, retries=retries)
+        futures[fut.key] = (fut, [tasks[i] for i in idx])
     done: set[str] = set()
-    # results are gathered in the background as the tasks finish (no round trip per task)
+    # results are gathered in the background as the batches finish (no round trip per batch)
     for fut, result in as_completed([f for f, _ in futures.values()], with_results=True,
                                     raise_errors=False):
-        _, task = futures[fut.key]
-        if task.key in done:  # pragma: no cover - as_completed yields each future once
-            continue
+        _, members = futures[fut.key]
         if fut.status != "finished":  # e.g. KilledWorker, a model that raised
             # an error comes as (type, exception, traceback), a cancellation as the exception
             exc = result[1] if fut.status == "error" else result
-            result = TaskError(key=task.key, error=f"{type(exc).__name__}: {exc}")
-        done.add(task.key)
-        deliver(task, result)
+            results = [TaskError(key=t.key, error=f"{type(exc).__name__}: {exc}")
+                       for t in members]
+        else:
+            results = result
+        for task, res in zip(members, results):
+            if task.key in done:  # pragma: no cover - as_completed yields each future once
+                continue
+            done.add(task.key)
+            deliver(task, res)
         fut.release()
-    return len(client.scheduler_info().get("workers", {}))
+    return len(client.scheduler_info().get("workers", {})), len(batches)

@@ -132,6 +132,7 @@ def run_sweep(
     progress: bool = True,
     retry_errors: bool = False,
     max_jobs: int | None = None,
+    batch: int | None = None,
 ) -> dict[str, Any]:
     """Run every job of ``grid`` not yet in ``out_dir`` and store one row per job.
 
@@ -150,13 +151,18 @@ def run_sweep(
     max_jobs : int, optional
         Run at most this many of the missing jobs (the rest stay missing; a later call
         resumes).
+    batch : int, optional
+        Jobs per Dask task (default: :func:`tlfm_rs.engine.auto_batch`, at most 8 and at
+        least 4 batches per worker thread; ``1``: one Dask task per job).  Rows are stored as
+        their batch finishes.
 
     Returns
     -------
     dict
         ``jobs`` (in the grid), ``skipped`` (already stored), ``ran``, ``errors`` (rows with
         an error, all stored), ``unstable`` (stored rows with ``stable`` False), ``models``
-        (identifications), ``workers``, ``wall_s``, ``out``.
+        (identifications), ``workers``, ``batch`` (jobs per Dask task, 0 in this process),
+        ``batches`` (Dask tasks that ran the jobs), ``wall_s``, ``out``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -189,7 +195,7 @@ def run_sweep(
              for j in pending]
     try:
         stats = execute(tasks, on_result, workers=workers, scheduler=scheduler, client=client,
-                        progress=progress, desc="sweep")
+                        progress=progress, desc="sweep", batch=batch)
     finally:
         log.close()
     table = _compact(out, [j.key for j in jobs])
@@ -205,6 +211,8 @@ def run_sweep(
         "unstable": sum(1 for r in rows if not r.get("stable")),
         "models": stats["models"],
         "workers": stats["workers"],
+        "batch": stats["batch"],
+        "batches": stats["batches"],
         "wall_s": stats["wall_s"],
         "out": str(out),
     }
