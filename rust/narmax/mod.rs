@@ -5,6 +5,7 @@
 //! A factor `(kind, channel, lag, power)` reads `signal(t - lag)^power`; a term is a product of
 //! factors (none = the constant 1).
 
+mod linear;
 mod predictor;
 mod structure;
 mod system;

@@ -1,6 +1,7 @@
 //! Np-step prediction and the exact forward-mode Jacobian of the predictions with respect
 //! to blocked input moves, on preallocated buffers.
 
+use super::linear::{Buffers, JacobianOut, LinearPlan};
 use super::structure::{factor_value, Target};
 use super::system::{BlockSignal, System, TermOp};
 use super::term::{Factor, SignalKind};
@@ -93,6 +94,9 @@ pub struct Predictor {
     coef_ranges: Vec<(usize, usize)>,
     /// Scratch of `shift_linear` (`nv`).
     delta: Vec<f64>,
+    /// The path of a system of linear terms only ([`System::is_linear`]), which every run of
+    /// such a system takes.
+    linear: Option<LinearPlan>,
 }
 
 impl Predictor {
@@ -194,6 +198,9 @@ impl Predictor {
             coef: vec![0.0; system.plans.iter().map(|p| p.width).sum()],
             coef_ranges: Vec::with_capacity(no),
             delta: vec![0.0; nv],
+            linear: system
+                .is_linear()
+                .then(|| LinearPlan::new(system, rows, np)),
         })
     }
 
@@ -288,13 +295,29 @@ impl Predictor {
         &self.dy
     }
 
-    /// Run the recursion (thetas unchecked: one per structure, right lengths). With
-    /// `jacobian`, also propagate the derivatives with respect to the moves.
+    /// Run the recursion (thetas unchecked: one per structure, right lengths; `sys` the system
+    /// of [`Predictor::new`]). With `jacobian`, also propagate the derivatives with respect to
+    /// the moves. A system of linear terms only runs the linear path (`narmax/linear.rs`).
     pub fn run<T: AsRef<[f64]>>(&mut self, sys: &System, thetas: &[T], jacobian: bool) {
         // the derivative rows are `nv` long: common sizes (nv = 2, 3, 4, 6, 8, 10, e.g. 2 inputs
         // x 1-5 moves) get a copy with `nv` a constant (fully unrolled row updates), everything
         // else the general one
-        if !(jacobian && self.nv > 0) {
+        let with_jacobian = jacobian && self.nv > 0;
+        if let Some(plan) = &mut self.linear {
+            let buffers = Buffers {
+                rows: self.rows,
+                np: self.np,
+                ybuf: &mut self.ybuf,
+                ubuf: &self.ubuf,
+                ebuf: &self.ebuf,
+            };
+            let out = with_jacobian.then_some(JacobianOut {
+                starts: &self.starts,
+                dy: &mut self.dy,
+            });
+            return plan.run(sys, thetas, buffers, out);
+        }
+        if !with_jacobian {
             return self.run_n::<0, T>(sys, thetas, false);
         }
         match self.nv {

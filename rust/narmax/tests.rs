@@ -461,6 +461,70 @@ fn fixed_width_and_general_jacobian_runs_agree() {
 }
 
 #[test]
+fn linear_path_matches_the_general_recursion() {
+    // systems of linear terms only run the linear path (time-major windows, the Jacobian from
+    // one step response per input): the same predictions and Jacobian as the general
+    // recursion over every move, to round-off, for two and three inputs, increment and level
+    // targets, error terms
+    let inc = |o, n_inputs| {
+        Structure::increment(
+            o,
+            IncrementSpec {
+                ny: 8,
+                nu: 6,
+                ne: 1,
+                n_inputs,
+                ..IncrementSpec::default()
+            },
+        )
+        .unwrap()
+    };
+    let level = Structure::from_names(
+        &["y1[k-1]", "y2[k-3]", "u1[k-2]", "u3[k-1]", "e2[k-1]"],
+        1,
+        2,
+        3,
+        Target::Level,
+    )
+    .unwrap();
+    for (sys, ni) in [
+        (System::new(vec![inc(0, 2), inc(1, 2)]).unwrap(), 2),
+        (System::new(vec![inc(0, 3), level]).unwrap(), 3),
+    ] {
+        assert!(sys.is_linear());
+        let th = thetas(&sys);
+        let rows = sys.max_lag();
+        let hist = |w: usize, a: f64| -> Vec<f64> {
+            (0..rows * w)
+                .map(|i| a * ((i * 5 % 7) as f64 - 3.0))
+                .collect()
+        };
+        let (y, u, e) = (hist(2, 0.03), hist(ni, 0.1), hist(2, 0.001));
+        for blocks in [&[1][..], &[1, 1, 1], &[2, 3, 5], &[1, 1, 1, 1, 1]] {
+            let mut p = Predictor::new(&sys, rows, 15, Some(blocks)).unwrap();
+            p.load_history(&y, &u, &e);
+            let du: Vec<f64> = (0..ni * blocks.len())
+                .map(|i| 0.05 * (i as f64) - 0.1)
+                .collect();
+            p.set_moves(&du);
+            p.run(&sys, &th, true);
+            let (yhat, jac) = (p.predictions().to_vec(), p.jacobian().to_vec());
+            p.dy.fill(f64::NAN);
+            p.run_n::<0, _>(&sys, &th, true);
+            let same = |a: &[f64], b: &[f64]| {
+                a.len() == b.len() && a.iter().zip(b).all(|(x, y)| close(*x, *y, 1e-13))
+            };
+            assert!(same(&yhat, p.predictions()), "blocks {blocks:?}");
+            assert!(same(&jac, p.jacobian()), "blocks {blocks:?}");
+            assert!(jac.iter().any(|v| v.abs() > 1e-3));
+            // the values do not depend on whether derivatives are propagated
+            p.run(&sys, &th, false);
+            assert_eq!(yhat, p.predictions(), "blocks {blocks:?}");
+        }
+    }
+}
+
+#[test]
 fn moves_define_the_input_trajectory() {
     let sys = test_system();
     let mut p = Predictor::new(&sys, 3, 7, Some(&[2, 1, 3])).unwrap();
