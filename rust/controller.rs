@@ -1,4 +1,4 @@
-//! The streaming NAMPC controller: one call per 1 ms tick, model/control update every
+//! The closed-loop NAMPC kernel: one call per 1 ms tick, model/control update every
 //! `decimation` ticks (RLS on every model, then the NAMPC step), torque held in between.
 
 use crate::error::{check_finite, check_len, CoreError, Result};

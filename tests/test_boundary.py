@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import warnings
 
 import numpy as np
@@ -228,6 +229,30 @@ def test_bool_settings_are_strict():
     assert c.adapt is True
     c.adapt = np.False_
     assert c.adapt is False
+
+
+def test_keyword_settings_are_named_and_checked():
+    """The settings taken as keywords behave like named keyword-only parameters."""
+    system = _core.NarmaxSystem([S.increment(0), S.increment(1)])
+    hist = np.zeros((3, 2))
+    for call, name in [
+        (lambda: nampc(horizon=5, hrizon=3), "Nampc()"),
+        (lambda: controller(decimation=1, decimaton=2), "NampcKernel()"),
+        (lambda: S.increment(0, ny=2, nyy=2), "increment()"),
+        (lambda: system.predict_moves(TH, hist, hist, hist, np.zeros((2, 3)), horizon=4, block=[1]),
+         "predict_moves()"),
+    ]:  # fmt: skip
+        with pytest.raises(
+            TypeError, match=re.escape(f"{name} got an unexpected keyword argument")
+        ):
+            call()
+    with pytest.raises(TypeError, match="missing 1 required keyword-only argument: 'horizon'"):
+        system.predict_moves(TH, hist, hist, hist, np.zeros((2, 3)))
+    with pytest.raises(TypeError):
+        _core.Nampc(system, 5)  # the settings are keyword-only
+    assert nampc(horizon=7, moves=2).horizon == 7
+    assert controller(decimation=4).decimation == 4
+    assert S.increment(0, ny=3, nu=1, cross=False).n_params == 5
 
 
 def test_object_arguments_of_the_wrong_type():

@@ -275,7 +275,7 @@ class Nampc:
     def __deepcopy__(self, memo: object = None) -> Self: ...
 
 class NampcKernel:
-    """Streaming NAMPC: RLS on every model and a NAMPC step every `decimation` ticks."""
+    """The closed-loop NAMPC kernel: RLS and a NAMPC step every `decimation` ticks."""
 
     def __init__(
         self,

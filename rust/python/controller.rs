@@ -1,4 +1,4 @@
-//! `NampcKernel`: the streaming closed-loop kernel.
+//! `NampcKernel`: the closed-loop kernel of a NAMPC controller.
 
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
@@ -110,7 +110,7 @@ struct ControllerCell {
     reference: Vec<f64>,
 }
 
-/// The streaming NAMPC controller: RLS on every model and a NAMPC step every
+/// The closed-loop NAMPC kernel: RLS on every model and a NAMPC step every
 /// ``decimation`` ticks, the input held in between.
 ///
 /// Call :meth:`tick` once per tick of the control loop (1 ms in the study) with the measured
@@ -194,29 +194,21 @@ impl PyController {
 #[pymethods]
 impl PyController {
     #[new]
-    // pyo3 takes one Rust parameter per Python parameter of this signature
-    #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (structures, thetas, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None, decimation = None, forgetting = None, p0 = None, trace_max = None, adapt = None), text_signature = "(structures, thetas, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1, decimation=10, forgetting=0.998, p0=100.0, trace_max=None, adapt=True)")]
+    #[pyo3(signature = (structures, thetas, **kwargs), text_signature = "(structures, thetas, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1, decimation=10, forgetting=0.998, p0=100.0, trace_max=None, adapt=True)")]
     fn new(
         structures: &Bound<'_, PyAny>,
         thetas: &Bound<'_, PyAny>,
-        horizon: Option<&Bound<'_, PyAny>>,
-        moves: Option<&Bound<'_, PyAny>>,
-        blocks: Option<&Bound<'_, PyAny>>,
-        q: Option<&Bound<'_, PyAny>>,
-        r_u: Option<&Bound<'_, PyAny>>,
-        r_du: Option<&Bound<'_, PyAny>>,
-        u_min: Option<&Bound<'_, PyAny>>,
-        u_max: Option<&Bound<'_, PyAny>>,
-        du_max: Option<&Bound<'_, PyAny>>,
-        gn_iterations: Option<&Bound<'_, PyAny>>,
-        decimation: Option<&Bound<'_, PyAny>>,
-        forgetting: Option<&Bound<'_, PyAny>>,
-        p0: Option<&Bound<'_, PyAny>>,
-        trace_max: Option<&Bound<'_, PyAny>>,
-        adapt: Option<&Bound<'_, PyAny>>,
+        kwargs: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
         guard(|| {
+            let mut kw = Kwargs::new("NampcKernel()", kwargs)?;
+            let nampc = NampcArgs::take(&mut kw)?;
+            let decimation = kw.take("decimation")?;
+            let forgetting = kw.take("forgetting")?;
+            let p0 = kw.take("p0")?;
+            let trace_max = kw.take("trace_max")?;
+            let adapt = kw.take("adapt")?;
+            kw.finish()?;
             let structs = structures_arg(structures)?;
             let first = structs
                 .first()
@@ -224,26 +216,13 @@ impl PyController {
             let (no, ni) = (first.n_outputs(), first.n_inputs());
             let sizes: Vec<usize> = structs.iter().map(Structure::n_params).collect();
             let th = thetas_arg(thetas, "thetas")?;
-            let nampc = NampcArgs {
-                horizon,
-                moves,
-                blocks,
-                q,
-                r_u,
-                r_du,
-                u_min,
-                u_max,
-                du_max,
-                gn_iterations,
-            }
-            .settings(no, ni)?;
             let settings = ControllerSettings {
-                nampc,
-                decimation: count_or(decimation, "decimation", 10)?,
-                forgetting: float_or(forgetting, "forgetting", 0.998)?,
-                p0: p0_list(p0, &sizes)?,
-                trace_max: trace_max_list(trace_max, sizes.len())?,
-                adapt: bool_or(adapt, "adapt", true)?,
+                nampc: nampc.settings(no, ni)?,
+                decimation: count_or(decimation.as_ref(), "decimation", 10)?,
+                forgetting: float_or(forgetting.as_ref(), "forgetting", 0.998)?,
+                p0: p0_list(p0.as_ref(), &sizes)?,
+                trace_max: trace_max_list(trace_max.as_ref(), sizes.len())?,
+                adapt: bool_or(adapt.as_ref(), "adapt", true)?,
             };
             let ctrl = Controller::new(structs, &th, settings).py()?;
             Ok(PyController::wrap(ctrl))

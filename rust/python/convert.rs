@@ -4,6 +4,7 @@ use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
     PyUntypedArrayMethods,
 };
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyComplex, PyDict, PyFloat, PyInt, PyString};
 
@@ -364,6 +365,61 @@ pub(super) fn histories(
         )));
     }
     Ok((yv, uv, ev, rows))
+}
+
+// ---------------------------------------------------------------- keyword arguments
+
+/// The keyword-only arguments of one call (its `**kwargs`), taken by name: the bindings with
+/// many settings declare them this way instead of one Rust parameter each, and keep the
+/// Python signature (`text_signature`) of named keyword-only parameters. Each
+/// [`Kwargs::take`] removes one name; [`Kwargs::finish`] refuses whatever is left with the
+/// `TypeError` Python raises for an unknown keyword.
+pub(super) struct Kwargs<'py> {
+    /// The function as Python names it in a `TypeError`, e.g. `"Nampc()"`.
+    func: &'static str,
+    /// A copy of the caller's keywords (not yet taken).
+    dict: Option<Bound<'py, PyDict>>,
+}
+
+impl<'py> Kwargs<'py> {
+    pub(super) fn new(func: &'static str, kwargs: Option<&Bound<'py, PyDict>>) -> PyResult<Self> {
+        let dict = kwargs.map(|d| d.copy()).transpose()?;
+        Ok(Kwargs { func, dict })
+    }
+
+    /// The value given for `name` (`None` when it was not given).
+    pub(super) fn take(&mut self, name: &str) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let Some(d) = &self.dict else {
+            return Ok(None);
+        };
+        let v = d.get_item(name)?;
+        if v.is_some() {
+            d.del_item(name)?;
+        }
+        Ok(v)
+    }
+
+    /// The value given for the required keyword `name`.
+    pub(super) fn required(&mut self, name: &str) -> PyResult<Bound<'py, PyAny>> {
+        self.take(name)?.ok_or_else(|| {
+            PyTypeError::new_err(format!(
+                "{} missing 1 required keyword-only argument: '{name}'",
+                self.func
+            ))
+        })
+    }
+
+    /// Refuse the keywords no `take` asked for.
+    pub(super) fn finish(self) -> PyResult<()> {
+        if let Some((key, _)) = self.dict.as_ref().and_then(|d| d.iter().next()) {
+            return Err(PyTypeError::new_err(format!(
+                "{} got an unexpected keyword argument {}",
+                self.func,
+                key.repr()?
+            )));
+        }
+        Ok(())
+    }
 }
 
 pub(super) fn blocks_arg(blocks: Option<&Bound<'_, PyAny>>, moves: usize) -> PyResult<Vec<usize>> {

@@ -18,9 +18,12 @@ use nampc::*;
 use narmax::*;
 use rls::*;
 
-/// Compiled core of tlfm-rs: NARMAX structures and systems, recursive least squares, the NAMPC
-/// step and the streaming NAMPC controller. Histories are 2-D float arrays, rows = time (oldest
-/// first), columns = channels; errors are the classes of ``tlfm_rs.errors``.
+/// The compiled kernels of tlfm-rs: NARMAX structures and systems (regressors, predictions and
+/// their Jacobian), recursive least squares and batch least squares, one NAMPC step (``Nampc``)
+/// and ``NampcKernel``, the closed-loop kernel a NAMPC controller calls once per tick (RLS on
+/// every model, then a NAMPC step, every ``decimation`` ticks). Histories are 2-D float arrays,
+/// rows = time (oldest first), columns = channels; errors are the classes of
+/// ``tlfm_rs.errors``.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -14,20 +14,36 @@ use super::narmax::*;
 use super::state::*;
 
 /// The NAMPC keyword arguments as the caller gave them (`None`: the default).
-pub(super) struct NampcArgs<'a, 'py> {
-    pub(super) horizon: Option<&'a Bound<'py, PyAny>>,
-    pub(super) moves: Option<&'a Bound<'py, PyAny>>,
-    pub(super) blocks: Option<&'a Bound<'py, PyAny>>,
-    pub(super) q: Option<&'a Bound<'py, PyAny>>,
-    pub(super) r_u: Option<&'a Bound<'py, PyAny>>,
-    pub(super) r_du: Option<&'a Bound<'py, PyAny>>,
-    pub(super) u_min: Option<&'a Bound<'py, PyAny>>,
-    pub(super) u_max: Option<&'a Bound<'py, PyAny>>,
-    pub(super) du_max: Option<&'a Bound<'py, PyAny>>,
-    pub(super) gn_iterations: Option<&'a Bound<'py, PyAny>>,
+pub(super) struct NampcArgs<'py> {
+    pub(super) horizon: Option<Bound<'py, PyAny>>,
+    pub(super) moves: Option<Bound<'py, PyAny>>,
+    pub(super) blocks: Option<Bound<'py, PyAny>>,
+    pub(super) q: Option<Bound<'py, PyAny>>,
+    pub(super) r_u: Option<Bound<'py, PyAny>>,
+    pub(super) r_du: Option<Bound<'py, PyAny>>,
+    pub(super) u_min: Option<Bound<'py, PyAny>>,
+    pub(super) u_max: Option<Bound<'py, PyAny>>,
+    pub(super) du_max: Option<Bound<'py, PyAny>>,
+    pub(super) gn_iterations: Option<Bound<'py, PyAny>>,
 }
 
-impl NampcArgs<'_, '_> {
+impl<'py> NampcArgs<'py> {
+    /// Take the NAMPC settings from the keywords of a call.
+    pub(super) fn take(kw: &mut Kwargs<'py>) -> PyResult<Self> {
+        Ok(NampcArgs {
+            horizon: kw.take("horizon")?,
+            moves: kw.take("moves")?,
+            blocks: kw.take("blocks")?,
+            q: kw.take("q")?,
+            r_u: kw.take("r_u")?,
+            r_du: kw.take("r_du")?,
+            u_min: kw.take("u_min")?,
+            u_max: kw.take("u_max")?,
+            du_max: kw.take("du_max")?,
+            gn_iterations: kw.take("gn_iterations")?,
+        })
+    }
+
     /// The validated settings (per-channel values: a float or a sequence).
     pub(super) fn settings(&self, no: usize, ni: usize) -> PyResult<NampcSettings> {
         let NampcArgs {
@@ -41,7 +57,13 @@ impl NampcArgs<'_, '_> {
             u_max,
             du_max,
             gn_iterations,
-        } = *self;
+        } = self;
+        let (horizon, moves, blocks, gn_iterations) = (
+            horizon.as_ref(),
+            moves.as_ref(),
+            blocks.as_ref(),
+            gn_iterations.as_ref(),
+        );
         let mut s = NampcSettings::defaults(no, ni);
         s.horizon = count_or(horizon, "horizon", s.horizon)?;
         let moves = count_or(moves, "moves", s.moves())?;
@@ -52,7 +74,7 @@ impl NampcArgs<'_, '_> {
                 s.blocks.len()
             )));
         }
-        let pick = |o: Option<&Bound<'_, PyAny>>, name: &str, n: usize, dflt: &Vec<f64>| match o {
+        let pick = |o: &Option<Bound<'_, PyAny>>, name: &str, n: usize, dflt: &Vec<f64>| match o {
             Some(v) if !v.is_none() => per_channel(v, name, n),
             _ => Ok(dflt.clone()),
         };
@@ -187,23 +209,12 @@ pub struct PyNampc {
 #[pymethods]
 impl PyNampc {
     #[new]
-    // pyo3 takes one Rust parameter per Python parameter of this signature
-    #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (system, *, horizon = None, moves = None, blocks = None, q = None, r_u = None, r_du = None, u_min = None, u_max = None, du_max = None, gn_iterations = None), text_signature = "(system, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1)")]
-    fn new(
-        system: &Bound<'_, PyAny>,
-        horizon: Option<&Bound<'_, PyAny>>,
-        moves: Option<&Bound<'_, PyAny>>,
-        blocks: Option<&Bound<'_, PyAny>>,
-        q: Option<&Bound<'_, PyAny>>,
-        r_u: Option<&Bound<'_, PyAny>>,
-        r_du: Option<&Bound<'_, PyAny>>,
-        u_min: Option<&Bound<'_, PyAny>>,
-        u_max: Option<&Bound<'_, PyAny>>,
-        du_max: Option<&Bound<'_, PyAny>>,
-        gn_iterations: Option<&Bound<'_, PyAny>>,
-    ) -> PyResult<Self> {
+    #[pyo3(signature = (system, **kwargs), text_signature = "(system, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1)")]
+    fn new(system: &Bound<'_, PyAny>, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         guard(|| {
+            let mut kw = Kwargs::new("Nampc()", kwargs)?;
+            let args = NampcArgs::take(&mut kw)?;
+            kw.finish()?;
             let system = system.downcast::<PySystem>().map_err(|_| {
                 setting_type_err(format!(
                     "system is of type {}, expected a NarmaxSystem",
@@ -211,19 +222,7 @@ impl PyNampc {
                 ))
             })?;
             let sys = system.get().inner.clone();
-            let settings = NampcArgs {
-                horizon,
-                moves,
-                blocks,
-                q,
-                r_u,
-                r_du,
-                u_min,
-                u_max,
-                du_max,
-                gn_iterations,
-            }
-            .settings(sys.n_outputs(), sys.n_inputs())?;
+            let settings = args.settings(sys.n_outputs(), sys.n_inputs())?;
             let nampc = Nampc::new(sys.clone(), settings.clone()).py()?;
             let solution = nampc.new_solution();
             Ok(PyNampc {

@@ -9,6 +9,10 @@ use crate::narmax::{History, IncrementSpec, PaperSpec, PolynomialSpec, Structure
 use super::convert::*;
 use super::errors::*;
 
+/// The predictions `(Np, n_outputs)` and Jacobian `(Np, n_outputs, n_decisions)` of
+/// `predict_moves`.
+type PredictionsAndJacobian<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray3<f64>>);
+
 /// One output's polynomial NARMAX model: its terms, the output it predicts and its target.
 ///
 /// A term is a product of factors such as ``y1[k-2]``, ``dy2[k-1]^2``, ``u1[k-1]`` or ``e1[k-1]``
@@ -177,30 +181,29 @@ impl PyStructure {
     /// -------
     /// NarmaxStructure
     #[staticmethod]
-    // pyo3 takes one Rust parameter per Python parameter of this signature
-    #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (output, *, ny = None, nu = None, ne = None, nonlinear = None, cross = None, n_outputs = None, n_inputs = None), text_signature = "(output, *, ny=2, nu=2, ne=0, nonlinear=False, cross=True, n_outputs=2, n_inputs=2)")]
-    fn increment(
-        output: &Bound<'_, PyAny>,
-        ny: Option<&Bound<'_, PyAny>>,
-        nu: Option<&Bound<'_, PyAny>>,
-        ne: Option<&Bound<'_, PyAny>>,
-        nonlinear: Option<&Bound<'_, PyAny>>,
-        cross: Option<&Bound<'_, PyAny>>,
-        n_outputs: Option<&Bound<'_, PyAny>>,
-        n_inputs: Option<&Bound<'_, PyAny>>,
-    ) -> PyResult<Self> {
+    #[pyo3(signature = (output, **kwargs), text_signature = "(output, *, ny=2, nu=2, ne=0, nonlinear=False, cross=True, n_outputs=2, n_inputs=2)")]
+    fn increment(output: &Bound<'_, PyAny>, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         guard(|| {
             let output = count_arg(output, "output")?;
+            let mut kw = Kwargs::new("increment()", kwargs)?;
             let d = IncrementSpec::default();
+            let mut count = |name, default| count_or(kw.take(name)?.as_ref(), name, default);
+            let (ny, nu, ne) = (count("ny", d.ny)?, count("nu", d.nu)?, count("ne", d.ne)?);
+            let (n_outputs, n_inputs) = (
+                count("n_outputs", d.n_outputs)?,
+                count("n_inputs", d.n_inputs)?,
+            );
+            let nonlinear = bool_or(kw.take("nonlinear")?.as_ref(), "nonlinear", d.nonlinear)?;
+            let cross = bool_or(kw.take("cross")?.as_ref(), "cross", d.cross)?;
+            kw.finish()?;
             let spec = IncrementSpec {
-                ny: count_or(ny, "ny", d.ny)?,
-                nu: count_or(nu, "nu", d.nu)?,
-                ne: count_or(ne, "ne", d.ne)?,
-                nonlinear: bool_or(nonlinear, "nonlinear", d.nonlinear)?,
-                cross: bool_or(cross, "cross", d.cross)?,
-                n_outputs: count_or(n_outputs, "n_outputs", d.n_outputs)?,
-                n_inputs: count_or(n_inputs, "n_inputs", d.n_inputs)?,
+                ny,
+                nu,
+                ne,
+                nonlinear,
+                cross,
+                n_outputs,
+                n_inputs,
             };
             let inner = Structure::increment(output, spec).py()?;
             Ok(PyStructure { inner })
@@ -523,34 +526,35 @@ impl PySystem {
     /// predictions : (Np, n_outputs) float64 array
     /// jacobian : (Np, n_outputs, n_inputs * Nc) float64 array
     ///     d prediction / d du, input-major columns.
-    // pyo3 takes one Rust parameter per Python parameter of this signature
-    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
-    #[pyo3(signature = (thetas, y_hist, u_hist, e_hist, du, *, horizon, blocks = None), text_signature = "($self, thetas, y_hist, u_hist, e_hist, du, *, horizon, blocks=None)")]
+    #[pyo3(signature = (thetas, y_hist, u_hist, e_hist, du, **kwargs), text_signature = "($self, thetas, y_hist, u_hist, e_hist, du, *, horizon, blocks=None)")]
     fn predict_moves<'py>(
         &self,
-        py: Python<'py>,
         thetas: &Bound<'py, PyAny>,
         y_hist: &Bound<'py, PyAny>,
         u_hist: &Bound<'py, PyAny>,
         e_hist: &Bound<'py, PyAny>,
         du: &Bound<'py, PyAny>,
-        horizon: &Bound<'py, PyAny>,
-        blocks: Option<&Bound<'py, PyAny>>,
-    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray3<f64>>)> {
+        kwargs: Option<&Bound<'py, PyDict>>,
+    ) -> PyResult<PredictionsAndJacobian<'py>> {
+        let py = thetas.py();
         guard(|| {
+            let mut kw = Kwargs::new("predict_moves()", kwargs)?;
+            let horizon = kw.required("horizon")?;
+            let blocks = kw.take("blocks")?;
+            kw.finish()?;
             let sys = &self.inner;
             let th = thetas_arg(thetas, "thetas")?;
             let (y, u, e, rows) =
                 histories(y_hist, u_hist, e_hist, sys.n_outputs(), sys.n_inputs())?;
             let (duv, _, nc) = arr2(du, "du", Some(sys.n_inputs()), None)?;
-            let blocks = blocks_arg(blocks, nc)?;
+            let blocks = blocks_arg(blocks.as_ref(), nc)?;
             if blocks.len() != nc {
                 return Err(shape_err(format!(
                     "blocks has {} entries, expected {nc} (columns of du)",
                     blocks.len()
                 )));
             }
-            let np = count_arg(horizon, "horizon")?;
+            let np = count_arg(&horizon, "horizon")?;
             let work = np
                 .saturating_mul(sys.n_params().iter().sum::<usize>())
                 .saturating_mul(nc.max(1));

@@ -125,16 +125,16 @@ pub(super) fn nampc_settings_from_state(
     let blocks = state_item(d, "blocks")?;
     let moves = blocks.len()?;
     NampcArgs {
-        horizon: Some(&state_item(d, "horizon")?),
-        moves: Some(&moves.into_pyobject(d.py())?.into_any()),
-        blocks: Some(&blocks),
-        q: Some(&state_item(d, "q")?),
-        r_u: Some(&state_item(d, "r_u")?),
-        r_du: Some(&state_item(d, "r_du")?),
-        u_min: Some(&state_item(d, "u_min")?),
-        u_max: Some(&state_item(d, "u_max")?),
-        du_max: Some(&state_item(d, "du_max")?),
-        gn_iterations: Some(&state_item(d, "gn_iterations")?),
+        horizon: Some(state_item(d, "horizon")?),
+        moves: Some(moves.into_pyobject(d.py())?.into_any()),
+        blocks: Some(blocks),
+        q: Some(state_item(d, "q")?),
+        r_u: Some(state_item(d, "r_u")?),
+        r_du: Some(state_item(d, "r_du")?),
+        u_min: Some(state_item(d, "u_min")?),
+        u_max: Some(state_item(d, "u_max")?),
+        du_max: Some(state_item(d, "du_max")?),
+        gn_iterations: Some(state_item(d, "gn_iterations")?),
     }
     .settings(no, ni)
 }
