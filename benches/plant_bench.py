@@ -7,12 +7,13 @@ run (8000 steps) of the paper's quintic reference under a simple joint PD, each 
 of several repetitions, with the load average before and after.  Run with
 ``python benches/plant_bench.py [--repeat 11] [--modes 2]``.
 
-Target: <= 20 us per step.  Measured with ``--repeat 11`` at load average 8.8-9.3 on the
-shared 2-core machine: 22.6 us median CPU time per step (79 us wall; the reference form 1.9x
-slower in the same run), so missed by about 10 % in CPU time; not measured quiet.  Where the
-time goes (``perf record`` of 1e5 steps): 57 % Python interpreter (about 60 float operations
-per evaluation and the lists they travel in), 16 % numpy call and conversion overhead, 13 %
-OpenBLAS; each evaluation makes five small numpy / LAPACK calls (docs/plant.md, "Speed").
+Target: <= 20 us per step.  Measured with ``--repeat 11`` on the shared 2-core machine: at
+load average 3.1, 21.7 us median CPU time per step, 24.2 us wall (min 21.5), the reference form
+2.0x slower in the same run; at load 8.8-9.3, 22.6 us CPU (79 us wall).  So missed by about
+8 %; not measured quiet.  Where the time goes (``perf record`` of 1e5 steps): 57 % Python
+interpreter (about 60 float operations per evaluation and the lists they travel in), 16 %
+numpy call and conversion overhead, 13 % OpenBLAS; each evaluation makes five small numpy /
+LAPACK calls (docs/plant.md, "Speed").
 """
 
 from __future__ import annotations
