@@ -59,6 +59,11 @@ from tlfm_rs.errors import SettingError
         ["compare", "--json", ""],
         ["compare", "--json", "/proc/nosuch/y.json"],
         ["paper", "--out", ""],
+        ["paper", "--checks-seeds", "0,1"],
+        ["paper", "--checks", "--checks-seeds", "x"],
+        ["paper", "--checks", "--checks-seeds", ","],
+        ["paper", "--checks", "--checks-seeds=-1"],
+        ["paper", "--checks", "yes"],
         ["nosuch"],
         [],
     ],
@@ -401,3 +406,41 @@ def test_controllers_do_not_import_identification():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_paper_checks_add_their_section_with_their_own_grid(tmp_path, capsys, monkeypatch,
+                                                            fake_result):
+    """``paper --checks`` runs the checks' grid (every baseline, 8 s, tuned presets) whatever
+    --controllers and --duration say, and the report gets its section (fake runs)."""
+    from tlfm_rs import report
+    from tlfm_rs.report import checks
+
+    seen: list[list] = []
+
+    def fake_run_jobs(jobs, *, workers=2, progress=None, scheduler=None, on_scenario=None):
+        seen.append(list(jobs))
+        out: dict = {}
+        for job in jobs:
+            out.setdefault(job.scenario, {})[job.row] = fake_result(
+                job.controller, 1.0 if job.controller == "nampc" else 2.0)
+        return out
+
+    monkeypatch.setattr(report, "run_jobs", fake_run_jobs)
+    monkeypatch.setattr(checks, "run_jobs", fake_run_jobs)
+    rc = main(["paper", "--controllers", "pd", "--duration", "0.2", "--no-extra", "--jobs", "1",
+               "--no-progress", "--checks", "--checks-seeds", "4", "--out", str(tmp_path)])
+    assert rc == 0, capsys.readouterr().err
+    study, grid = seen
+    assert {j.controller for j in study} == {"pd"}
+    assert [j.controller for j in grid[:4]] == ["nampc", "stc", "nac", "pdff"]
+    assert all(not j.options and "duration" not in j.kwargs for j in grid)
+    assert {j.kwargs["sensors"].seed for j in grid if "sensors" in j.kwargs} == {4}
+    text = (tmp_path / "report.md").read_text()
+    assert "# Acceptance checks of NAMPC's default" in text and "seeds 4 wherever" in text
+    assert "| noise-free 0.157 kg |" in text
+    assert len(json.loads((tmp_path / "results.json").read_text())["checks"]["lines"]) == 26
+    seen.clear()
+    assert main(["paper", "--controllers", "pd", "--duration", "0.2", "--no-extra", "--jobs",
+                 "1", "--no-progress", "--out", str(tmp_path)]) == 0
+    assert len(seen) == 1  # no --checks: the study only
+    assert "Acceptance checks" not in (tmp_path / "report.md").read_text()

@@ -327,3 +327,66 @@ def test_plot_order_and_scale_helpers():
     assert report.figures._zoomed(["stc", "nac"], peaks) == []  # within 10x: no zoom
     peaks["stc"] = 1e3
     assert report.figures._off_scale(res, peaks) == {"stc"}
+
+
+# ---- the acceptance checks' section ----------------------------------------------------------
+
+
+def _fake_check_runs(fake_result) -> dict[str, dict[str, ScenarioResult]]:
+    """Every scenario of the checks' grid: NAMPC at scale 1, the baselines at scale 2 (a 1 s
+    record, so nothing is measured 2 s after the move)."""
+    from tlfm_rs.report.checks import BASELINES, CHALLENGER, SEEDS, check_scenarios
+
+    return {key: {name: fake_result(name, 1.0 if name == CHALLENGER else 2.0)
+                  for name in (CHALLENGER, *BASELINES)} for key in check_scenarios(SEEDS)}
+
+
+def test_report_adds_the_checks_section_after_the_claim_check(tmp_path, fake_result):
+    from tlfm_rs.report.checks import SEEDS, CheckReport, check_lines, evaluate, measure
+
+    runs = _fake_check_runs(fake_result)
+    measurements = {k: {n: measure(r) for n, r in rows.items()} for k, rows in runs.items()}
+    checks = CheckReport(evaluate(measurements, check_lines(SEEDS)), measurements, SEEDS,
+                         ("nampc", "stc", "nac", "pdff"), elapsed_s=12.0, workers=2)
+    study = {"payload_0.157": {n: fake_result(n, s) for n, s in
+                               (("nampc", 1.0), ("stc", 2.0), ("nac", 3.0))}}
+    path = write_report(tmp_path, study, checks=checks)
+    text = path.read_text()
+    head = "# Acceptance checks of NAMPC's default"
+    assert text.index("# Claim check") < text.index(head)
+    section = text[text.index(head):]
+    # the payload-change lines fail: a 1 s record has no sample 2 s after the move
+    assert "Lines held: **18 of 26**." in section
+    assert "baselines (STC, NAC, PD+FF)" in section and "200 runs, 12 s wall time" in section
+    row = next(r for r in section.splitlines() if r.startswith("| noise 0.0002 rad, 0.457 kg |"))
+    assert "| pass |" in row and "at 3 of 3 seeds" in row
+    nampc = measurements["noise 0.0002 rad, 0.457 kg, seed 0"]["nampc"]["link2_max_mm"]
+    assert f"NAMPC {nampc:.3g} mm vs STC {2 * nampc:.3g}" in row
+    row = next(r for r in section.splitlines() if r.startswith("| model 0.157 kg, arm 1.0 kg |"))
+    assert "| **FAIL** |" in row and "late link-2 deflection (from 6 s) nan mm" in row
+    doc = json.loads((tmp_path / "results.json").read_text())["checks"]
+    assert [line["key"] for line in doc["lines"]] == [x.key for x in check_lines(SEEDS)]
+    assert sum(line["passed"] for line in doc["lines"]) == 18
+    assert set(doc["measurements"]) == set(runs)
+    # without checks: no section, no key
+    write_report(tmp_path, study)
+    assert head not in (tmp_path / "report.md").read_text()
+    assert "checks" not in json.loads((tmp_path / "results.json").read_text())
+
+
+@pytest.mark.slow
+def test_checks_section_from_real_runs(tmp_path):
+    """One line run for real (4 runs of 8 s) through run_checks, rendered in the report."""
+    from tlfm_rs.report.checks import run_checks
+
+    checks = run_checks(lines=["noise-free 0.157 kg"], workers=1, keep_results=True)
+    assert set(checks.measurements) == {"noise-free 0.157 kg"}
+    rows = checks.results["noise-free 0.157 kg"]
+    assert set(rows) == {"nampc", "stc", "nac", "pdff"}
+    assert all(r.scenario["duration"] == 8.0 for r in rows.values())
+    text = write_report(tmp_path, checks.results, checks=checks).read_text()
+    row = next(r for r in text.splitlines() if r.startswith("| noise-free 0.157 kg |"))
+    v = checks.verdict("noise-free 0.157 kg")
+    assert ("| pass |" if v.passed else "| **FAIL** |") in row
+    m = checks.measurements["noise-free 0.157 kg"]
+    assert f"NAMPC {m['nampc']['link2_max_mm']:.3g} mm vs STC {m['stc']['link2_max_mm']:.3g}" in row

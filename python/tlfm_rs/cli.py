@@ -14,7 +14,8 @@
 ``tlfm-rs paper``
     The paper study (both payloads and the payload switch, all controllers, then the extra
     scenarios beyond the paper unless ``--no-extra``): Markdown report, figures, per-run data;
-    see :func:`tlfm_rs.report.run_paper`.
+    see :func:`tlfm_rs.report.run_paper`.  ``--checks`` adds the acceptance checks of NAMPC's
+    default (:mod:`tlfm_rs.report.checks`).
 
 Bad arguments print one line to stderr and exit with status 2 (no traceback), before any
 simulation starts: every output path is checked first (a creatable directory, a writable file,
@@ -258,6 +259,13 @@ def build_parser() -> argparse.ArgumentParser:
     pap.add_argument("--no-progress", action="store_true", help="no progress bar")
     pap.add_argument("--no-extra", action="store_true",
                      help="only the paper's three scenarios (no extra scenarios beyond it)")
+    pap.add_argument("--checks", action="store_true",
+                     help="also run the acceptance checks of NAMPC's default (their own grid: "
+                     "8 s runs of nampc, stc, nac and pdff at their tuned presets, whatever "
+                     "--controllers and --duration say; about 200 runs) and add their section "
+                     "to the report")
+    pap.add_argument("--checks-seeds", type=_seeds, default=None, metavar="N,N,...",
+                     help="seeds of the checks' noise scenarios, with --checks (default 0,1,2)")
 
     swp = sub.add_parser(
         "sweep",
@@ -550,14 +558,20 @@ def _tune(args: argparse.Namespace) -> int:
 
 def _paper(args: argparse.Namespace) -> int:
     from tlfm_rs.report import run_paper
+    from tlfm_rs.report.checks import BASELINES, CHALLENGER, SEEDS
 
     _check_controllers(args.controllers)
+    if args.checks_seeds is not None and not args.checks:
+        raise UsageError("tlfm-rs: error: --checks-seeds needs --checks")
+    if args.checks:
+        _check_controllers([CHALLENGER, *BASELINES])
     out = _output_dir(args.out, "--out")
     start = time.perf_counter()
     path = run_paper(out, controllers=args.controllers, workers=args.jobs,
                      scheduler=args.scheduler,
                      progress=not args.no_progress, duration=args.duration,
-                     extra=not args.no_extra, save_runs=args.save_runs)
+                     extra=not args.no_extra, save_runs=args.save_runs, checks=args.checks,
+                     check_seeds=SEEDS if args.checks_seeds is None else args.checks_seeds)
     print(f"report: {path}  ({time.perf_counter() - start:.1f} s)")
     print(f"wrote {path}, {out / 'results.json'}, {out / 'figures'}"
           + (f", {out / 'runs'}" if args.save_runs else ""))

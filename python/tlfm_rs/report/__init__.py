@@ -13,15 +13,20 @@ mismatch (every controller starts from the model identified at 0.157 kg while th
 quantisation and strain-gauge noise), under which every model is identified through the same
 sensors.  The paper's switch at 4 s comes after the move, when the arm needs no torque, so it
 tests little; these make the adaptation do work.
+
+With ``checks=True`` (``tlfm-rs paper --checks``) the acceptance checks of NAMPC's default
+(:mod:`tlfm_rs.report.checks`) run after the study and get their own section of the report.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TextIO
 
+from tlfm_rs.report.checks import SEEDS as CHECK_SEEDS
+from tlfm_rs.report.checks import CheckReport, run_checks
 from tlfm_rs.report.figures import DEFAULT_CONTROLLER, comparison_figures
 from tlfm_rs.report.jobs import (
     COMMON_VARIANTS,
@@ -50,6 +55,7 @@ from tlfm_rs.scenario import ScenarioResult
 from tlfm_rs.scenario.result import _scenario_label
 
 __all__ = [
+    "CHECK_SEEDS",
     "CLAIM_METRICS",
     "COMMON_VARIANTS",
     "DEFAULT_CONTROLLER",
@@ -61,6 +67,7 @@ __all__ = [
     "PAPER_SCENARIOS",
     "SEED_TAG",
     "TIE_FACTOR",
+    "CheckReport",
     "ExtraScenario",
     "Job",
     "Progress",
@@ -70,6 +77,7 @@ __all__ = [
     "comparison_figures",
     "deflection_floor",
     "json_ready",
+    "run_checks",
     "run_jobs",
     "run_paper",
     "study_jobs",
@@ -88,6 +96,8 @@ def run_paper(
     save_runs: bool = False,
     stream: TextIO | None = None,
     extra: bool = True,
+    checks: bool = False,
+    check_seeds: Sequence[int] = CHECK_SEEDS,
 ) -> Path:
     """Run the paper study and write report, figures, results.json (and, on request, runs).
 
@@ -116,6 +126,13 @@ def run_paper(
     extra : bool
         Also run the scenarios beyond the paper (:data:`EXTRA_SCENARIOS`), reported after the
         paper's three.
+    checks : bool
+        Also run the acceptance checks of NAMPC's default (:mod:`tlfm_rs.report.checks`:
+        their own grid of 8 s runs of NAMPC and every baseline at its tuned preset, whatever
+        ``controllers`` and ``duration`` are) after the study, and add their section to the
+        report and ``"checks"`` to ``results.json``.
+    check_seeds : sequence of int
+        Seeds of the checks' noise scenarios (default 0, 1, 2).
 
     Returns
     -------
@@ -155,5 +172,10 @@ def run_paper(
                 res.save(out / "runs" / f"{key}_{name}")
 
     runs = run_jobs(jobs, workers=workers, progress=bar, scheduler=scheduler, on_scenario=draw)
-    return write_report(out, runs, figures=figures, elapsed_s=time.perf_counter() - start,
-                        workers=workers, extra_scenarios=extras)
+    elapsed = time.perf_counter() - start
+    found = None
+    if checks:
+        found = run_checks(seeds=check_seeds, workers=workers, scheduler=scheduler,
+                           progress=progress, stream=stream)
+    return write_report(out, runs, figures=figures, elapsed_s=elapsed,
+                        workers=workers, extra_scenarios=extras, checks=found)

@@ -13,6 +13,7 @@ import numpy as np
 
 from tlfm_rs.params import PlantParams
 from tlfm_rs.plant import FlexibleArm
+from tlfm_rs.report.checks import CheckReport, checks_markdown
 from tlfm_rs.report.jobs import SEED_TAG, ExtraScenario, _variants
 from tlfm_rs.report.paper import PAPER_RESULTS
 from tlfm_rs.scenario import ScenarioResult, paper_reference
@@ -365,6 +366,7 @@ def write_report(
     elapsed_s: float | None = None,
     workers: int | None = None,
     extra_scenarios: dict[str, ExtraScenario] | None = None,
+    checks: CheckReport | None = None,
 ) -> Path:
     """Write ``report.md`` (and ``results.json``) for a set of scenario runs.
 
@@ -385,6 +387,10 @@ def write_report(
         paper: they are written after the others under "Beyond the paper", with their title
         and description, without the paper's values, and with their variant rows named and
         checked against the paper's claim too.
+    checks : CheckReport, optional
+        The acceptance checks of NAMPC's default (:func:`tlfm_rs.report.checks.run_checks`):
+        their section follows the claim check, and ``results.json`` gets them as
+        ``"checks"``.
 
     Returns
     -------
@@ -504,6 +510,8 @@ def write_report(
             lines.append(f"![{key} {fkey}]({rel})")
         lines.append("")
     lines += claim_check_lines(all_metrics, titles=_titles(runs, extras))
+    if checks is not None:
+        lines += checks_markdown(checks)
     lines += [
         "## Reading the numbers",
         "",
@@ -520,7 +528,8 @@ def write_report(
     (out / "results.json").write_text(
         json.dumps(json_ready({"scenarios": scenarios,
                                "results": {k: all_metrics[k] for k in ordered},
-                               "extra_scenarios": list(extras)}),
+                               "extra_scenarios": list(extras),
+                               **({"checks": checks.to_json()} if checks is not None else {})}),
                    indent=2, allow_nan=False),
         encoding="utf-8",
     )
