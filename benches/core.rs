@@ -1,6 +1,7 @@
 //! Criterion benches of the per-tick kernels on the study's models (`cargo bench --bench core`),
 //! from the fixture `benches/study_models.json` (`benches/make_fixture.py`): the RLS update
-//! (n = 28), the prediction + Jacobian (horizon 30, 3 moves), the control tick at horizon 30
+//! (n = 28) of the core's flat buffers and the same update on nalgebra types
+//! (`benches/common/rls_nalgebra.rs`) in one group, the prediction + Jacobian (horizon 30, 3 moves), the control tick at horizon 30
 //! with 3 and 5 moves, the same with the input-nonlinear models, the decimation-1 tick at
 //! horizon 300 with 3 blocked moves, and the plain-Rust floor (`benches/common/floor.rs`) in
 //! the same group as the ticks. `cargo bench --bench floor` prints the tick and floor medians
@@ -9,12 +10,14 @@
 mod common;
 
 use std::hint::black_box;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion};
 
 use _core::{InitialCovariance, Predictor, Rls};
+use common::rls_nalgebra::NalgebraRls;
 use common::{Fixture, FloorReplay, Replay};
+use nalgebra::DVector;
 
 /// Regression rows of the study's models along the recorded closed loop of `case`.
 fn study_regressors(fx: &Fixture, case: &str) -> Vec<(Vec<f64>, Vec<f64>, usize)> {
@@ -37,18 +40,70 @@ fn rls_update(c: &mut Criterion) {
     let rows = study_regressors(&fx, "np30_nc3");
     let (phi, target, n) = &rows[0];
     let theta = fx.model("study").thetas[0].clone();
-    let mut rls = Rls::new(*n, lam, InitialCovariance::Scalar(p0), None, Some(theta)).unwrap();
     let m = target.len();
-    let mut k = 0;
-    c.bench_function("study_rls_update_n28", |b| {
-        b.iter(|| {
-            k = (k + 1) % m;
-            black_box(
-                rls.update(black_box(&phi[k * n..(k + 1) * n]), target[k])
-                    .unwrap(),
-            )
+    let fresh = Rls::new(
+        *n,
+        lam,
+        InitialCovariance::Scalar(p0),
+        None,
+        Some(theta.clone()),
+    )
+    .unwrap();
+    let fresh_na = NalgebraRls::new(&theta, lam, p0);
+    let phis: Vec<DVector<f64>> = (0..m)
+        .map(|k| DVector::from_column_slice(&phi[k * n..(k + 1) * n]))
+        .collect();
+    // the same update: the two forms agree along the whole record before either is timed
+    let (mut a, mut b) = (fresh.clone(), fresh_na.clone());
+    for k in 0..m {
+        a.update(&phi[k * n..(k + 1) * n], target[k]).unwrap();
+        b.update(&phis[k], target[k]).unwrap();
+    }
+    let scale = a.theta().iter().fold(1.0f64, |s, v| s.max(v.abs()));
+    for (x, y) in a.theta().iter().zip(b.theta()) {
+        assert!(
+            (x - y).abs() <= 1e-9 * scale,
+            "nalgebra form differs: {x} vs {y}"
+        );
+    }
+    // both restart at the end of the record (outside the timed part)
+    let mut g = c.benchmark_group("study_rls_update_n28");
+    let (mut rls, mut k) = (fresh.clone(), 0);
+    g.bench_function("flat_buffers", |bch| {
+        bch.iter_custom(|iters| {
+            let mut t = Duration::ZERO;
+            for _ in 0..iters {
+                if k == m {
+                    (rls, k) = (fresh.clone(), 0);
+                }
+                let t0 = Instant::now();
+                black_box(
+                    rls.update(black_box(&phi[k * n..(k + 1) * n]), target[k])
+                        .unwrap(),
+                );
+                t += t0.elapsed();
+                k += 1;
+            }
+            t
         })
     });
+    let (mut rls, mut k) = (fresh_na.clone(), 0);
+    g.bench_function("nalgebra", |bch| {
+        bch.iter_custom(|iters| {
+            let mut t = Duration::ZERO;
+            for _ in 0..iters {
+                if k == m {
+                    (rls, k) = (fresh_na.clone(), 0);
+                }
+                let t0 = Instant::now();
+                black_box(rls.update(black_box(&phis[k]), target[k]).unwrap());
+                t += t0.elapsed();
+                k += 1;
+            }
+            t
+        })
+    });
+    g.finish();
 }
 
 fn predict_jacobian(c: &mut Criterion) {

@@ -4,6 +4,7 @@
 
 pub mod fixture;
 pub mod floor;
+pub mod rls_nalgebra;
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
