@@ -36,14 +36,17 @@ of natural frequency ``bandwidth_hz`` and damping ``damping`` and its other pole
 deadbeat and unstable on this arm).  ``B``'s zeros (the sampled non-minimum-phase zero of the
 tip-angle output) are not cancelled.
 
-**Control law** (velocity form, reference through the integral and proportional paths, never
-through the derivative: no derivative kick)::
+**Control law** (velocity form; the reference enters the integral path fully and the
+proportional and derivative paths with the weights ``b`` = ``setpoint_weight`` and
+``c`` = ``derivative_weight``)::
 
-    X_i Δv_i(t) = Y_i(1)·r_i(t+1) + b·K_i·Δr_i(t+1) − Y_i(z⁻¹) y_i(t)
-    u(t) = sat(u(t−1) + D Δv(t))
+    X_i Δv_i(t) = Y_i(1)·r_i(t+1) + b·K_i·Δr_i(t+1) + c·y_i2·Δ²r_i(t+1) − Y_i(z⁻¹) y_i(t)
+    u(t) = sat(u_fb(t−1) + D Δv(t) + u_ff(t)),    u_fb(t) = u(t) − u_ff(t)
 
-``r(t+1)`` (from the preview) makes up for the model's one-sample input delay.  Saturating the
-accumulated torque makes the velocity form its own anti-windup.
+with ``K_i = −(y_i1 + 2 y_i2)`` the proportional coefficient of ``Y_i`` and ``u_ff`` the
+model-based feedforward of the reference (``feedforward_gain``; zero by default).  ``r(t+1)``
+(from the preview) makes up for the model's one-sample input delay.  Saturating the accumulated
+torque makes the velocity form its own anti-windup.
 """
 
 from __future__ import annotations
@@ -256,10 +259,11 @@ class StcController:
     setpoint_weight : float
         ``b`` in ``[0, 1]``: share of the reference in the proportional path.
     derivative_weight : float
-        ``c`` in ``[0, 1]``: share of the reference in the derivative path (default 0: no
-        derivative kick for step references).  Default 1, the paper's eq. 46 (the PID acts on
-        the error): the paper's reference is a smooth quintic, so there is no kick, and the
-        reference's rate and acceleration drive the loop ahead of the error (docs/baselines.md).
+        ``c`` in ``[0, 1]``: share of the reference in the derivative path.  Default 1, the
+        paper's eq. 46 (the PID acts on the error): the paper's reference is a smooth quintic,
+        so there is no kick, and the reference's rate and acceleration drive the loop ahead of
+        the error.  0 keeps the reference out of the derivative path (no derivative kick on a
+        step reference; docs/baselines.md).
     decouple : bool
         Use the static decoupler ``D`` (False: ``D = I``, fully decentralised).
     forgetting, p0, trace_max : float
