@@ -185,11 +185,25 @@ class PlantParams:
 
     # ------------------------------------------------------------------ derived
     def with_payload(self, kg: float, inertia: float | None = None) -> PlantParams:
-        """Copy with another payload mass (kg).
+        """Copy with another payload mass.
 
-        The payload inertia (kg m^2) is ``inertia`` if given; otherwise it is scaled with the
-        mass (same block geometry, ``Jp`` proportional to ``Mp``), or kept if the current
-        payload is zero.
+        Parameters
+        ----------
+        kg : float
+            Payload mass ``Mp``, kg.
+        inertia : float, optional
+            Payload rotary inertia ``Jp``, kg m^2.  Default: scaled with the mass (same block
+            geometry, ``Jp`` proportional to ``Mp``), or kept if the current payload is zero.
+
+        Returns
+        -------
+        PlantParams
+            The new record; ``self`` is unchanged.
+
+        Raises
+        ------
+        SettingError
+            If ``kg`` or ``inertia`` is not a finite real number, or is negative.
         """
         kg = real(kg, "payload")
         if inertia is None:

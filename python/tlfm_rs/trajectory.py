@@ -73,8 +73,24 @@ def paper_reference(
     td: float = 4.0,
     start: Sequence[float] | np.ndarray = (0.0, 0.0),
 ) -> np.ndarray:
-    """The angles of :func:`quintic_reference` alone: shape ``(N, 2)``, rad.
+    """The angles of :func:`quintic_reference` alone: the reference of the scenario runner.
 
-    This is the reference the scenario runner offers every controller (tip angles).
+    Parameters
+    ----------
+    t : float or array_like
+        Time(s) in s, a scalar or shape (N,).
+    target, td, start
+        Final angles (rad), move duration (s) and initial angles (rad), as in
+        :func:`quintic_reference`.
+
+    Returns
+    -------
+    numpy.ndarray
+        Reference tip angles ``θ_r(t)``, shape ``(N, 2)`` (``N = 1`` for a scalar ``t``), rad.
+
+    Raises
+    ------
+    ShapeError, SettingError
+        As :func:`quintic_reference`.
     """
     return quintic_reference(t, target=target, td=td, start=start)[0]
