@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> dict:
                           seeds=args.seeds, duration=args.duration)
     start = time.perf_counter()
     stats = run_sweep(grid, args.out, workers=args.workers, progress=not args.short)
-    summary = write_summary(args.out, stats=stats)
+    summary = write_summary(args.out, stats=stats, grid=grid)
     wall = time.perf_counter() - start
     print(json.dumps({"sweep": stats, "wall_s": wall, "ranking": summary["ranking"],
                       "figures": summary["figures"]}, indent=2, default=str))

@@ -458,6 +458,29 @@ def test_summary_figures_and_ranking(reference_dir):
 
 
 @pytest.mark.slow
+def test_summary_of_a_grid_leaves_out_rows_of_other_settings(reference_dir, tmp_path):
+    import shutil
+
+    from tlfm_rs.sweep.store import _RowLog
+
+    out = tmp_path / "resumed"
+    shutil.copytree(reference_dir, out)
+    ref = load_results(reference_dir).to_pylist()
+    pd_row = next(r for r in ref if r["controller"] == "pd")
+    log = _RowLog(out)  # a row stored under an older preset: another key, another result
+    log.write({**pd_row, "key": "job-0123456789abcdef", "max_link2_error_mm": 1e6})
+    log.close()
+    grid = Grid.from_axes(**AXES)
+    summary = write_summary(out, grid=grid)
+    assert summary["rows"] == 8 and summary["other_rows"] == 1
+    assert summary["ranking"]["pd"]["worst"] < 1e6
+    assert summary["ranking"] == write_summary(reference_dir, grid=grid)["ranking"]
+    assert "1 stored rows of other settings" in (out / "summary.md").read_text()
+    pooled = write_summary(out)  # without the grid: every stored row
+    assert pooled["rows"] == 9 and pooled["ranking"]["pd"]["worst"] == 1e6
+
+
+@pytest.mark.slow
 def test_cli_sweep_json_resumes_from_stored_rows(reference_dir, capsys):
     assert main(_cli_args(reference_dir, "0") + ["--json"]) == 0
     out = json.loads(capsys.readouterr().out)

@@ -618,7 +618,7 @@ def _sweep(args: argparse.Namespace) -> int:
                       progress=not args.no_progress and not args.json,
                       retry_errors=args.retry_errors, batch=args.batch)
     summary = write_summary(out, metric=metric, x_axis=args.x_axis, y_axis=args.y_axis,
-                            stats=stats)
+                            stats=stats, grid=grid)
     if args.json:
         print(json.dumps(_json_safe({"sweep": stats, "summary": summary}), indent=2))
         return 0

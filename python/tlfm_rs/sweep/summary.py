@@ -253,6 +253,7 @@ def write_summary(
     x_axis: str | None = None,
     y_axis: str | None = None,
     stats: dict[str, Any] | None = None,
+    grid: Any = None,
 ) -> dict[str, Any]:
     """Robustness maps, box plots, ranking table and ``summary.md`` of a sweep directory.
 
@@ -267,12 +268,17 @@ def write_summary(
         (payload and noise when both do).
     stats : dict, optional
         The return value of :func:`run_sweep`, quoted in the summary.
+    grid : Grid or sequence of SweepJob, optional
+        Summarise only the rows of these jobs (their keys).  A directory resumed after a
+        setting changed (a preset, a default, the package version) also holds rows under
+        the old keys; without ``grid`` every stored row is summarised.
 
     Returns
     -------
     dict
         JSON-ready summary: ``metric``, ``rows``, ``errors``, ``unstable``, ``ranking`` (per
-        controller: median, worst, unstable, errors), ``figures`` and ``summary_md`` paths.
+        controller: median, worst, unstable, errors), ``other_rows`` (stored rows left out:
+        not jobs of ``grid``), ``figures`` and ``summary_md`` paths.
 
     Raises
     ------
@@ -281,8 +287,15 @@ def write_summary(
     """
     out = Path(out_dir)
     rows = load_results(out).to_pylist()
+    other = 0
+    if grid is not None:
+        from tlfm_rs.sweep.grid import Grid
+
+        keys = {j.key for j in (grid.jobs() if isinstance(grid, Grid) else grid)}
+        kept = [r for r in rows if r["key"] in keys]
+        other, rows = len(rows) - len(kept), kept
     if not rows:
-        raise SettingError(f"no results in {out}")
+        raise SettingError(f"no results in {out}" + (" for this grid" if other else ""))
     numeric = {k for r in rows for k, v in r.items()
                if isinstance(v, (int, float)) and not isinstance(v, bool)}
     if metric not in numeric:
@@ -305,13 +318,14 @@ def write_summary(
                               x_axis=x_axis)),
     }
     rank = ranking(rows, metric)
-    md = _summary_md(rows, rank, figures, out, metric, x_axis, y_axis, stats)
+    md = _summary_md(rows, rank, figures, out, metric, x_axis, y_axis, stats, other)
     (out / "summary.md").write_text(md, encoding="utf-8")
     return {
         "metric": metric,
         "rows": len(rows),
         "errors": sum(1 for r in rows if r.get("error")),
         "unstable": sum(1 for r in rows if not r.get("stable")),
+        "other_rows": other,
         "axes": {"x": x_axis, "y": y_axis},
         "ranking": {c: {k: rank["overall"][c][k] for k in ("median", "worst", "unstable",
                                                             "errors", "n")}
@@ -323,7 +337,7 @@ def write_summary(
 
 def _summary_md(rows: list[dict[str, Any]], rank: dict[str, Any], figures: dict[str, str],
                 out: Path, metric: str, x_axis: str, y_axis: str,
-                stats: dict[str, Any] | None) -> str:
+                stats: dict[str, Any] | None, other: int = 0) -> str:
     controllers = rank["rank"]
     versions = sorted({str(r.get("version")) for r in rows})
     lines = [
@@ -335,6 +349,9 @@ def _summary_md(rows: list[dict[str, Any]], rank: dict[str, Any], figures: dict[
         lines.append(f"This invocation ran {stats.get('ran', 0)} jobs and skipped "
                      f"{stats.get('skipped', 0)} already stored, on {stats.get('workers', 0)} "
                      f"workers in {stats.get('wall_s', 0.0):.1f} s.")
+    if other:
+        lines.append(f"{other} stored rows of other settings (other keys: an older preset, "
+                     "default or package version) are not part of this grid and not shown.")
     errors = [r for r in rows if r.get("error")]
     if errors:
         lines.append(f"{len(errors)} runs raised (their rows hold the error), e.g. "
