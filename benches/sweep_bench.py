@@ -11,24 +11,37 @@ from the job list to the last row:
   before every repeat, so every repeat identifies its models, as every fresh cluster does;
 * ``1 worker`` / ``2 workers``: :func:`tlfm_rs.sweep.run_sweep` on an already started
   :func:`tlfm_rs.engine.local_cluster` of that many single-threaded worker processes
-  (identification tasks, job tasks, stored rows, compaction).  The cluster's start-up is
-  timed separately, and so is the workers' first import of the sweep and the controller
-  modules (the bench's own process has imported them before its loop: expanding the grid
-  resolves every controller's factory), so that both sides start alike.
+  (identification tasks, batched job tasks, stored rows, compaction; ``--batch`` sets the
+  jobs per Dask task, default the engine's automatic size: 8 on 1 worker, 5 on 2).  The
+  cluster's start-up is timed separately, and so is the workers' first import of the sweep
+  and the controller modules (the bench's own process has imported them before its loop:
+  expanding the grid resolves every controller's factory), so that both sides start alike.
 
 Run it with one BLAS thread (``OMP_NUM_THREADS=1``, as the engine's workers have) so that the
 loop and the workers do the same work.
 
-Reported, medians of ``--repeats`` repetitions: runs per second of each, the 2-worker /
-1-worker throughput ratio, and the engine's per-job overhead ``(T_1worker - T_loop) / 40`` as
-a fraction of the loop's mean job time, in wall time and in CPU time (the CPU seconds of
-this process and of every worker and nanny process, against the loop's own CPU seconds).
-Both compare two runs of the same work at different moments, so on a shared machine they
-carry the load's noise (a few % of the work).  The engine's *own* CPU per job does not: all
-CPU seconds of the sweep (this process with its scheduler thread, every worker and nanny
-process) minus the CPU seconds the workers spent inside the jobs and identifications
-(:func:`tlfm_rs.engine.work_cpu_seconds`), per job.  The load average before and after is
-printed beside them.
+How the engine's overhead is measured.  The figure the target is about is the engine's *own
+CPU per job*: all CPU seconds the sweep's processes spend from the job list to the last
+stored row (this process, which holds the scheduler, the client and the row log, plus every
+worker and nanny process, from ``psutil``), minus the CPU seconds the workers spent inside
+the job functions and identifications (each measured with ``time.thread_time`` around the
+call on the worker, :func:`tlfm_rs.engine.work_cpu_seconds`), divided by the 40 jobs.  What
+is left is Dask's scheduling, serialisation and transfers, its periodic work (heartbeats,
+monitors) during the sweep, the row log and the compaction into ``results.parquet``.  It is
+compared with the loop's CPU per job (its whole CPU time / 40, identifications included: the
+same work, done once).  Because it is a difference of CPU times of the same sweep, other
+processes on the machine change it only through the sweep's wall time (the periodic work
+grows with it), not through the work's own noise; the load average is printed with it.
+
+Also reported, medians of ``--repeats`` repetitions: runs per second of each, the 2-worker /
+1-worker throughput ratio, and the wall and CPU forms ``(T_1worker - T_loop) / 40`` as a
+fraction of the loop's mean job time.  Those compare two runs at different moments, so on a
+shared machine they carry the load's noise (often more than the overhead itself).  With more
+runnable processes than cores, two workers do not get two cores, and the wall-time ratio
+measures the machine's load more than the engine.  Printed beside it, labelled as a model:
+the ratio of the busiest worker process's CPU seconds (1 worker / 2 workers), which is what
+the wall-time ratio would be if each worker had a core to itself (it leaves out waits, e.g.
+for a model the other worker identifies, and the client process's CPU, a few % of the work).
 
 Run::
 
@@ -115,29 +128,36 @@ def _work_cpu(client) -> float:
     return sum(client.run(work_cpu_seconds).values())
 
 
-def run_engine(jobs, client) -> tuple[float, float, float]:
-    """One sweep on ``client``'s cluster; (wall s, CPU s of this process and its children,
-    CPU s the workers spent inside the jobs and identifications)."""
+def run_engine(jobs, client, batch=None) -> dict:
+    """One sweep on ``client``'s cluster.
+
+    Returns ``wall`` (s), ``cpu`` (CPU s of this process and its children), ``work`` (CPU s
+    the workers spent inside the jobs and identifications), ``client_cpu`` (CPU s of this
+    process: scheduler, client, nannies, row log), ``worker_cpu`` (CPU s of each worker
+    process) and ``batches`` (Dask tasks of the jobs)."""
     from tlfm_rs.sweep import run_sweep
 
     out = Path(tempfile.mkdtemp(prefix="sweep-bench-"))
+    workers = set(client.run(os.getpid).values())
     try:
         work = _work_cpu(client)
         before, cpu = _cpu_of_children(), time.process_time()
         start = time.perf_counter()
-        stats = run_sweep(jobs, out, client=client, progress=False)
+        stats = run_sweep(jobs, out, client=client, progress=False, batch=batch)
         elapsed = time.perf_counter() - start
-        cpu = time.process_time() - cpu
+        own = time.process_time() - cpu
         after = _cpu_of_children()
-        cpu += sum(after[pid] - before.get(pid, 0.0) for pid in after)
+        delta = {pid: after[pid] - before.get(pid, 0.0) for pid in after}
         work = _work_cpu(client) - work
         assert stats["ran"] == len(jobs) and stats["errors"] == 0, stats
     finally:
         shutil.rmtree(out, ignore_errors=True)
-    return elapsed, cpu, work
+    return {"wall": elapsed, "cpu": own + sum(delta.values()), "work": work,
+            "client_cpu": own, "worker_cpu": [v for k, v in delta.items() if k in workers],
+            "batches": stats["batches"]}
 
 
-def marginal(repeats: int) -> None:
+def marginal(repeats: int, batch=None) -> None:
     """The engine's own CPU per job at the margin, apart from per-sweep costs: sweeps of 20
     and of 80 short jobs (0.2 s PD runs, one shared model, already identified) on one warm
     1-worker cluster, alternately; (min own CPU of 80 - min of 20) / 60 jobs."""
@@ -152,20 +172,20 @@ def marginal(repeats: int) -> None:
         client.run(_warm_worker)
         warm = Path(tempfile.mkdtemp(prefix="sweep-bench-"))
         run_sweep(Grid.from_axes(controllers="pd", duration="0.2", td="0.5"), warm,
-                  client=client, progress=False)  # identifies the shared model
+                  client=client, progress=False, batch=batch)  # identifies the shared model
         shutil.rmtree(warm, ignore_errors=True)
         own: dict[int, list[float]] = {20: [], 80: []}
         for _ in range(repeats):
             for n, values in own.items():
                 jobs = Grid.from_axes(controllers="pd", duration="0.2",
                                       td=f"0.5:1.5:{n}").jobs()
-                _, cpu, work = run_engine(jobs, client)
-                values.append(cpu - work)
+                r = run_engine(jobs, client, batch)
+                values.append(r["cpu"] - r["work"])
         per_job = (min(own[80]) - min(own[20])) / 60
         print(f"engine's own CPU at the margin: {per_job * 1e3:.1f} ms per job "
               f"(sweeps of 20 and 80 short jobs, {repeats} repeats, min of each; own CPU "
               f"20 jobs {min(own[20]):.2f} s, 80 jobs {min(own[80]):.2f} s; load average "
-              f"{os.getloadavg()[0]:.1f})")
+              f"{os.getloadavg()[0]:.1f}; batch {batch or 'automatic'})")
     finally:
         client.close()
         cluster.close()
@@ -177,9 +197,11 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     parser.add_argument("--marginal", action="store_true",
                         help="only the engine's own CPU per job at the margin (see marginal())")
+    parser.add_argument("--batch", type=int, default=None,
+                        help="jobs per Dask task (default: the engine's automatic size)")
     args = parser.parse_args()
     if args.marginal:
-        marginal(args.repeats)
+        marginal(args.repeats, args.batch)
         return
 
     from distributed import Client
@@ -193,6 +215,10 @@ def main() -> None:
     own: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
     startup: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
     warmup: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
+    batches: dict[str, int] = {}
+    client_cpu: dict[str, list[float]] = {"1 worker": [], "2 workers": []}
+    worker_cpu: dict[str, list[list[float]]] = {"1 worker": [], "2 workers": []}
+    loads: list[float] = []
     load_before = os.getloadavg()
     for rep in range(args.repeats):
         wall, cpu = run_loop(jobs)
@@ -207,16 +233,20 @@ def main() -> None:
             # like the loop's process: the sweep imported, every controller module loaded
             warmup[label].append(sum(client.run(_warm_worker).values()))
             try:
-                wall, cpu, work = run_engine(jobs, client)
+                r = run_engine(jobs, client, args.batch)
             finally:
                 client.close()
                 cluster.close()
-            times[label].append(wall)
-            cpus[label].append(cpu)
-            own[label].append(cpu - work)
+            batches[label] = r["batches"]
+            times[label].append(r["wall"])
+            cpus[label].append(r["cpu"])
+            own[label].append(r["cpu"] - r["work"])
+            client_cpu[label].append(r["client_cpu"])
+            worker_cpu[label].append(r["worker_cpu"])
         print(f"repeat {rep + 1}: "
               + ", ".join(f"{k} {times[k][-1]:.1f} s ({cpus[k][-1]:.1f} s CPU)" for k in labels)
               + f"; load {os.getloadavg()[0]:.1f}", flush=True)
+        loads.append(os.getloadavg()[0])
     load_after = os.getloadavg()
 
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -227,10 +257,18 @@ def main() -> None:
     overhead = (med["1 worker"] - med["loop"]) / n
     overhead_cpu = (med_cpu["1 worker"] - med_cpu["loop"]) / n
     own_cpu = {k: statistics.median(v) / n for k, v in own.items()}
+    # a model, not a measurement: the wall time each sweep would take if its processes had the
+    # cores to themselves, the CPU time of its busiest worker process (the client process's
+    # CPU, the scheduler's, is small and runs beside it); the median of the repeats' ratios
+    cpu_bound = statistics.median(max(w1) / max(w2) for w1, w2 in
+                                  zip(worker_cpu["1 worker"], worker_cpu["2 workers"]))
     result = {
         "machine": f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores, shared",
         "load_average_before": load_before,
         "load_average_after": load_after,
+        "load_average_1min_after_each_repeat": loads,
+        "batch": args.batch,
+        "dask_tasks_of_the_jobs": batches,
         "jobs": n,
         "repeats": args.repeats,
         "median_s": med,
@@ -249,14 +287,23 @@ def main() -> None:
         "engine_own_cpu_per_job_s": own_cpu,
         "engine_own_cpu_fraction": {k: v / per_job_cpu for k, v in own_cpu.items()},
         "all_engine_own_cpu_s": own,
+        "all_client_process_cpu_s": client_cpu,
+        "all_worker_process_cpu_s": worker_cpu,
+        "cpu_bound_speedup_2_vs_1_workers": cpu_bound,
         "cluster_startup_s": {k: statistics.median(v) for k, v in startup.items()},
         "worker_warmup_cpu_s": {k: statistics.median(v) for k, v in warmup.items()},
     }
     print(f"{n} jobs of 2 s runs, medians of {args.repeats} repeats "
-          f"(load average {load_before[0]:.1f} before, {load_after[0]:.1f} after)")
+          f"(load average {load_before[0]:.1f} before, {load_after[0]:.1f} after; "
+          f"Dask tasks of the jobs: "
+          + ", ".join(f"{k} {v}" for k, v in batches.items()) + ")")
     for k in labels:
         print(f"  {k:<10} {med[k]:7.1f} s  {rate[k]:.3f} runs/s  {med_cpu[k]:7.1f} s CPU")
     print(f"  2 workers / 1 worker throughput: {result['speedup_2_vs_1_workers']:.2f}x")
+    print(f"  2 workers / 1 worker from CPU times (the busiest worker process's CPU; what the "
+          f"ratio would be with a core per worker): {cpu_bound:.2f}x; worker processes' CPU "
+          + "; ".join(f"{k} " + " / ".join(f"{c:.1f}" for c in worker_cpu[k][-1]) + " s"
+                      for k in worker_cpu) + " (last repeat)")
     print(f"  engine overhead per job, wall: {overhead * 1e3:.0f} ms = "
           f"{100 * result['engine_overhead_fraction']:.1f} % of the loop's "
           f"{per_job:.3f} s per job")
@@ -266,7 +313,8 @@ def main() -> None:
     for k, v in own_cpu.items():
         print(f"  engine's own CPU per job, {k}: {v * 1e3:.1f} ms = "
               f"{100 * v / per_job_cpu:.1f} % of the loop's CPU per job "
-              "(all CPU of the sweep minus the workers' CPU inside jobs and identifications)")
+              "(all CPU of the sweep minus the workers' CPU inside jobs and identifications; "
+              f"of it the client process {statistics.median(client_cpu[k]) / n * 1e3:.1f} ms)")
     print("  cluster start-up: " + ", ".join(f"{k} {v:.1f} s"
                                              for k, v in result["cluster_startup_s"].items())
           + "; then importing the sweep and the controller modules on the workers (not timed "
