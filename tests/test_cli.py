@@ -430,6 +430,10 @@ def test_paper_checks_add_their_section_with_their_own_grid(tmp_path, capsys, mo
     rc = main(["paper", "--controllers", "pd", "--duration", "0.2", "--no-extra", "--jobs", "1",
                "--no-progress", "--checks", "--checks-seeds", "4", "--out", str(tmp_path)])
     assert rc == 0, capsys.readouterr().err
+    # a 1 s fake record has no sample 2 s after the move: the eight payload lines fail
+    out = capsys.readouterr().out
+    assert "acceptance checks: 18 of 26 lines hold; not held: switch 0.157 -> 0.457 kg at 1 s;" \
+        in out and out.count("; ") == 8
     study, grid = seen
     assert {j.controller for j in study} == {"pd"}
     assert [j.controller for j in grid[:4]] == ["nampc", "stc", "nac", "pdff"]
@@ -443,4 +447,5 @@ def test_paper_checks_add_their_section_with_their_own_grid(tmp_path, capsys, mo
     assert main(["paper", "--controllers", "pd", "--duration", "0.2", "--no-extra", "--jobs",
                  "1", "--no-progress", "--out", str(tmp_path)]) == 0
     assert len(seen) == 1  # no --checks: the study only
+    assert "acceptance checks" not in capsys.readouterr().out
     assert "Acceptance checks" not in (tmp_path / "report.md").read_text()

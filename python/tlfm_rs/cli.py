@@ -573,6 +573,11 @@ def _paper(args: argparse.Namespace) -> int:
                      extra=not args.no_extra, save_runs=args.save_runs, checks=args.checks,
                      check_seeds=SEEDS if args.checks_seeds is None else args.checks_seeds)
     print(f"report: {path}  ({time.perf_counter() - start:.1f} s)")
+    if args.checks:
+        lines = json.loads((out / "results.json").read_text(encoding="utf-8"))["checks"]["lines"]
+        failed = [line["key"] for line in lines if not line["passed"]]
+        print(f"acceptance checks: {len(lines) - len(failed)} of {len(lines)} lines hold"
+              + (f"; not held: {'; '.join(failed)}" if failed else ""))
     print(f"wrote {path}, {out / 'results.json'}, {out / 'figures'}"
           + (f", {out / 'runs'}" if args.save_runs else ""))
     return 0
