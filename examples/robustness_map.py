@@ -15,7 +15,7 @@ one seed, PD and NAC (one shared model per payload), 1 s runs, in this process (
 
 The same sweep from the command line::
 
-    tlfm-rs sweep --controllers pd,nampc,stc,nac --payload 0:1:5 --noise 0:3e-4:4 \\
+    tlfm-rs sweep --controllers nac,nampc,pd,pdff,stc --payload 0:1:5 --noise 0:3e-4:4 \\
         --seeds 0,1,2 --out out/robustness_map
 """
 
