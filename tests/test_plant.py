@@ -517,3 +517,21 @@ def test_divergence_raises_non_finite_error():
     with pytest.raises(NonFiniteError):
         for _ in range(5000):
             arm.step((0.0, 0.0), 1e-3)
+
+
+def test_model_queries_reject_bad_coordinates_with_named_errors():
+    arm = FlexibleArm()
+    q = np.zeros(arm.n_coords)
+    for call in (lambda v: arm.mass_matrix(v), lambda v: arm.h(v, q),
+                 lambda v: arm.generalized_acceleration(q, v), lambda v: arm.natural_frequencies(v)):
+        with pytest.raises(ShapeError):
+            call(np.zeros(arm.n_coords + 1))
+        with pytest.raises(ShapeError):
+            call("abc")
+        bad = q.copy()
+        bad[1] = np.nan
+        with pytest.raises(NonFiniteError):
+            call(bad)
+    for tau in ([1.0], [1.0, 2.0, 3.0], [np.inf, 0.0]):
+        with pytest.raises((ShapeError, NonFiniteError), match="tau"):
+            arm.generalized_acceleration(q, q, tau)

@@ -24,7 +24,7 @@ from typing import Any, Callable, Union
 import numpy as np
 from scipy.linalg import lapack
 
-from tlfm_rs._validate import integer, real
+from tlfm_rs._validate import as_vector, integer, real
 from tlfm_rs.errors import (
     NonFiniteError,
     SettingError,
@@ -223,10 +223,8 @@ class FlexibleArm:
         return x
 
     def _check_q(self, q: ArrayLike, name: str = "q") -> np.ndarray:
-        a = np.asarray(q, dtype=float)
-        if a.shape != (self._N,):
-            raise ShapeError(f"{name} must have shape ({self._N},), got {a.shape}")
-        return a
+        """``q`` as a fresh finite float vector of the N generalised coordinates."""
+        return as_vector(q, name, self._N)
 
     # ------------------------------------------------------------------ model quantities
     @property
@@ -256,8 +254,18 @@ class FlexibleArm:
     def natural_frequencies(self, q: ArrayLike | None = None) -> np.ndarray:
         """Frequencies (Hz) of the undamped arm linearised at ``q`` with both joints free.
 
-        Eigenvalues of ``B(q)^-1 K``, ascending, without the two rigid-body zeros; shape (2n,).
-        The largest sets the RK4 step limit (see :meth:`max_stable_step`).  Default: current q.
+        Parameters
+        ----------
+        q : (N,) array_like, optional
+            Generalised coordinates (rad for the joints, m for the modal coordinates);
+            default the current state's.
+
+        Returns
+        -------
+        numpy.ndarray, shape (2n,)
+            Square roots of the eigenvalues of ``B(q)^-1 K`` over 2π, Hz, ascending, without
+            the two rigid-body zeros.  The largest sets the RK4 step limit
+            (:meth:`max_stable_step`).
         """
         qq = self._x[: self._N] if q is None else self._check_q(q)
         lam = np.linalg.eigvals(np.linalg.solve(self.mass_matrix(qq), self._K)).real
@@ -268,6 +276,17 @@ class FlexibleArm:
 
         RK4's stability interval on the imaginary axis is ``|omega h| < 2 sqrt(2)``; steps near
         the limit damp that mode numerically, so stay well below it (or use ``substeps``).
+
+        Parameters
+        ----------
+        q : (N,) array_like, optional
+            Configuration at which the frequencies are taken; default the current state's.
+
+        Returns
+        -------
+        float
+            ``2 sqrt(2) / omega_max``, s, with ``omega_max`` the highest free-arm frequency
+            (rad/s) of :meth:`natural_frequencies`.
         """
         return 2.0 * math.sqrt(2.0) / (2.0 * math.pi * float(self.natural_frequencies(q)[-1]))
 
@@ -282,7 +301,23 @@ class FlexibleArm:
         return self._D.copy()
 
     def mass_matrix(self, q: ArrayLike) -> np.ndarray:
-        """Inertia matrix ``B(q)`` (closed form), shape (N, N), SI units."""
+        """Inertia matrix ``B(q)`` (closed form).
+
+        Parameters
+        ----------
+        q : (N,) array_like
+            Generalised coordinates (rad for the joints, m for the modal coordinates).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, N)
+            ``B(q)``, symmetric positive definite, SI units (kg m² on the joint rows).
+
+        Raises
+        ------
+        ShapeError, NonFiniteError
+            If ``q`` is not N finite numbers.
+        """
         x = np.concatenate((self._check_q(q), np.zeros(self._N)))
         S, _ = self._terms(x, 0.0, 0.0)
         return self._mass(S)
@@ -290,7 +325,23 @@ class FlexibleArm:
     B = mass_matrix
 
     def h(self, q: ArrayLike, qdot: ArrayLike) -> np.ndarray:
-        """Centrifugal and Coriolis forces ``h(q, q') = C(q, q') q'``, shape (N,)."""
+        """Centrifugal and Coriolis forces ``h(q, q') = C(q, q') q'``.
+
+        Parameters
+        ----------
+        q, qdot : (N,) array_like
+            Generalised coordinates and their rates (rad, m; rad/s, m/s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N,)
+            ``h`` (N m on the joint rows, N on the modal rows).
+
+        Raises
+        ------
+        ShapeError, NonFiniteError
+            If ``q`` or ``qdot`` is not N finite numbers.
+        """
         x = np.concatenate((self._check_q(q), self._check_q(qdot, "qdot")))
         _, rhs = self._terms(x, 0.0, 0.0)
         return -(rhs + self._K @ x[: self._N] + self._D @ x[self._N :])
@@ -298,9 +349,27 @@ class FlexibleArm:
     def generalized_acceleration(
         self, q: ArrayLike, qdot: ArrayLike, tau: ArrayLike = (0.0, 0.0)
     ) -> np.ndarray:
-        """``q''`` from the equations of motion at ``(q, q')`` under joint torques ``tau`` (N m)."""
+        """``q''`` from the equations of motion at ``(q, q')`` under joint torques ``tau``.
+
+        Parameters
+        ----------
+        q, qdot : (N,) array_like
+            Generalised coordinates and their rates (rad, m; rad/s, m/s).
+        tau : (2,) array_like
+            Joint torques, N m.
+
+        Returns
+        -------
+        numpy.ndarray, shape (N,)
+            ``B(q)^-1 (tau - h - K q - D q')`` (rad/s², m/s²).
+
+        Raises
+        ------
+        ShapeError, NonFiniteError
+            If an argument has the wrong length or is not finite.
+        """
         x = np.concatenate((self._check_q(q), self._check_q(qdot, "qdot")))
-        t1, t2 = (float(v) for v in np.asarray(tau, dtype=float).reshape(2))
+        t1, t2 = as_vector(tau, "tau", 2).tolist()
         return self._deriv(x, t1, t2)[self._N :]
 
     def linearize(
