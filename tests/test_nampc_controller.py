@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 from tlfm_rs import reference, run_scenario
@@ -202,6 +204,25 @@ def test_dead_zone_waits_for_a_changed_measurement(model: IdentifiedModel) -> No
         for k in range(200):
             loop.step(k, np.zeros(2), window)
         assert loop.updates > 0
+
+
+def test_dead_zone_band_covers_the_models_held_out_error(model: IdentifiedModel) -> None:
+    """Noise-free, the band is the identified model's held-out one-step error: a model that
+    claims a large error never adapts on the arm it was identified on; one without that
+    diagnostic has no floor."""
+    wide = copy.deepcopy(model)
+    wide.diagnostics["one_step_rms_mrad"] = [50.0, 50.0]
+    loop = NampcController(wide)
+    run_scenario(loop, duration=1.0)
+    assert loop.updates == 0 and loop.skipped == 101
+    for a, b in zip(loop.thetas, model.thetas):
+        np.testing.assert_array_equal(a, b)
+    bare = copy.deepcopy(model)
+    del bare.diagnostics["one_step_rms_mrad"]
+    for m, adapts in ((wide, False), (bare, True)):
+        loop = NampcController(m, dead_zone=1.0)
+        run_scenario(loop, duration=1.0)
+        assert (loop.updates > 0) is adapts
 
 
 def test_dead_zone_gates_the_rls(model: IdentifiedModel) -> None:

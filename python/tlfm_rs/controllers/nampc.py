@@ -125,13 +125,18 @@ class NampcController:
     adapt : bool
         Adapt the models online by RLS.
     dead_zone : float
-        RLS dead zone, in standard deviations of the measurement noise's share of each model's
-        a-priori error (``≥ 0``): the RLS update of a model step is skipped when
+        RLS dead zone, in standard deviations of each model's a-priori error band (``≥ 0``):
+        the larger of the measurement noise's share of the error and the identified model's
+        one-step RMS error on its held-out record (``model.diagnostics["one_step_rms_mrad"]``,
+        the error it makes on the arm it was identified on).  The RLS update of a model step
+        is skipped when
         ``|eps_i| ≤ dead_zone · sigma_eps_i`` for both outputs ``i`` (the kernel's RLS updates
         both models or neither), so the estimates do not chase noise.
-        ``sigma_eps_i`` follows from the noise level (``noise_std`` or its online estimate) and
-        the identified model's linear noise gain; noise-free it is ~0 and every update runs.
-        ``0`` updates on every sample.
+        The noise share follows from the noise level (``noise_std`` or its online estimate),
+        the quantisation step (``resolution`` or its estimate) and the identified model's
+        linear noise gain; noise-free the held-out error sets the band, and updates run when
+        the arm departs from the identified model (a payload change), not on the residual
+        the model always leaves.  ``0`` updates on every sample.
     noise_std : float, optional
         Standard deviation of the tip-angle measurement noise (rad).  Default None: estimated
         online from the second differences of the 1 ms measurements
@@ -245,6 +250,11 @@ class NampcController:
         if self.filter == "mean":
             # white noise averaged over the period: sigma / sqrt(m) per model sample
             self._gains = self._gains / self.decimation
+        # the model's own one-step error on its held-out record (rad², per output): the
+        # dead zone's band is never narrower (errors the identified model makes anyway)
+        one_step = getattr(self.model, "diagnostics", {}).get("one_step_rms_mrad")
+        self._model_floor = (np.zeros(2) if one_step is None
+                             else (1e-3 * np.asarray(one_step, dtype=float)) ** 2)
         self._kernel = self._build()  # validates every setting now, not at the first tick
         self._start(np.zeros(2))
 
@@ -401,8 +411,11 @@ class NampcController:
         dead_zone = self.noise_settings["dead_zone"]
         adapt = True
         if dead_zone > 0.0:
-            variance = (self._gains @ (self.noise_estimate**2)
-                        + self._quant_gains @ (self.resolution_estimate**2 / 12.0))
+            variance = np.maximum(
+                self._gains @ (self.noise_estimate**2)
+                + self._quant_gains @ (self.resolution_estimate**2 / 12.0),
+                self._model_floor,
+            )
             threshold = dead_zone * np.sqrt(variance)
             # a tip angle that has not changed since the reset says nothing yet about its
             # sensor's resolution (a quantised angle sits on one level until the arm has
@@ -524,13 +537,16 @@ def _noise_gains(model: Any) -> np.ndarray:
 #: Settings ``tlfm_rs.tuning`` searches for ``nampc``: ``(kind, low, high, scale, default)``.
 #: The horizon is in model periods of the default 20 ms model: 5-25 = 0.1-0.5 s, the 0.5 s
 #: reference window every controller is offered (default :data:`HORIZON_S` = 15 periods).
+#: The move weight is searched per joint (joint 2 drives the light link whose deflection a
+#: mismatched model excites; docs/nampc.md, "RLS dead zone").
 SEARCH_SPACE: dict[str, tuple] = {
     "horizon": ("int", 5, 25, "linear", 15),
     "moves": ("int", 1, 8, "linear", DEFAULT_SETTINGS["moves"]),
     "q[0]": ("float", 0.1, 10.0, "log", DEFAULT_SETTINGS["q"][0]),
     "q[1]": ("float", 0.1, 10.0, "log", DEFAULT_SETTINGS["q"][1]),
     "r_u": ("float", 1e-6, 1e-2, "log", DEFAULT_SETTINGS["r_u"][0]),
-    "r_du": ("float", 1e-3, 10.0, "log", DEFAULT_SETTINGS["r_du"][0]),
+    "r_du[0]": ("float", 1e-3, 10.0, "log", DEFAULT_SETTINGS["r_du"][0]),
+    "r_du[1]": ("float", 1e-3, 10.0, "log", DEFAULT_SETTINGS["r_du"][1]),
     "p0": ("float", 10.0, 1e5, "log", DEFAULT_SETTINGS["p0"]),
     "forgetting": ("float", 0.99, 1.0, "linear", DEFAULT_SETTINGS["forgetting"]),
     "dead_zone": ("float", 0.0, 12.0, "linear", DEFAULT_SETTINGS["dead_zone"]),
