@@ -42,9 +42,9 @@ SCENARIOS = {
 
 _GROWS_AFTER_SWITCH = pytest.mark.xfail(
     strict=True,
-    reason="after the unannounced switch at 4 s a 9 Hz link-2 oscillation of a few um grows by "
-           "about 10 %/s (growth 1.50 over the 4 s span, p = 4e-5; RMS 1.7 um at 5 s, 6.8 um "
-           "at 19 s of a 20 s run), so the growth test judges the run unstable",
+    reason="after the unannounced switch at 4 s a 9 Hz link-2 oscillation of a few um grows "
+           "(growth 1.39 over the 4 s span of the 8 s run, p = 6e-5), so the growth test judges "
+           "the run unstable",
 )
 
 
