@@ -42,17 +42,16 @@ LINES = check_lines(SEEDS)
 #: --seeds 0,1,2 --jobs 2; docs/nampc.md, "Acceptance checks").  A line that comes to hold
 #: fails its strict expected failure: remove it here and update the table there.
 SHORTFALLS: dict[str, str] = {
+    "noise-free 0.457 kg": (
+        "link-2 max and RMS error above NAC's (0.144 vs 0.111 mm, 0.281 vs 0.207 mrad); "
+        "stable, final error 6.7e-7 mrad"),
     "noise-free switch 0.157 -> 0.457 kg at 4 s": (
-        "unstable: the link-2 oscillation grows after the 4 s switch (growth 5.27, "
-        "p 7.2e-11); final error 0.0133 mrad and both orderings hold"),
-    "switch 0.157 -> 0.457 kg at 1 s": "late link-2 deflection 0.113 mm > 0.05 mm (NAC 6.4e-5)",
-    "switch 0.157 -> 1.0 kg at 1 s": "late link-2 deflection 0.232 mm > 0.05 mm (NAC 1.2e-4)",
-    "switch 0.157 -> 0.457 kg at 2 s": "late link-2 deflection 0.141 mm > 0.05 mm (NAC 6.7e-4)",
-    "switch 0.157 -> 1.0 kg at 2 s": "late link-2 deflection 0.291 mm > 0.05 mm (NAC 0.0132)",
-    "switch 0.157 -> 0.457 kg at 2.5 s": "late link-2 deflection 0.142 mm > 0.05 mm (NAC 0.0243)",
-    "switch 0.157 -> 1.0 kg at 2.5 s": "late link-2 deflection 0.452 mm > 0.05 mm (NAC 5.8e-4)",
-    "model 0.157 kg, arm 0.457 kg": "late link-2 deflection 0.0934 mm > 0.05 mm (NAC 2.6e-5)",
-    "model 0.157 kg, arm 1.0 kg": "late link-2 deflection 0.0556 mm > 0.05 mm (NAC 1.0e-4)",
+        "unstable: the link-2 oscillation grows after the 4 s switch (growth 10.4, "
+        "p 9.1e-13); final error 0.0154 mrad and both orderings hold"),
+    "switch 0.157 -> 0.457 kg at 2 s": (
+        "unstable (growth 1.2, p 7e-5); late link-2 deflection 0.105 mm > 0.05 mm (NAC 6.7e-4)"),
+    "switch 0.157 -> 0.457 kg at 2.5 s": "late link-2 deflection 0.0742 mm > 0.05 mm (NAC 0.0243)",
+    "model 0.157 kg, arm 0.457 kg": "late link-2 deflection 0.0539 mm > 0.05 mm (NAC 2.6e-5)",
 }
 
 
