@@ -429,6 +429,17 @@ def even_in_an_input(specs) -> bool:
     return any(all(p % 2 == 0 for p in ps) for ps in powers.values())
 
 
+#: Past this size an entry of the twin's error ring or its held input means the model's own
+#: recursion has diverged (noise terms of high degree fed back on themselves grow doubly
+#: exponentially): two correct kernels then disagree by amplified rounding, and one of them
+#: reaches infinity first, so the comparison stops there.
+DIVERGED = 1e6
+
+
+def recursion_diverged(twin) -> bool:
+    return not (np.max(np.abs(twin._e)) < DIVERGED and np.max(np.abs(twin._held)) < DIVERGED)
+
+
 def check_controller(case, seed):
     specs, kw, ticks = case
     rng = np.random.default_rng(seed)
@@ -446,6 +457,9 @@ def check_controller(case, seed):
     u_prev = u0
     operands = float(np.max(np.abs(u0)))
     for k in range(ticks):
+        if recursion_diverged(py):
+            note(f"the model's recursion diverged before tick {k}")
+            break
         y = y + rng.normal(scale=0.02, size=N_OUT)
         reference = np.tile(rng.uniform(-0.5, 0.5, N_OUT), (kw["horizon"], 1))
         if py.counter % py.decimation == 0:
@@ -509,6 +523,9 @@ def test_controller_prediction_errors_match(case, seed):
     py.reset(y0, u0)
     y = y0.copy()
     for k in range(ticks):
+        if recursion_diverged(py):
+            note(f"the model's recursion diverged before tick {k}")
+            break
         y = y + rng.normal(scale=0.02, size=N_OUT)
         reference = np.tile(rng.uniform(-0.5, 0.5, N_OUT), (kw["horizon"], 1))
         before_rs, before_py = _state(rs), _state(py)
