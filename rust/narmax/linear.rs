@@ -14,6 +14,7 @@
 //! of the predicted outputs to a unit step of input ch from step 0, delayed by `start_m` steps
 //! (zero before): one response per input instead of one derivative per move.
 
+use super::predictor::dot4;
 use super::structure::Target;
 use super::system::System;
 use super::term::SignalKind;
@@ -291,25 +292,4 @@ fn run_body_of<T: AsRef<[f64]>>(
     jac: Option<JacobianOut<'_>>,
 ) {
     plan.run_body(sys, thetas, b, jac)
-}
-
-/// `sum a_i b_i` in four interleaved partial sums (the compiler keeps them in vector lanes).
-#[inline(always)]
-fn dot4(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut s = [0.0f64; 4];
-    let mut ca = a.chunks_exact(4);
-    let mut cb = b.chunks_exact(4);
-    for (x, y) in (&mut ca).zip(&mut cb) {
-        s[0] += x[0] * y[0];
-        s[1] += x[1] * y[1];
-        s[2] += x[2] * y[2];
-        s[3] += x[3] * y[3];
-    }
-    let mut tail = 0.0;
-    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
-        tail += x * y;
-    }
-    (s[0] + s[1]) + (s[2] + s[3]) + tail
 }

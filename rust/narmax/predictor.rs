@@ -717,7 +717,7 @@ fn axpy(out: &mut [f64], a: f64, x: &[f64]) {
 
 /// `sum a_i b_i` in four interleaved partial sums (the compiler keeps them in vector lanes).
 #[inline(always)]
-fn dot4(a: &[f64], b: &[f64]) -> f64 {
+pub(super) fn dot4(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut s = [0.0f64; 4];
