@@ -299,6 +299,16 @@ def _nac(model, **kw):
     return NacController(model, **kw)
 
 
+def _nampc(model, **kw):
+    from tlfm_rs.controllers.nampc import NampcController
+    return NampcController(model, **kw)
+
+
+def _pd(**kw):
+    from tlfm_rs.controllers.pd import PdController
+    return PdController(kp=1.0, kd=0.1, **kw)
+
+
 _NOT_REAL = ["1", True, math.nan, None]
 
 
@@ -313,6 +323,10 @@ _NOT_REAL = ["1", True, math.nan, None]
         (lambda m, v: _nac(m, rho=v), "rho", [*_NOT_REAL, -1e-3]),
         (lambda m, v: _nac(m, horizon=v), "horizon", ["3", True, 2.5, 3.0, 0]),
         (lambda m, v: _nac(m, iterations=v), "iterations", ["3", True, 2.5, 0]),
+        (lambda m, v: _nampc(m, resolution=v), "resolution", ["abc", True, [1e-4, 2e-4], -1.0]),
+        (lambda m, v: _nampc(m, dead_zone=v), "dead_zone", [*_NOT_REAL, -1.0]),
+        (lambda m, v: _nampc(m, noise_std=v), "noise_std", ["1e-4", True, -1.0]),
+        (lambda m, v: _pd(rate_filter_s=v), "rate_filter_s", [*_NOT_REAL, -1.0]),
     ],
 )
 def test_python_controller_settings_are_strict(model, make, name, bad):

@@ -16,6 +16,7 @@ from tlfm_rs.scenario import (
     paper_reference,
     run_scenario,
 )
+from tlfm_rs.sensors import Sensors
 
 
 class StandInPlant:
@@ -173,9 +174,10 @@ def test_diverging_run_stops_early_without_garbage():
     assert math.isfinite(m["max_tracking_error_mrad"][0])
 
 
+@pytest.mark.parametrize("sensors", [None, "quantised"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 @pytest.mark.parametrize("where", ["angle", "deflection"])
-def test_a_non_finite_measurement_stops_the_run(bad, where):
+def test_a_non_finite_plant_output_stops_the_run(bad, where, sensors):
     class BreaksAt(StandInPlant):
         ticks = 0
 
@@ -191,7 +193,9 @@ def test_a_non_finite_measurement_stops_the_run(bad, where):
             d = super().tip_deflections()
             return np.array([bad, d[1]]) if where == "deflection" and self.ticks >= 30 else d
 
-    res = run_scenario(ConstantController((0.01, 0.01)), plant=BreaksAt(), duration=0.1)
+    meter = None if sensors is None else Sensors(quantization=1e-4, noise=1e-5)
+    res = run_scenario(ConstantController((0.01, 0.01)), plant=BreaksAt(), duration=0.1,
+                       sensors=meter)
     assert res.stopped_at == pytest.approx(0.029)
     assert np.all(np.isfinite(res.tip_angle[:30])) and np.all(np.isnan(res.tip_angle[30:]))
     assert np.all(np.isnan(res.torque[30:])) and res.metrics()["stable"] is False

@@ -190,15 +190,17 @@ def test_measure_is_bit_identical_to_the_array_form(sensors):
     fast, slow = sensors.generator("run"), sensors.generator("run")
     step = max(sensors.quantization) or 1e-4
     for i in range(20000):
-        kind = i % 4
+        kind = i % 5
         if kind == 0:
             y = g.uniform(-4.0, 4.0, 2)
         elif kind == 1:  # exactly half-way between two steps, before the noise
             y = (np.round(g.uniform(-4.0, 4.0, 2) / step) + 0.5) * step
         elif kind == 2:  # rounds to zero from either side
             y = g.uniform(-0.5, 0.5, 2) * step
-        else:
+        elif kind == 3:
             y = np.array([-0.0, 0.0])
+        else:  # a diverged plant: the reading passes through, as through np.round
+            y = np.array([np.nan, np.inf]) if i % 2 else np.array([-np.inf, 0.1])
         a = sensors.measure(y, fast)
         b = _measure_on_arrays(sensors, y, slow)
         assert a.tobytes() == b.tobytes(), (i, y, a, b)

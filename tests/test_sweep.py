@@ -369,7 +369,7 @@ def test_a_batch_size_below_one_is_refused_before_anything_runs():
 
     ran: list[str] = []
     for bad in (0, -1, 1.5, True):
-        with pytest.raises(SettingError, match="batch must be an integer >= 1"):
+        with pytest.raises(SettingError, match="batch"):
             execute([Task(key="t", fn=_echo, spec={"i": 1})], lambda t, r: ran.append(t.key),
                     workers=0, batch=bad)
     assert not ran

@@ -345,14 +345,14 @@ def execute(
         "wall_s": s, "workers": n, "batch": tasks per Dask task (0 in this process),
         "batches": Dask tasks that ran the tasks}``.
     """
+    from tlfm_rs._validate import integer
     from tlfm_rs.errors import SettingError
 
     keys = [t.key for t in tasks]
     if len(set(keys)) != len(keys):
         raise SettingError("task keys must be unique")
-    if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int)
-                              or batch < 1):
-        raise SettingError(f"batch must be an integer >= 1, got {batch!r}")
+    if batch is not None:
+        batch = integer(batch, "batch", 1)
     start = time.perf_counter()
     bar = _progress_bar(len(tasks), progress and len(tasks) > 0, desc)
     errors = 0

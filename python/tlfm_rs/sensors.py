@@ -36,6 +36,8 @@ _STREAMS = {"run": None, "identification": 1}
 def _snap(value: float, step: float) -> float:
     """``step * np.round(value / step)`` on Python floats: ``round`` also rounds half to even,
     and a result of zero keeps the sign numpy gives it."""
+    if not math.isfinite(value):
+        return value  # np.round keeps NaN and infinities; round() refuses them
     count = round(value / step)
     return step * (count if count else math.copysign(0.0, value))
 
@@ -159,7 +161,8 @@ class Sensors:
             Measured tip angles, rad.
         """
         # Python floats: numpy's scalar arithmetic on two elements costs several times more.
-        # The same IEEE operations in the same order as on arrays, so the values are the same.
+        # The same IEEE operations in the same order as on arrays, so the values are the same
+        # (non-finite readings included: they pass through, as through np.round).
         if not any(self.bias + self.noise + self.quantization):
             return np.array(y_true, dtype=float)
         y1, y2 = np.asarray(y_true, dtype=float).tolist()

@@ -13,7 +13,9 @@ the :class:`tlfm_rs.scenario.Controller` protocol of the runner:
   ``preview = horizon * decimation`` ticks;
 - every :meth:`NampcController.reset` rebuilds the kernel from the identified parameters, so
   each run starts from the same model and adapts its own copy online;
-- measurement noise: an RLS dead zone (on by default, its level from an online noise estimate),
+- measurement noise: an RLS dead zone (on by default; its band the larger of the sensors' share,
+  from an online noise estimate and the estimated quantisation step, and the identified
+  model's own held-out one-step error),
   optional anti-alias averaging of the 1 ms samples over each model period
   (``filter="mean"``, on a model identified with ``sampling="mean"``);
 - :func:`make_nampc` (the registry factory) builds the loop on the model it is given and on
@@ -31,7 +33,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs._validate import per_channel, reset_arguments
+from tlfm_rs._validate import non_negative, per_channel, reset_arguments
 from tlfm_rs.backend import kernels
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 from tlfm_rs.terms import parse_term
@@ -57,8 +59,9 @@ MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration
 #: quantised, payload changes), on the :data:`MODEL_OPTIONS` model.  ``horizon = None``
 #: (:data:`HORIZON_S` = 0.3 s, 15 model periods at 20 ms), a move weight ``r_du = 0.3`` and a light torque weight ``r_u = 1e-4``
 #: (the move weight is what keeps sensor noise out of the torque), RLS ``p0 = 1000`` and a dead
-#: zone of 6 standard deviations of the measurement noise's share of the a-priori error (so the
-#: estimates do not chase noise).  See ``docs/nampc.md``, "Settings".
+#: zone of 6 standard deviations of the a-priori error's noise band (the sensors' share or the
+#: model's own held-out error, whichever is larger; so the estimates do not chase noise).
+#: See ``docs/nampc.md``, "Settings".
 DEFAULT_SETTINGS: dict[str, Any] = {
     "horizon": None,
     "moves": 5,
@@ -203,19 +206,11 @@ class NampcController:
                 f"the model was sampled {sampling!r} (identify it with sampling={filter!r})"
             )
         self.filter = filter
-        dead_zone = float(dead_zone)
-        if not (math.isfinite(dead_zone) and dead_zone >= 0.0):
-            raise SettingError(f"dead_zone must be finite and >= 0, got {dead_zone!r}")
+        dead_zone = non_negative(dead_zone, "dead_zone")
         if noise_std is not None:
-            noise_std = float(noise_std)
-            if not (math.isfinite(noise_std) and noise_std >= 0.0):
-                raise SettingError(f"noise_std must be finite and >= 0 rad, got {noise_std!r}")
+            noise_std = non_negative(noise_std, "noise_std")
         if resolution is not None:
-            resolution = float(resolution)
-            if not (math.isfinite(resolution) and resolution >= 0.0):
-                raise SettingError(
-                    f"resolution must be finite and >= 0 rad, got {resolution!r}"
-                )
+            resolution = non_negative(resolution, "resolution")
         self._module = kernels(backend)
         self.backend = "core" if self._module.__name__.endswith("_core") else "reference"
         self.settings: dict[str, Any] = {
@@ -253,8 +248,12 @@ class NampcController:
         # the model's own one-step error on its held-out record (rad², per output): the
         # dead zone's band is never narrower (errors the identified model makes anyway)
         one_step = getattr(self.model, "diagnostics", {}).get("one_step_rms_mrad")
-        self._model_floor = (np.zeros(2) if one_step is None
-                             else (1e-3 * np.asarray(one_step, dtype=float)) ** 2)
+        floor = np.zeros(2) if one_step is None else np.asarray(one_step, dtype=float)
+        if floor.shape != (2,) or not np.all(np.isfinite(floor)):
+            # no usable held-out error (e.g. an unstable noise model): no floor, rather than
+            # an infinite band that would stop the adaptation for the whole run
+            floor = np.zeros(2)
+        self._model_floor = (1e-3 * floor) ** 2
         self._kernel = self._build()  # validates every setting now, not at the first tick
         self._start(np.zeros(2))
 

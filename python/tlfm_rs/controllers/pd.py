@@ -34,7 +34,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs._validate import per_channel, reset_arguments
+from tlfm_rs._validate import non_negative, per_channel, positive, reset_arguments
 from tlfm_rs.errors import SettingError, ShapeError
 
 __all__ = [
@@ -101,9 +101,7 @@ class PdController:
         self.kp = per_channel(kp, "kp", 2, lower=0.0)
         self.kd = per_channel(kd, "kd", 2, lower=0.0)
         self.ki = per_channel(ki, "ki", 2, lower=0.0)
-        if not (np.isfinite(rate_filter_s) and rate_filter_s >= 0):
-            raise SettingError(f"rate_filter_s must be finite and >= 0, got {rate_filter_s!r}")
-        self.rate_filter_s = float(rate_filter_s)
+        self.rate_filter_s = non_negative(rate_filter_s, "rate_filter_s")
         self.torque_limit = None if torque_limit is None else per_channel(torque_limit, "torque_limit", 2, lower=0.0)
         if not isinstance(name, str) or not name:
             raise SettingError("name must be a non-empty string")
@@ -316,8 +314,7 @@ def closed_loop_poles(
     from tlfm_rs.params import PlantParams
     from tlfm_rs.plant import FlexibleArm
 
-    if not (np.isfinite(rate_filter_s) and rate_filter_s > 0):
-        raise SettingError(f"rate_filter_s must be finite and > 0, got {rate_filter_s!r}")
+    rate_filter_s = positive(rate_filter_s, "rate_filter_s")
     kp_m = np.diag(per_channel(kp, "kp", 2, lower=0.0))
     kd_m = np.diag(per_channel(kd, "kd", 2, lower=0.0))
     if params is None:

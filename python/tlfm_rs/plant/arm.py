@@ -131,7 +131,7 @@ class FlexibleArm:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._lapack_posv = lapack.dposv
-        if "_T_pos" not in state:  # pickled before the read-outs had their own maps
+        if "_T_pos" not in state:  # a pickle without the read-out maps
             self.__dict__.update(self._checked_build(self._params))
         self._rk4, self._deriv_into = rk4.step_path(self)
 
