@@ -14,10 +14,10 @@
 //! of the predicted outputs to a unit step of input ch from step 0, delayed by `start_m` steps
 //! (zero before): one response per input instead of one derivative per move.
 
-use super::predictor::dot4;
 use super::structure::Target;
 use super::system::System;
 use super::term::SignalKind;
+use super::term_eval::dot4;
 
 /// A column of the time-major signal rows: the signal kind and its channel.
 type Column = (SignalKind, usize);

@@ -10,6 +10,7 @@ mod predictor;
 mod structure;
 mod system;
 mod term;
+mod term_eval;
 
 #[cfg(test)]
 mod tests;
