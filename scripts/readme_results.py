@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from tlfm_rs.report import EXTRA_SCENARIOS
+from tlfm_rs.report.markdown import format_value
 
 BEGIN = "<!-- results:begin -->"
 END = "<!-- results:end -->"
@@ -50,19 +51,6 @@ HEADER = ("| scenario | controller | stable | link-2 max error (mm) | Cartesian 
 CLAIM_HEADING = "# Claim check: NAMPC against every other controller"
 
 
-def fmt(v: Any, digits: int = 3) -> str:
-    """A number as the report prints it: 3 significant digits, ``yes``/``**no**`` for flags."""
-    if isinstance(v, bool):
-        return "yes" if v else "**no**"
-    if v is None:
-        return "n/a"
-    return f"{float(v):.{digits}g}"
-
-
-def _pair(v: list[float]) -> str:
-    return f"{fmt(v[0])} / {fmt(v[1])}"
-
-
 def result_rows(results: dict[str, Any]) -> list[str]:
     """The README's table rows, one per scenario and controller (medians for seeded ones)."""
     rows = [HEADER, "|---" * 9 + "|"]
@@ -77,12 +65,12 @@ def result_rows(results: dict[str, Any]) -> list[str]:
                 label += f" (median of {len(EXTRA_SCENARIOS[key].seeds)} seeds)"
             settle = m["deflection_settling_s"]
             rows.append(
-                f"| {scenario} | {label} | {fmt(bool(m['stable']))} "
-                f"| {fmt(m['max_link2_error_mm'])} "
-                f"| {fmt(m['max_cartesian_error_mm'])} / {fmt(m['rms_cartesian_error_mm'])} "
-                f"| {fmt(m['max_tracking_error_mm'][0])} | {fmt(m['max_tip_deflection_mm'])} "
-                f"| {_pair(m['max_torque_nm'])} "
-                f"| {'not settled' if settle is None else fmt(settle)} |")
+                f"| {scenario} | {label} | {format_value(bool(m['stable']))} "
+                f"| {format_value(m['max_link2_error_mm'])} "
+                f"| {format_value(m['max_cartesian_error_mm'])} / {format_value(m['rms_cartesian_error_mm'])} "
+                f"| {format_value(m['max_tracking_error_mm'][0])} | {format_value(m['max_tip_deflection_mm'])} "
+                f"| {format_value(m['max_torque_nm'])} "
+                f"| {'not settled' if settle is None else format_value(settle)} |")
     return rows
 
 

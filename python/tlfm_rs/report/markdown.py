@@ -68,13 +68,15 @@ def json_ready(obj: Any) -> Any:
     return obj
 
 
-def _fmt(v: Any, digits: int = 3) -> str:
+def format_value(v: Any, digits: int = 3) -> str:
+    """A metric as the report prints it: ``digits`` significant digits, ``yes``/``**no**``
+    for flags, ``a / b`` for per-link pairs, ``–`` for None."""
     if v is None:
         return "–"
     if isinstance(v, bool):
         return "yes" if v else "**no**"
     if isinstance(v, (list, tuple)):
-        return " / ".join(_fmt(x, digits) for x in v)
+        return " / ".join(format_value(x, digits) for x in v)
     if isinstance(v, float) and not math.isfinite(v):
         return "nan"
     return f"{v:.{digits}g}"
@@ -479,28 +481,28 @@ def write_report(
             def ours_paper(metric: str, ours: Any, _name: str = name,
                            _payload: float | None = paper_payload) -> str:
                 pv = None if _payload is None else _paper_value(_payload, _name, metric)
-                return _fmt(ours) if pv is None else f"{_fmt(ours)} ({_fmt(pv)})"
+                return format_value(ours) if pv is None else f"{format_value(ours)} ({format_value(pv)})"
 
             step = m["controller_step_us"]
             settle = m["deflection_settling_s"]
             lines.append(
-                f"| {display.get(name, name.upper())} | {_fmt(m['stable'])} "
+                f"| {display.get(name, name.upper())} | {format_value(m['stable'])} "
                 f"| {ours_paper('max_link2_error_mm', m['max_link2_error_mm'])} "
-                f"| {_fmt(m['max_cartesian_error_mm'])} / {_fmt(m['rms_cartesian_error_mm'])} "
-                f"| {_fmt(m['max_tracking_error_mm'])} | {_fmt(m['rms_tracking_error_mrad'])} "
-                f"| {_fmt(m['final_tracking_error_mrad'])} "
+                f"| {format_value(m['max_cartesian_error_mm'])} / {format_value(m['rms_cartesian_error_mm'])} "
+                f"| {format_value(m['max_tracking_error_mm'])} | {format_value(m['rms_tracking_error_mrad'])} "
+                f"| {format_value(m['final_tracking_error_mrad'])} "
                 f"| {ours_paper('max_tip_deflection_mm', m['max_tip_deflection_mm'])} "
                 f"| {ours_paper('max_torque_nm', m['max_torque_nm'])} "
-                f"| {'not settled' if settle is None else _fmt(settle)} "
-                f"| {_fmt(step['median'])} / {_fmt(step['p99'])} |"
+                f"| {'not settled' if settle is None else format_value(settle)} "
+                f"| {format_value(step['median'])} / {format_value(step['p99'])} |"
             )
         lines.append("")
         if paper_payload is not None:
             exp = PAPER_RESULTS["experiment"].get(paper_payload, {})
             if exp:
                 lines += ["Paper's experiment at this payload (deflection / error, mm): "
-                          + "; ".join(f"{n.upper()} {_fmt(v['max_tip_deflection_mm'])} / "
-                                      f"{_fmt(v['max_link2_error_mm'])}"
+                          + "; ".join(f"{n.upper()} {format_value(v['max_tip_deflection_mm'])} / "
+                                      f"{format_value(v['max_link2_error_mm'])}"
                                       for n, v in exp.items()) + ".", ""]
         lines += _ranking_lines(metrics, display=display,
                                 challengers=[k for k in display if not k.endswith("@worst")])
