@@ -10,6 +10,9 @@ use crate::qp::{QpSolver, QpStatus};
 #[derive(Clone, Debug, PartialEq)]
 pub struct NampcSettings {
     pub horizon: usize,
+    /// First predicted step whose tracking error is costed (1-based, GPC's N1): the steps
+    /// before it, where the fast dynamics the inputs cannot steer dominate, are left free.
+    pub horizon_start: usize,
     pub blocks: Vec<usize>,
     pub q: Vec<f64>,
     pub r_u: Vec<f64>,
@@ -21,11 +24,12 @@ pub struct NampcSettings {
 }
 
 impl NampcSettings {
-    /// The defaults of the Python API for `n_outputs` / `n_inputs`: Np = 30, Nc = 3, Q = 1,
-    /// R_u = 0.3, R_du = 0, no limits, one Gauss-Newton iteration.
+    /// The defaults of the Python API for `n_outputs` / `n_inputs`: Np = 30 (every step
+    /// costed), Nc = 3, Q = 1, R_u = 0.3, R_du = 0, no limits, one Gauss-Newton iteration.
     pub fn defaults(n_outputs: usize, n_inputs: usize) -> Self {
         NampcSettings {
             horizon: 30,
+            horizon_start: 1,
             blocks: vec![1; 3],
             q: vec![1.0; n_outputs],
             r_u: vec![0.3; n_inputs],
@@ -49,6 +53,12 @@ impl NampcSettings {
             ));
         }
         limits::check("horizon (Np)", self.horizon, MAX_HORIZON, "MAX_HORIZON")?;
+        if self.horizon_start == 0 || self.horizon_start > self.horizon {
+            return Err(CoreError::Setting(format!(
+                "horizon_start (N1) is {}, expected 1 <= horizon_start <= horizon (Np) = {}",
+                self.horizon_start, self.horizon
+            )));
+        }
         limits::check("moves (Nc)", self.blocks.len(), MAX_MOVES, "MAX_MOVES")?;
         limits::check(
             "gn_iterations",
@@ -384,6 +394,10 @@ impl Nampc {
             self.h.fill(0.0);
             self.g.fill(0.0);
             let q = &self.settings.q;
+            // the rows of the uncosted leading steps drop out (a whole number of steps, so the
+            // row index modulo n_outputs still names the output)
+            let skip = (self.settings.horizon_start - 1) * q.len();
+            let (jac, yhat, reference) = (&jac[skip * nv..], &yhat[skip..], &reference[skip..]);
             let (h, g, du) = (&mut self.h[..], &mut self.g[..], &self.du[..]);
             match nv {
                 2 => gauss_newton_sums::<2>(h, g, jac, yhat, reference, du, q),
@@ -497,8 +511,9 @@ impl Nampc {
         let ni = self.system.n_inputs();
         let nc = self.settings.moves();
         let yhat = self.predictor.predictions();
+        let skip = (self.settings.horizon_start - 1) * no;
         let mut j = 0.0;
-        for (i, (r, y)) in reference.iter().zip(yhat).enumerate() {
+        for (i, (r, y)) in reference.iter().zip(yhat).enumerate().skip(skip) {
             let d = r - y;
             j += self.settings.q[i % no] * d * d;
         }

@@ -133,6 +133,22 @@ def test_settings_validated(model: IdentifiedModel) -> None:
         NampcController(model, backend="fortran")
     with pytest.raises(SettingError):
         NampcController(object())
+    for bad in (0, 10_000, 2.5, "3"):  # beyond any horizon, not an integer
+        with pytest.raises(SettingError, match="horizon_start"):
+            NampcController(model, horizon_start=bad)
+
+
+def test_horizon_start_reaches_the_kernel(model: IdentifiedModel) -> None:
+    """The first costed step is the kernel's (both backends agree) and changes the loop."""
+    torque = {
+        backend: run_scenario(NampcController(model, horizon_start=6, backend=backend),
+                              duration=0.6).torque
+        for backend in ("core", "reference")
+    }
+    np.testing.assert_allclose(torque["core"], torque["reference"], rtol=1e-9, atol=1e-12)
+    every_step = run_scenario(NampcController(model), duration=0.6).torque
+    assert np.max(np.abs(every_step - torque["core"])) > 1e-6
+    assert NampcController(model, horizon_start=6).settings["horizon_start"] == 6
 
 
 def test_dt_must_match_the_model(model: IdentifiedModel) -> None:

@@ -79,6 +79,7 @@ CONTROLLERS = {
         "du_max": (0.05, 0.04),
         "blocks": [1, 2, 3],
         "horizon": 12,
+        "horizon_start": 4,
         "decimation": 3,
         "forgetting": 0.99,
         "p0": [np.eye(8) * 2.0, 5.0],
@@ -141,7 +142,8 @@ def test_rls_copies_continue_bit_identically(how):
 def test_nampc_copies_solve_bit_identically(how):
     system = _core.NarmaxSystem([S.increment(0), S.increment(1)])
     n = _core.Nampc(
-        system, horizon=15, moves=2, blocks=[2, 3], q=(1.0, 2.0), r_u=0.1, r_du=(0.2, 0.3),
+        system, horizon=15, horizon_start=3, moves=2, blocks=[2, 3], q=(1.0, 2.0), r_u=0.1,
+        r_du=(0.2, 0.3),
         u_min=-1.0, u_max=(1.0, 2.0), du_max=0.3, gn_iterations=3,
     )
     rng = np.random.default_rng(4)
@@ -149,7 +151,8 @@ def test_nampc_copies_solve_bit_identically(how):
     ref = rng.normal(size=(15, 2))
     n.solve(TH, y, u, e, ref)
     d = COPIES[how](n)
-    for name in ["horizon", "moves", "blocks", "q", "r_u", "r_du", "u_min", "u_max", "du_max"]:
+    for name in ["horizon", "horizon_start", "moves", "blocks", "q", "r_u", "r_du", "u_min",
+                 "u_max", "du_max"]:
         assert getattr(d, name) == getattr(n, name), name
     a, b = n.solve(TH, y, u, e, ref), d.solve(TH, y, u, e, ref)
     assert (bits(a.du), bits(a.predicted), a.cost, a.status) == (

@@ -306,6 +306,7 @@ def nampc_settings(draw, horizon, moves, blocks):
         "horizon": horizon, "moves": moves, "blocks": blocks, "q": q, "r_u": r_u, "r_du": r_du,
         "u_min": [-b for b in u_bound], "u_max": u_bound, "du_max": du_max,
         "gn_iterations": draw(st.integers(1, 3)),
+        "horizon_start": draw(st.integers(1, horizon)),
     }  # fmt: skip
 
 

@@ -257,8 +257,9 @@ def _trajectory(u_prev, du, starts, horizon):
     return u
 
 
-def _closed_form(y_hist, u_hist, ref, horizon, blocks, q, r_u, r_du):
-    """Unconstrained predictive control by hand: K_Y, free response, T."""
+def _closed_form(y_hist, u_hist, ref, horizon, blocks, q, r_u, r_du, horizon_start=1):
+    """Unconstrained predictive control by hand: K_Y, free response, T (the tracking rows of
+    the steps before ``horizon_start`` weighted 0)."""
     n_moves = len(blocks)
     starts = np.concatenate([[0], np.cumsum(blocks)[:-1]]).astype(int)
     u_prev = u_hist[-1]
@@ -272,12 +273,58 @@ def _closed_form(y_hist, u_hist, ref, horizon, blocks, q, r_u, r_du):
         k_y[:, v] = (moved - free).ravel()  # exact: the model is linear
     t = np.kron(np.eye(2), np.tril(np.ones((n_moves, n_moves))))
     q_all = np.tile(q, horizon)
+    q_all[: (horizon_start - 1) * 2] = 0.0
     ru = np.repeat(r_u, n_moves)
     rdu = np.repeat(r_du, n_moves)
     u_rep = np.repeat(u_prev, n_moves)
     lhs = k_y.T @ np.diag(q_all) @ k_y + t.T @ np.diag(ru) @ t + np.diag(rdu)
     rhs = k_y.T @ np.diag(q_all) @ (ref - free).ravel() - t.T @ np.diag(ru) @ u_rep
     return np.linalg.solve(lhs, rhs), k_y, free, t, lhs, rhs
+
+
+@pytest.mark.parametrize("horizon_start", [4, 12])
+def test_uncosted_leading_steps_leave_the_closed_form(lib, horizon_start):
+    """``horizon_start`` = N1: the step equals the closed form with zero tracking weight on
+    the steps before N1, its cost leaves them out, and their reference does not matter."""
+    horizon = 12
+    system, thetas = _arx(lib)
+    y_hist, u_hist, e_hist, ref = _arx_problem(horizon=horizon)
+    q, r_u, r_du = (1.0, 2.0), (0.3, 0.1), (0.05, 0.2)
+    nampc = lib.Nampc(system, horizon=horizon, horizon_start=horizon_start, moves=3, q=q,
+                      r_u=r_u, r_du=r_du)
+    assert nampc.horizon_start == horizon_start
+    sol = nampc.solve(thetas, y_hist, u_hist, e_hist, ref)
+    want, k_y, free, t, *_ = _closed_form(
+        y_hist, u_hist, ref, horizon, [1, 1, 1], np.array(q), np.array(r_u), np.array(r_du),
+        horizon_start=horizon_start,
+    )
+    np.testing.assert_allclose(np.asarray(sol.du).ravel(), want, rtol=1e-9, atol=1e-12)
+    first = horizon_start - 1
+    predicted = free + (k_y @ want).reshape(horizon, 2)
+    u_moves = np.repeat(u_hist[-1], 3) + t @ want
+    cost = (
+        np.sum(np.array(q) * (ref[first:] - predicted[first:]) ** 2)
+        + np.sum(np.repeat(r_u, 3) * u_moves**2)
+        + np.sum(np.repeat(r_du, 3) * want**2)
+    )
+    assert sol.cost == pytest.approx(cost, rel=1e-9)
+    moved = ref.copy()
+    moved[:first] += 0.5
+    other = nampc.solve(thetas, y_hist, u_hist, e_hist, moved)
+    np.testing.assert_array_equal(np.asarray(other.du), np.asarray(sol.du))
+    assert other.cost == sol.cost
+    # the default costs every step: the same problem then has another solution
+    every = lib.Nampc(system, horizon=horizon, moves=3, q=q, r_u=r_u, r_du=r_du)
+    assert every.horizon_start == 1
+    assert not np.allclose(every.solve(thetas, y_hist, u_hist, e_hist, ref).du, sol.du)
+
+
+@pytest.mark.parametrize("bad", [0, 13, -1, 2.5, True, "3"])
+def test_horizon_start_outside_the_horizon_raises(lib, bad):
+    system, _ = _arx(lib)
+    with pytest.raises((SettingError, TypeError)) as info:
+        lib.Nampc(system, horizon=12, horizon_start=bad)
+    assert "horizon_start" in str(info.value)
 
 
 def _arx_problem(seed=0, horizon=12):

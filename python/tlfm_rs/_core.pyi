@@ -225,6 +225,7 @@ class Nampc:
         system: NarmaxSystem,
         *,
         horizon: int = 30,
+        horizon_start: int = 1,
         moves: int = 3,
         blocks: Sequence[int] | None = None,
         q: _PerChannel = 1.0,
@@ -249,6 +250,8 @@ class Nampc:
     def system(self) -> NarmaxSystem: ...
     @property
     def horizon(self) -> int: ...
+    @property
+    def horizon_start(self) -> int: ...
     @property
     def moves(self) -> int: ...
     @property
@@ -283,6 +286,7 @@ class NampcKernel:
         thetas: Sequence[_ArrayLike],
         *,
         horizon: int = 30,
+        horizon_start: int = 1,
         moves: int = 3,
         blocks: Sequence[int] | None = None,
         q: _PerChannel = 1.0,

@@ -33,9 +33,22 @@ fn reference(np: usize) -> Vec<f64> {
 
 #[test]
 fn unconstrained_step_equals_the_closed_form() {
+    closed_form_with_first_costed_step(1);
+}
+
+#[test]
+fn uncosted_leading_steps_drop_out_of_the_closed_form() {
+    closed_form_with_first_costed_step(5);
+    closed_form_with_first_costed_step(12);
+}
+
+/// The step against the weighted least-squares closed form whose tracking weights are zero on
+/// the rows of the steps before `horizon_start` (N1).
+fn closed_form_with_first_costed_step(horizon_start: usize) {
     let (sys, th) = arx();
     let mut st = NampcSettings::defaults(2, 2);
     st.horizon = 12;
+    st.horizon_start = horizon_start;
     st.blocks = vec![1, 2, 3];
     st.q = vec![1.0, 2.0];
     st.r_u = vec![0.3, 0.2];
@@ -68,9 +81,10 @@ fn unconstrained_step_equals_the_closed_form() {
             k[(i, v)] = yv[i] - free[i];
         }
     }
+    let skip = (horizon_start - 1) * 2;
     let q = DMatrix::from_diagonal(&DVector::from_iterator(
         np * 2,
-        (0..np * 2).map(|i| st.q[i % 2]),
+        (0..np * 2).map(|i| if i < skip { 0.0 } else { st.q[i % 2] }),
     ));
     let mut t = DMatrix::zeros(nv, nv);
     for j in 0..2 {
@@ -173,10 +187,49 @@ fn settings_are_validated() {
     let mut s = base.clone();
     s.gn_iterations = 0;
     bad.push(s);
+    let mut s = base.clone();
+    s.horizon_start = 0;
+    bad.push(s);
+    let mut s = base.clone();
+    s.horizon_start = base.horizon + 1;
+    bad.push(s);
     for s in bad {
         assert!(Nampc::new(sys.clone(), s.clone()).is_err(), "{s:?}");
     }
+    let mut last = base.clone();
+    last.horizon_start = base.horizon;
+    assert!(Nampc::new(sys.clone(), last).is_ok());
     assert!(Nampc::new(sys, base).is_ok());
+}
+
+#[test]
+fn the_reference_before_the_first_costed_step_does_not_matter() {
+    let (sys, th) = arx();
+    let (y, u, e) = history();
+    let mut st = NampcSettings::defaults(2, 2);
+    st.horizon = 15;
+    st.horizon_start = 4;
+    st.u_min = vec![-0.3, -0.2];
+    st.u_max = vec![0.4, 0.3];
+    st.gn_iterations = 3;
+    let r = reference(15);
+    let mut shifted = r.clone();
+    for v in &mut shifted[..3 * 2] {
+        *v += 0.7;
+    }
+    let mut mpc = Nampc::new(sys, st).unwrap();
+    let (mut a, mut b) = (mpc.new_solution(), mpc.new_solution());
+    mpc.solve(&th, History::new(&y, &u, &e, 2), &r, &mut a)
+        .unwrap();
+    mpc.solve(&th, History::new(&y, &u, &e, 2), &shifted, &mut b)
+        .unwrap();
+    assert_eq!(a, b);
+    // while a costed step's reference does move the solution
+    let mut costed = r.clone();
+    costed[3 * 2] += 0.7;
+    mpc.solve(&th, History::new(&y, &u, &e, 2), &costed, &mut b)
+        .unwrap();
+    assert!(a.du.iter().zip(&b.du).any(|(x, z)| (x - z).abs() > 1e-6));
 }
 
 #[test]

@@ -127,6 +127,9 @@ struct ControllerCell {
 ///     Initial parameter estimates, one per structure.
 /// horizon : int, default 30
 ///     Prediction horizon Np, in model steps (``decimation`` ticks each: 0.3 s with the defaults).
+/// horizon_start : int, default 1
+///     First costed step N1 (1 <= N1 <= Np): the tracking errors of the steps before it are
+///     not weighted (GPC's minimum costing horizon).
 /// moves : int, default 3
 ///     Control horizon Nc: input moves per input.
 /// blocks : list of int or None, default None
@@ -194,7 +197,7 @@ impl PyController {
 #[pymethods]
 impl PyController {
     #[new]
-    #[pyo3(signature = (structures, thetas, **kwargs), text_signature = "(structures, thetas, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1, decimation=10, forgetting=0.998, p0=100.0, trace_max=None, adapt=True)")]
+    #[pyo3(signature = (structures, thetas, **kwargs), text_signature = "(structures, thetas, *, horizon=30, horizon_start=1, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1, decimation=10, forgetting=0.998, p0=100.0, trace_max=None, adapt=True)")]
     fn new(
         structures: &Bound<'_, PyAny>,
         thetas: &Bound<'_, PyAny>,

@@ -16,6 +16,7 @@ use super::state::*;
 /// The NAMPC keyword arguments as the caller gave them (`None`: the default).
 pub(super) struct NampcArgs<'py> {
     pub(super) horizon: Option<Bound<'py, PyAny>>,
+    pub(super) horizon_start: Option<Bound<'py, PyAny>>,
     pub(super) moves: Option<Bound<'py, PyAny>>,
     pub(super) blocks: Option<Bound<'py, PyAny>>,
     pub(super) q: Option<Bound<'py, PyAny>>,
@@ -32,6 +33,7 @@ impl<'py> NampcArgs<'py> {
     pub(super) fn take(kw: &mut Kwargs<'py>) -> PyResult<Self> {
         Ok(NampcArgs {
             horizon: kw.take("horizon")?,
+            horizon_start: kw.take("horizon_start")?,
             moves: kw.take("moves")?,
             blocks: kw.take("blocks")?,
             q: kw.take("q")?,
@@ -48,6 +50,7 @@ impl<'py> NampcArgs<'py> {
     pub(super) fn settings(&self, no: usize, ni: usize) -> PyResult<NampcSettings> {
         let NampcArgs {
             horizon,
+            horizon_start,
             moves,
             blocks,
             q,
@@ -66,6 +69,7 @@ impl<'py> NampcArgs<'py> {
         );
         let mut s = NampcSettings::defaults(no, ni);
         s.horizon = count_or(horizon, "horizon", s.horizon)?;
+        s.horizon_start = count_or(horizon_start.as_ref(), "horizon_start", s.horizon_start)?;
         let moves = count_or(moves, "moves", s.moves())?;
         s.blocks = blocks_arg(blocks, moves)?;
         if s.blocks.len() != moves {
@@ -172,7 +176,7 @@ struct NampcCell {
 /// each iteration a box-constrained QP.
 ///
 /// Cost: ``sum_j sum_o q_o (r_o(k+j) - yhat_o(k+j))^2 + sum r_u u^2 + sum r_du du^2`` over the
-/// horizon's model steps and the moves. One model step is the model period of the data the system
+/// horizon's model steps ``j = horizon_start..horizon`` and the moves. One model step is the model period of the data the system
 /// was identified on (10 ms in the study: ``decimation`` ticks of the 1 ms loop). Per-channel
 /// settings take a float (every channel) or one value per channel. Thread-safe and picklable.
 ///
@@ -182,6 +186,9 @@ struct NampcCell {
 ///     The prediction model.
 /// horizon : int, default 30
 ///     Prediction horizon Np, in model steps.
+/// horizon_start : int, default 1
+///     First costed step N1 (1 <= N1 <= Np): the tracking errors of the steps before it are
+///     not weighted (GPC's minimum costing horizon).
 /// moves : int, default 3
 ///     Control horizon Nc: number of input moves per input.
 /// blocks : list of int or None, default None
@@ -209,7 +216,7 @@ pub struct PyNampc {
 #[pymethods]
 impl PyNampc {
     #[new]
-    #[pyo3(signature = (system, **kwargs), text_signature = "(system, *, horizon=30, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1)")]
+    #[pyo3(signature = (system, **kwargs), text_signature = "(system, *, horizon=30, horizon_start=1, moves=3, blocks=None, q=1.0, r_u=0.3, r_du=0.0, u_min=None, u_max=None, du_max=None, gn_iterations=1)")]
     fn new(system: &Bound<'_, PyAny>, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         guard(|| {
             let mut kw = Kwargs::new("Nampc()", kwargs)?;
@@ -297,6 +304,11 @@ impl PyNampc {
     #[getter]
     fn horizon(&self) -> usize {
         self.settings.horizon
+    }
+    /// First costed step N1, in model steps (int).
+    #[getter]
+    fn horizon_start(&self) -> usize {
+        self.settings.horizon_start
     }
     /// Control horizon Nc: moves per input (int).
     #[getter]
@@ -396,8 +408,9 @@ impl PyNampc {
     fn __repr__(&self) -> String {
         let s = &self.settings;
         format!(
-            "Nampc(horizon={}, moves={}, blocks={:?}, q={:?}, r_u={:?}, r_du={:?}, gn_iterations={})",
+            "Nampc(horizon={}, horizon_start={}, moves={}, blocks={:?}, q={:?}, r_u={:?}, r_du={:?}, gn_iterations={})",
             s.horizon,
+            s.horizon_start,
             s.moves(),
             s.blocks,
             s.q,

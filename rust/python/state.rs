@@ -106,6 +106,7 @@ pub(super) fn nampc_settings_state<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("horizon", s.horizon)?;
+    d.set_item("horizon_start", s.horizon_start)?;
     d.set_item("blocks", s.blocks.clone())?;
     d.set_item("q", s.q.clone())?;
     d.set_item("r_u", s.r_u.clone())?;
@@ -126,6 +127,8 @@ pub(super) fn nampc_settings_from_state(
     let moves = blocks.len()?;
     NampcArgs {
         horizon: Some(state_item(d, "horizon")?),
+        // absent from the states of versions before the setting: every step costed
+        horizon_start: d.get_item("horizon_start")?,
         moves: Some(moves.into_pyobject(d.py())?.into_any()),
         blocks: Some(blocks),
         q: Some(state_item(d, "q")?),

@@ -33,7 +33,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs._validate import non_negative, per_channel, reset_arguments
+from tlfm_rs._validate import integer, non_negative, per_channel, reset_arguments
 from tlfm_rs.backend import kernels
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 from tlfm_rs.terms import parse_term
@@ -64,6 +64,7 @@ MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration
 #: See ``docs/nampc.md``, "Settings".
 DEFAULT_SETTINGS: dict[str, Any] = {
     "horizon": None,
+    "horizon_start": 1,
     "moves": 5,
     "blocks": None,
     "q": (1.0, 1.0),
@@ -101,6 +102,12 @@ class NampcController:
     horizon : int, optional
         Prediction horizon Np in model periods (``horizon * model.model_period`` s of preview); default
         None: :data:`HORIZON_S` of preview at the model's period (15 periods at 20 ms).
+    horizon_start : int
+        First costed step N1 of the horizon, model periods (``1 ≤ N1 ≤ horizon``; GPC's
+        minimum costing horizon): the predicted tracking errors of the steps before it carry
+        no weight, so the moves are not spent on the first model periods, where the arm's
+        fast (flexible) response dominates and a model identified at another payload is
+        least right.  ``1`` costs every step.
     moves : int
         Control horizon Nc (moves per joint).
     blocks : sequence of int, optional
@@ -169,6 +176,7 @@ class NampcController:
         model: Any,
         *,
         horizon: int | None = DEFAULT_SETTINGS["horizon"],
+        horizon_start: int = DEFAULT_SETTINGS["horizon_start"],
         moves: int = DEFAULT_SETTINGS["moves"],
         blocks: Sequence[int] | None = DEFAULT_SETTINGS["blocks"],
         q: Weights = DEFAULT_SETTINGS["q"],
@@ -216,6 +224,7 @@ class NampcController:
         self.settings: dict[str, Any] = {
             "horizon": (max(1, round(HORIZON_S / (self.decimation * float(self.model.tick))))
                         if horizon is None else int(horizon)),
+            "horizon_start": integer(horizon_start, "horizon_start", 1),
             "moves": int(moves),
             "blocks": None if blocks is None else [int(b) for b in blocks],
             "q": _two(q, "q"),
@@ -549,4 +558,7 @@ SEARCH_SPACE: dict[str, tuple] = {
     "p0": ("float", 10.0, 1e5, "log", DEFAULT_SETTINGS["p0"]),
     "forgetting": ("float", 0.99, 1.0, "linear", DEFAULT_SETTINGS["forgetting"]),
     "dead_zone": ("float", 0.0, 12.0, "linear", DEFAULT_SETTINGS["dead_zone"]),
+    # beyond the horizon (a short one) the controller rejects the pair: the trial scores
+    # the failure penalty
+    "horizon_start": ("int", 1, 13, "linear", DEFAULT_SETTINGS["horizon_start"]),
 }

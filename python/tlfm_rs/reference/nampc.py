@@ -91,6 +91,9 @@ class Nampc:
         The prediction model.
     horizon : int
         Prediction horizon Np (model samples).
+    horizon_start : int
+        First costed step N1, ``1 <= N1 <= Np`` (model samples): the tracking errors of the
+        steps before it carry no weight.
     moves : int
         Control horizon Nc <= Np (moves per input).
     blocks : list of int, optional
@@ -119,6 +122,7 @@ class Nampc:
         system: NarmaxSystem,
         *,
         horizon: int = 30,
+        horizon_start: int = 1,
         moves: int = 3,
         blocks: Sequence[int] | None = None,
         q: Weights = (1.0, 1.0),
@@ -135,6 +139,11 @@ class Nampc:
         horizon, starts = check_moves(horizon, moves, blocks)
         self._system = system
         self._horizon = horizon
+        self._horizon_start = integer(horizon_start, "horizon_start", 1)
+        if self._horizon_start > horizon:
+            raise SettingError(
+                f"horizon_start (N1) is {self._horizon_start}, expected <= horizon (Np) = {horizon}"
+            )
         self._moves = int(moves)
         self._blocks = [1] * self._moves if blocks is None else [int(b) for b in blocks]
         self._starts = starts
@@ -162,6 +171,11 @@ class Nampc:
     def horizon(self) -> int:
         """Prediction horizon Np."""
         return self._horizon
+
+    @property
+    def horizon_start(self) -> int:
+        """First costed step N1."""
+        return self._horizon_start
 
     @property
     def moves(self) -> int:
@@ -272,6 +286,7 @@ class Nampc:
         n_in, n_moves = system.n_inputs, self._moves
         a, b = self.constraints(u_prev)
         q_all = np.tile(self._q, self._horizon)  # weight of row j*n_outputs + o
+        q_all[: (self._horizon_start - 1) * system.n_outputs] = 0.0  # steps before N1
         r_u_all = np.repeat(self._r_u, n_moves)  # weight of decision j*Nc + m
         r_du_all = np.repeat(self._r_du, n_moves)
         u_rep = np.repeat(u_prev, n_moves)
@@ -327,7 +342,8 @@ class Nampc:
         return self._system._simulate(thetas, y, u, e, u_future, sens)
 
     def _cost(self, ref: np.ndarray, yhat: np.ndarray, u_moves: np.ndarray, x: np.ndarray) -> float:
-        tracking = float(np.sum(self._q * (ref - yhat) ** 2))
+        first = self._horizon_start - 1
+        tracking = float(np.sum(self._q * (ref[first:] - yhat[first:]) ** 2))
         effort = float(np.sum(np.repeat(self._r_u, self._moves) * u_moves**2))
         moves = float(np.sum(np.repeat(self._r_du, self._moves) * x**2))
         return tracking + effort + moves
@@ -365,7 +381,7 @@ class NampcKernel:
         One structure per output (``structures[i].output == i``).
     thetas : list of ndarray
         Initial parameter estimates (the RLS ``theta0``).
-    horizon, moves, blocks, q, r_u, r_du, u_min, u_max, du_max, gn_iterations
+    horizon, horizon_start, moves, blocks, q, r_u, r_du, u_min, u_max, du_max, gn_iterations
         NAMPC settings, see :class:`Nampc`.
     decimation : int
         Model period in loop ticks (m >= 1): the model and the solver run every m-th tick and
@@ -382,6 +398,7 @@ class NampcKernel:
         thetas: Sequence[np.ndarray],
         *,
         horizon: int = 30,
+        horizon_start: int = 1,
         moves: int = 3,
         blocks: Sequence[int] | None = None,
         q: Weights = (1.0, 1.0),
@@ -401,6 +418,7 @@ class NampcKernel:
         nampc = Nampc(
             system,
             horizon=horizon,
+            horizon_start=horizon_start,
             moves=moves,
             blocks=blocks,
             q=q,
