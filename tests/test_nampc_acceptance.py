@@ -43,15 +43,12 @@ LINES = check_lines(SEEDS)
 #: fails its strict expected failure: remove it here and update the table there.
 SHORTFALLS: dict[str, str] = {
     "noise-free 0.457 kg": (
-        "link-2 max and RMS error above NAC's (0.144 vs 0.111 mm, 0.281 vs 0.207 mrad); "
-        "stable, final error 6.7e-7 mrad"),
-    "noise-free switch 0.157 -> 0.457 kg at 4 s": (
-        "unstable: the link-2 oscillation grows after the 4 s switch (growth 10.4, "
-        "p 9.1e-13); final error 0.0154 mrad and both orderings hold"),
-    "switch 0.157 -> 0.457 kg at 2 s": (
-        "unstable (growth 1.2, p 7e-5); late link-2 deflection 0.105 mm > 0.05 mm (NAC 6.7e-4)"),
-    "switch 0.157 -> 0.457 kg at 2.5 s": "late link-2 deflection 0.0742 mm > 0.05 mm (NAC 0.0243)",
-    "model 0.157 kg, arm 0.457 kg": "late link-2 deflection 0.0539 mm > 0.05 mm (NAC 2.6e-5)",
+        "link-2 max and RMS error above NAC's (0.1118 vs 0.1106 mm, 0.214 vs 0.207 mrad); "
+        "stable, final error < 1e-6 mrad"),
+    "switch 0.157 -> 1.0 kg at 2 s": (
+        "late link-2 deflection 0.139 mm > 0.05 mm (NAC 0.0132); stable, decaying"),
+    "switch 0.157 -> 1.0 kg at 2.5 s": (
+        "late link-2 deflection 0.186 mm > 0.05 mm (NAC 5.8e-4); stable, decaying"),
 }
 
 
