@@ -5,7 +5,7 @@ NAMPC at its preset and at each variant (``--set`` overrides, JSON values), and 
 ratio, the link-2 max and RMS error and the late link-2 deflection the payload lines judge.
 
     PYTHONPATH=python python scripts/nampc_overrides.py --only "0.457 kg" \\
-        --set horizon_start=1 --set horizon_start=4 --set dead_zone=0
+        --set horizon_start=1 --set horizon_start=4 --set "horizon_start=1;r_du=[0.01,0.1]"
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from tlfm_rs.report.checks import check_lines, check_scenarios, measure
 
 
 def _override(text: str) -> dict[str, Any]:
-    """``name=value[,name=value...]`` with JSON values -> options."""
+    """``name=value[;name=value...]`` with JSON values -> options."""
     out: dict[str, Any] = {}
-    for item in text.split(","):
+    for item in text.split(";"):
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
             raise argparse.ArgumentTypeError(f"expected name=value, got {item!r}")
@@ -34,7 +34,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", default="", help="lines whose key contains this")
     parser.add_argument("--set", dest="variants", action="append", type=_override, default=[],
-                        help="a variant: name=value[,name=value...] over the preset (repeat)")
+                        help="a variant: name=value[;name=value...] over the preset, JSON values "
+                             "(repeat)")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes")
     args = parser.parse_args()
     keys = [key for line in check_lines((0,)) if args.only in line.key
