@@ -73,13 +73,26 @@ def assert_close(
     np.testing.assert_allclose(actual, expected, rtol=0, atol=atol, err_msg=what)
 
 
+#: A problem whose twin solution moves by more than this share of its size under the
+#: ``PERTURBATION`` of the data determines nothing worth comparing: the example is discarded
+#: (counted by Hypothesis, which fails the test if too many are) rather than passed with an
+#: allowance as large as the solution.
+SLACK_LIMIT = 1e-2
+
+
 def slack_of(perturbed, value) -> float:
-    """How far the twin's results on perturbed data are from its result (0 for none)."""
+    """How far the twin's results on perturbed data are from its result (0 for none).
+
+    Discards the example (``assume``) when that exceeds :data:`SLACK_LIMIT` of the result's
+    size: the allowance never reaches the size of what is compared.
+    """
     value = np.asarray(value, dtype=float)
     gaps = [np.max(np.abs(np.asarray(p, dtype=float) - value), initial=0.0) for p in perturbed]
     slack = float(max(gaps, default=0.0))
-    if slack > RTOL * max(np.max(np.abs(value), initial=0.0), 1.0):
+    size = max(np.max(np.abs(value), initial=0.0), 1.0)
+    if slack > RTOL * size:
         note("ill-conditioned: the twin moves more than rtol under the perturbation")
+    assume(slack <= SLACK_LIMIT * size)
     return slack
 
 
