@@ -200,6 +200,11 @@ def test_resolution_estimate_from_the_1ms_samples(model: IdentifiedModel) -> Non
         else:
             assert np.all(loop.resolution_estimate < 1e-6)
     assert np.all(NampcController(model, resolution=1e-3).resolution_estimate == 1e-3)
+    # per link, as the sensors declare them
+    np.testing.assert_array_equal(
+        NampcController(model, resolution=(1e-3, 4e-4)).resolution_estimate, [1e-3, 4e-4])
+    np.testing.assert_array_equal(
+        NampcController(model, noise_std=[5e-5, 2e-4]).noise_estimate, [5e-5, 2e-4])
 
 
 def test_dead_zone_waits_for_a_changed_measurement(model: IdentifiedModel) -> None:

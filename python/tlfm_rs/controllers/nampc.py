@@ -147,17 +147,19 @@ class NampcController:
         linear noise gain; noise-free the held-out error sets the band, and updates run when
         the arm departs from the identified model (a payload change), not on the residual
         the model always leaves.  ``0`` updates on every sample.
-    noise_std : float, optional
-        Standard deviation of the tip-angle measurement noise (rad).  Default None: estimated
+    noise_std : float or (2,) sequence, optional
+        Standard deviation of the tip-angle measurement noise (rad, ``≥ 0``; a number is both
+        links').  Default None: estimated
         online from the second differences of the 1 ms measurements
         (``var(y_k - 2 y_{k-1} + y_{k-2}) = 6 sigma²`` for white noise, forgotten over
         :data:`NOISE_WINDOW` ticks).
-    resolution : float, optional
-        Quantisation step of the tip-angle measurements (rad, ``≥ 0``; ``0``: none).  Default
-        None: estimated online as the smallest nonzero change between two consecutive 1 ms
-        measurements of each tip angle since the reset (an upper bound of the step, equal to
-        it once the angle has moved by a single step, as a quantised angle does leaving rest;
-        negligible for a continuous sensor on an arm that starts at rest).  Its share of the dead zone is the uniform rounding error
+    resolution : float or (2,) sequence, optional
+        Quantisation step of the tip-angle measurements (rad, ``≥ 0``; ``0``: none; a number
+        is both links', as for :class:`tlfm_rs.Sensors`).  Default None: estimated online as
+        the smallest nonzero change between two consecutive 1 ms measurements of each tip
+        angle since the reset (an upper bound of the step, equal to it once the angle has moved
+        by a single step, as a quantised angle does leaving rest; negligible for a continuous
+        sensor on an arm that starts at rest).  Its share of the dead zone is the uniform rounding error
         ``resolution² / 12`` per sample, not divided by the averaging of ``filter="mean"``
         (a slowly moving angle keeps the same rounding error over a whole model period).
     filter : {"point", "mean"}, optional
@@ -191,8 +193,8 @@ class NampcController:
         trace_max: float | None = DEFAULT_SETTINGS["trace_max"],
         adapt: bool = DEFAULT_SETTINGS["adapt"],
         dead_zone: float = DEFAULT_SETTINGS["dead_zone"],
-        noise_std: float | None = DEFAULT_SETTINGS["noise_std"],
-        resolution: float | None = DEFAULT_SETTINGS["resolution"],
+        noise_std: Weights | None = DEFAULT_SETTINGS["noise_std"],
+        resolution: Weights | None = DEFAULT_SETTINGS["resolution"],
         filter: str | None = None,
         backend: str = "auto",
         name: str = "nampc",
@@ -216,9 +218,9 @@ class NampcController:
         self.filter = filter
         dead_zone = non_negative(dead_zone, "dead_zone")
         if noise_std is not None:
-            noise_std = non_negative(noise_std, "noise_std")
+            noise_std = _two_non_negative(noise_std, "noise_std")
         if resolution is not None:
-            resolution = non_negative(resolution, "resolution")
+            resolution = _two_non_negative(resolution, "resolution")
         self._module = kernels(backend)
         self.backend = "core" if self._module.__name__.endswith("_core") else "reference"
         self.settings: dict[str, Any] = {
@@ -401,7 +403,7 @@ class NampcController:
     def noise_estimate(self) -> np.ndarray:
         """Measurement-noise standard deviation per tip angle (rad) the dead zone uses."""
         if self.noise_settings["noise_std"] is not None:
-            return np.full(2, self.noise_settings["noise_std"])
+            return np.asarray(self.noise_settings["noise_std"])
         return np.sqrt(np.asarray(self._noise_ms) / 6.0)
 
     @property
@@ -409,7 +411,7 @@ class NampcController:
         """Quantisation step per tip angle (rad) the dead zone uses (0 before the first
         change of a measurement)."""
         if self.noise_settings["resolution"] is not None:
-            return np.full(2, self.noise_settings["resolution"])
+            return np.asarray(self.noise_settings["resolution"])
         return np.asarray([0.0 if math.isinf(v) else v for v in self._step])
 
     def _gate(self, errors: np.ndarray) -> None:
@@ -451,6 +453,12 @@ class NampcController:
 def _two(value: Weights, name: str) -> tuple[float, float]:
     """A per-joint setting (a number is broadcast) as two floats; infinities pass to the kernel."""
     arr = per_channel(value, name, 2, allow_inf=True)
+    return (float(arr[0]), float(arr[1]))
+
+
+def _two_non_negative(value: Weights, name: str) -> tuple[float, float]:
+    """A per-link sensor figure (a number is broadcast) as two finite floats ``≥ 0``."""
+    arr = per_channel(value, name, 2, lower=0.0)
     return (float(arr[0]), float(arr[1]))
 
 
