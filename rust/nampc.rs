@@ -53,12 +53,6 @@ impl NampcSettings {
             ));
         }
         limits::check("horizon (Np)", self.horizon, MAX_HORIZON, "MAX_HORIZON")?;
-        if self.horizon_start == 0 || self.horizon_start > self.horizon {
-            return Err(CoreError::Setting(format!(
-                "horizon_start (N1) is {}, expected 1 <= horizon_start <= horizon (Np) = {}",
-                self.horizon_start, self.horizon
-            )));
-        }
         limits::check("moves (Nc)", self.blocks.len(), MAX_MOVES, "MAX_MOVES")?;
         limits::check(
             "gn_iterations",
@@ -91,6 +85,12 @@ impl NampcSettings {
             )));
         }
         move_starts(&self.blocks, self.horizon)?;
+        if self.horizon_start == 0 || self.horizon_start > self.horizon {
+            return Err(CoreError::Setting(format!(
+                "horizon_start (N1) is {}, expected 1 <= horizon_start <= horizon (Np) = {}",
+                self.horizon_start, self.horizon
+            )));
+        }
         if self.gn_iterations == 0 {
             return Err(CoreError::Setting(
                 "gn_iterations is 0, expected >= 1".into(),

@@ -39,7 +39,7 @@ from tlfm_rs.sensors import Sensors
 LINES = check_lines(SEEDS)
 
 #: Lines the default does not hold today -> the measured shortfall (scripts/nampc_checks.py
-#: --seeds 0,1,2 --jobs 2; docs/nampc.md, "Acceptance checks").  A line that comes to hold
+#: --seeds 0,1,2; docs/nampc.md, "Acceptance checks").  A line that comes to hold
 #: fails its strict expected failure: remove it here and update the table there.
 SHORTFALLS: dict[str, str] = {
     "noise-free 0.457 kg": (

@@ -133,7 +133,7 @@ def test_settings_validated(model: IdentifiedModel) -> None:
         NampcController(model, backend="fortran")
     with pytest.raises(SettingError):
         NampcController(object())
-    for bad in (0, 10_000, 2.5, "3"):  # beyond any horizon, not an integer
+    for bad in (0, 10_000, 2.5, "3", True, np.bool_(True)):  # beyond any horizon, not an int
         with pytest.raises(SettingError, match="horizon_start"):
             NampcController(model, horizon_start=bad)
 

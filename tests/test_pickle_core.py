@@ -235,6 +235,8 @@ def _corrupt_cases():
         "rls wrong n_params": edit(lambda s: s["rls"][0].__setitem__("n_params", 3)),
         "bad term": edit(lambda s: s["structures"][0].__setitem__("terms", ["q9[k-1]"])),
         "horizon too large": edit(put(["settings", "horizon"], 10**9)),
+        "horizon_start beyond the horizon": edit(put(["settings", "horizon_start"], 31)),
+        "horizon_start zero": edit(put(["settings", "horizon_start"], 0)),
         "decimation zero": edit(put(["decimation"], 0)),
         "adapt an int": edit(put(["adapt"], 1)),
     }
@@ -242,6 +244,28 @@ def _corrupt_cases():
 
 
 FN, CORRUPT = _corrupt_cases()
+
+
+def test_a_version_1_state_loads_with_every_step_costed():
+    """States written before ``horizon_start`` (version 1, no key) still load, with N1 = 1;
+    the key of a version-2 state is kept."""
+    c = _core.NampcKernel([S.increment(0), S.increment(1)], TH, horizon=12, horizon_start=5)
+    loop(c, 12)
+    fn, state = _state(c)
+    assert state["version"] == 2 and state["settings"]["horizon_start"] == 5
+    old = copy.deepcopy(state)
+    old["version"] = 1
+    del old["settings"]["horizon_start"]
+    restored = fn(old)
+    default = _core.NampcKernel([S.increment(0), S.increment(1)], TH, horizon=12)
+    assert _state(restored)[1]["settings"] == _state(default)[1]["settings"]
+    assert _state(fn(state))[1]["settings"]["horizon_start"] == 5
+    n = _core.Nampc(_core.NarmaxSystem([S.increment(0), S.increment(1)]), horizon=12,
+                    horizon_start=5)
+    fn_n, state_n = _state(n)
+    del state_n["settings"]["horizon_start"]
+    state_n["version"] = 1
+    assert fn_n(state_n).horizon_start == 1
 
 
 @pytest.mark.parametrize("label", sorted(CORRUPT))

@@ -23,7 +23,7 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import HealthCheck, assume, currently_in_test_context, event, given, settings
 from hypothesis import strategies as st
 from hypothesis.errors import InvalidArgument
 from tlfm_rs import reference as ref
@@ -84,7 +84,8 @@ def slack_of(perturbed, value) -> float:
     """How far the twin's results on perturbed data are from its result (0 for none).
 
     Discards the example (``assume``) when that exceeds :data:`SLACK_LIMIT` of the result's
-    size: the allowance never reaches the size of what is compared.
+    size, and fails a plain test (no example to discard): the allowance never reaches the
+    size of what is compared.
     """
     value = np.asarray(value, dtype=float)
     gaps = [np.max(np.abs(np.asarray(p, dtype=float) - value), initial=0.0) for p in perturbed]
@@ -92,7 +93,11 @@ def slack_of(perturbed, value) -> float:
     size = max(np.max(np.abs(value), initial=0.0), 1.0)
     if slack > RTOL * size:
         note("ill-conditioned: the twin moves more than rtol under the perturbation")
-    assume(slack <= SLACK_LIMIT * size)
+    if slack > SLACK_LIMIT * size:
+        note("discarded: the twin moves by more than SLACK_LIMIT under the perturbation")
+        # a plain (non-Hypothesis) test has no example to discard: there it is a failure
+        assert currently_in_test_context(), f"slack {slack:.3g} over {SLACK_LIMIT} of {size:.3g}"
+        assume(False)
     return slack
 
 

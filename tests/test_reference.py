@@ -283,7 +283,7 @@ def _closed_form(y_hist, u_hist, ref, horizon, blocks, q, r_u, r_du, horizon_sta
 
 
 @pytest.mark.parametrize("horizon_start", [4, 12])
-def test_uncosted_leading_steps_leave_the_closed_form(lib, horizon_start):
+def test_uncosted_leading_steps_leave_the_closed_form(lib, horizon_start: int) -> None:
     """``horizon_start`` = N1: the step equals the closed form with zero tracking weight on
     the steps before N1, its cost leaves them out, and their reference does not matter."""
     horizon = 12
@@ -319,12 +319,13 @@ def test_uncosted_leading_steps_leave_the_closed_form(lib, horizon_start):
     assert not np.allclose(every.solve(thetas, y_hist, u_hist, e_hist, ref).du, sol.du)
 
 
-@pytest.mark.parametrize("bad", [0, 13, -1, 2.5, True, "3"])
-def test_horizon_start_outside_the_horizon_raises(lib, bad):
+@pytest.mark.parametrize("bad", [0, 13, -1, 2.5, True, np.bool_(True), "3"])
+def test_horizon_start_outside_the_horizon_raises(lib, bad) -> None:
     system, _ = _arx(lib)
-    with pytest.raises((SettingError, TypeError)) as info:
+    with pytest.raises(SettingError, match="horizon_start"):
         lib.Nampc(system, horizon=12, horizon_start=bad)
-    assert "horizon_start" in str(info.value)
+    # None is the default in both, as for the other settings of the compiled class
+    assert lib.Nampc(system, horizon=12, horizon_start=None).horizon_start == 1
 
 
 def _arx_problem(seed=0, horizon=12):

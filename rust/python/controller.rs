@@ -128,8 +128,8 @@ struct ControllerCell {
 /// horizon : int, default 30
 ///     Prediction horizon Np, in model steps (``decimation`` ticks each: 0.3 s with the defaults).
 /// horizon_start : int, default 1
-///     First costed step N1 (1 <= N1 <= Np): the tracking errors of the steps before it are
-///     not weighted (GPC's minimum costing horizon).
+///     First costed step N1, in model steps (1 <= N1 <= Np): the tracking errors of the steps
+///     before it are not weighted (GPC's minimum costing horizon).
 /// moves : int, default 3
 ///     Control horizon Nc: input moves per input.
 /// blocks : list of int or None, default None

@@ -69,7 +69,16 @@ impl<'py> NampcArgs<'py> {
         );
         let mut s = NampcSettings::defaults(no, ni);
         s.horizon = count_or(horizon, "horizon", s.horizon)?;
-        s.horizon_start = count_or(horizon_start.as_ref(), "horizon_start", s.horizon_start)?;
+        if let Some(v) = horizon_start.as_ref().filter(|v| !v.is_none()) {
+            // its own bound in the message (a count's ">= 0" would be wrong for N1)
+            let n = int_arg(v, "horizon_start")?;
+            s.horizon_start = usize::try_from(n).ok().filter(|&n| n >= 1).ok_or_else(|| {
+                setting_err(format!(
+                    "horizon_start (N1) is {n}, expected 1 <= horizon_start <= horizon (Np) = {}",
+                    s.horizon
+                ))
+            })?;
+        }
         let moves = count_or(moves, "moves", s.moves())?;
         s.blocks = blocks_arg(blocks, moves)?;
         if s.blocks.len() != moves {
@@ -187,8 +196,8 @@ struct NampcCell {
 /// horizon : int, default 30
 ///     Prediction horizon Np, in model steps.
 /// horizon_start : int, default 1
-///     First costed step N1 (1 <= N1 <= Np): the tracking errors of the steps before it are
-///     not weighted (GPC's minimum costing horizon).
+///     First costed step N1, in model steps (1 <= N1 <= Np): the tracking errors of the steps
+///     before it are not weighted (GPC's minimum costing horizon).
 /// moves : int, default 3
 ///     Control horizon Nc: number of input moves per input.
 /// blocks : list of int or None, default None

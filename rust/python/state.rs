@@ -14,8 +14,11 @@ use super::convert::*;
 use super::errors::*;
 use super::nampc::*;
 
-/// Version of the pickled state of the compiled classes.
-const STATE_VERSION: i64 = 1;
+/// Version of the pickled state of the compiled classes: 2 added the NAMPC settings'
+/// `horizon_start`; a version-1 state (without it) still loads, with every step costed.
+const STATE_VERSION: i64 = 2;
+/// The oldest state version that still loads.
+const OLDEST_STATE_VERSION: i64 = 1;
 
 /// `d[key]` of a state dict, or a `SettingError` naming the missing key.
 pub(super) fn state_item<'py>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<Bound<'py, PyAny>> {
@@ -35,9 +38,10 @@ pub(super) fn state_dict<'py>(
         ))
     })?;
     let version = int_arg(&state_item(d, "version")?, "state version")?;
-    if version != STATE_VERSION {
+    if !(OLDEST_STATE_VERSION..=STATE_VERSION).contains(&version) {
         return Err(setting_err(format!(
-            "{what} state has version {version}, expected {STATE_VERSION}"
+            "{what} state has version {version}, expected {OLDEST_STATE_VERSION} to \
+             {STATE_VERSION}"
         )));
     }
     Ok(d.clone())
@@ -127,7 +131,7 @@ pub(super) fn nampc_settings_from_state(
     let moves = blocks.len()?;
     NampcArgs {
         horizon: Some(state_item(d, "horizon")?),
-        // absent from the states of versions before the setting: every step costed
+        // absent from version-1 states: every step costed
         horizon_start: d.get_item("horizon_start")?,
         moves: Some(moves.into_pyobject(d.py())?.into_any()),
         blocks: Some(blocks),

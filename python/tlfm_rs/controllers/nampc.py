@@ -403,7 +403,7 @@ class NampcController:
     def noise_estimate(self) -> np.ndarray:
         """Measurement-noise standard deviation per tip angle (rad) the dead zone uses."""
         if self.noise_settings["noise_std"] is not None:
-            return np.asarray(self.noise_settings["noise_std"])
+            return np.full(2, self.noise_settings["noise_std"], dtype=float)  # a pair or a number
         return np.sqrt(np.asarray(self._noise_ms) / 6.0)
 
     @property
@@ -411,7 +411,7 @@ class NampcController:
         """Quantisation step per tip angle (rad) the dead zone uses (0 before the first
         change of a measurement)."""
         if self.noise_settings["resolution"] is not None:
-            return np.asarray(self.noise_settings["resolution"])
+            return np.full(2, self.noise_settings["resolution"], dtype=float)  # a pair or a number
         return np.asarray([0.0 if math.isinf(v) else v for v in self._step])
 
     def _gate(self, errors: np.ndarray) -> None:

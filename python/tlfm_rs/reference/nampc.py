@@ -122,7 +122,7 @@ class Nampc:
         system: NarmaxSystem,
         *,
         horizon: int = 30,
-        horizon_start: int = 1,
+        horizon_start: int | None = 1,
         moves: int = 3,
         blocks: Sequence[int] | None = None,
         q: Weights = (1.0, 1.0),
@@ -139,7 +139,9 @@ class Nampc:
         horizon, starts = check_moves(horizon, moves, blocks)
         self._system = system
         self._horizon = horizon
-        self._horizon_start = integer(horizon_start, "horizon_start", 1)
+        # None: the default, as the compiled Nampc reads it
+        self._horizon_start = 1 if horizon_start is None else integer(
+            horizon_start, "horizon_start", 1)
         if self._horizon_start > horizon:
             raise SettingError(
                 f"horizon_start (N1) is {self._horizon_start}, expected <= horizon (Np) = {horizon}"
@@ -398,7 +400,7 @@ class NampcKernel:
         thetas: Sequence[np.ndarray],
         *,
         horizon: int = 30,
-        horizon_start: int = 1,
+        horizon_start: int | None = 1,
         moves: int = 3,
         blocks: Sequence[int] | None = None,
         q: Weights = (1.0, 1.0),
