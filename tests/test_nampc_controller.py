@@ -227,6 +227,26 @@ def test_dead_zone_waits_for_a_changed_measurement(model: IdentifiedModel) -> No
         assert loop.updates > 0
 
 
+def test_dead_zone_stops_waiting_for_an_angle_held_still(model: IdentifiedModel) -> None:
+    """One angle moves, the other never changes (a joint held still under a quantised sensor):
+    the wait for it ends UNSEEN_WAIT ticks after the first change, and the RLS then updates."""
+    from tlfm_rs.controllers.nampc import UNSEEN_WAIT
+
+    loop = NampcController(model)
+    loop.reset(np.zeros(2), dt=1e-3)
+    window = np.full((loop.preview, 2), 0.1)  # a far reference: large a-priori errors
+    m = loop.decimation
+    # link 1 changes from tick 1 on; link 2 stays on its level
+    ticks = UNSEEN_WAIT + 1 + 3 * m
+    updates_at = []
+    for k in range(ticks):
+        loop.step(k, np.array([1e-4 * k, 0.0]), window)
+        updates_at.append(loop.updates)
+    assert updates_at[UNSEEN_WAIT] == 0  # still waiting for link 2 within the bound
+    assert loop.updates > 0  # past it
+    np.testing.assert_allclose(loop.resolution_estimate, [1e-4, 0.0], rtol=1e-9, atol=0)
+
+
 def test_dead_zone_band_covers_the_models_held_out_error(model: IdentifiedModel) -> None:
     """Noise-free, the band is the identified model's held-out one-step error: a model that
     claims a large error never adapts on the arm it was identified on; one without that

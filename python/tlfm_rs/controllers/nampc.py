@@ -89,6 +89,11 @@ HORIZON_S = 0.3
 #: Forgetting time of the online measurement-noise estimate, loop ticks.
 NOISE_WINDOW = 1000
 
+#: Longest wait, loop ticks after the first measured angle changed, for the other to change
+#: before the dead zone stops waiting for it (an angle held still under a quantised sensor
+#: never changes; its resolution then counts as 0).
+UNSEEN_WAIT = 1000
+
 
 
 class NampcController:
@@ -307,6 +312,7 @@ class NampcController:
         self._noise_ms = [0.0, 0.0]
         self._noise_n = 0
         self._step = [math.inf, math.inf]  # smallest nonzero 1 ms change per tip angle, rad
+        self._first_change: int | None = None  # tick of the first change of either angle
         self._r_model = np.zeros((self.settings["horizon"], 2))  # passed on hold ticks
         self._counter = 0
         self.updates = 0  # model steps with an RLS update since the reset
@@ -392,6 +398,8 @@ class NampcController:
                 step[0] = c1
             if 0.0 < c2 < step[1]:
                 step[1] = c2
+            if getattr(self, "_first_change", None) is None and (c1 > 0.0 or c2 > 0.0):
+                self._first_change = self._counter
         if self._counter < 2:
             return
         self._noise_n += 1
@@ -417,7 +425,8 @@ class NampcController:
     def _gate(self, errors: np.ndarray) -> None:
         """Dead zone: let the kernel's RLS update this model step only if some output's a-priori
         error leaves its noise band ``dead_zone · sigma_eps_i`` (and, with the resolution
-        estimated online, once both measured angles have changed since the reset)."""
+        estimated online, once both measured angles have changed since the reset or
+        :data:`UNSEEN_WAIT` ticks have passed since the first did)."""
         dead_zone = self.noise_settings["dead_zone"]
         adapt = True
         if dead_zone > 0.0:
@@ -429,8 +438,12 @@ class NampcController:
             threshold = dead_zone * np.sqrt(variance)
             # a tip angle that has not changed since the reset says nothing yet about its
             # sensor's resolution (a quantised angle sits on one level until the arm has
-            # moved a step): no update on that record
-            unseen = self.noise_settings["resolution"] is None and math.isinf(max(self._step))
+            # moved a step): no update on that record, for at most UNSEEN_WAIT ticks after
+            # the other angle changed (past that, it is held still: its resolution counts 0)
+            first = getattr(self, "_first_change", None)  # absent from older pickles
+            unseen = (self.noise_settings["resolution"] is None
+                      and math.isinf(max(self._step))
+                      and (first is None or self._counter - first < UNSEEN_WAIT))
             adapt = not unseen and bool(np.any(np.abs(errors) > threshold))
             _set_adapt(self._kernel, adapt)
         if adapt:
