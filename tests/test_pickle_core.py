@@ -101,7 +101,8 @@ def test_controller_copies_continue_bit_identically(how, setup):
     d = COPIES[how](c)
     assert type(d) is _core.NampcKernel and d is not c
     assert controller_state(d) == controller_state(c)
-    assert (d.horizon, d.moves, d.decimation) == (c.horizon, c.moves, c.decimation)
+    assert (d.horizon, d.horizon_start, d.moves, d.decimation) == (
+        c.horizon, c.horizon_start, c.moves, c.decimation)
     assert loop(d, 60, start=47) == loop(c, 60, start=47)
     assert controller_state(d) == controller_state(c)
 

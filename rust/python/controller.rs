@@ -429,6 +429,11 @@ impl PyController {
     fn horizon(&self) -> usize {
         self.dims.2
     }
+    /// First costed step N1, in model steps (int).
+    #[getter]
+    fn horizon_start(&self, py: Python<'_>) -> PyResult<usize> {
+        Ok(self.lock(py)?.ctrl.settings().nampc.horizon_start)
+    }
     /// Control horizon Nc: moves per input (int).
     #[getter]
     fn moves(&self) -> usize {

@@ -476,6 +476,11 @@ class NampcKernel:
         return self._nampc.horizon
 
     @property
+    def horizon_start(self) -> int:
+        """First costed step N1 (model samples)."""
+        return self._nampc.horizon_start
+
+    @property
     def held_input(self) -> np.ndarray:
         """The input currently applied (N m)."""
         return self._held.copy()
