@@ -66,6 +66,11 @@ from tlfm_rs.errors import SettingError
         ["paper", "--checks", "yes"],
         ["nosuch"],
         [],
+        ["compare", "--controllers", "pd", "--set", "pd"],
+        ["compare", "--controllers", "pd", "--set", "pd.kp"],
+        ["compare", "--controllers", "pd", "--set", "kp=1"],
+        ["compare", "--controllers", "pd", "--set", "pd.bogus=1"],
+        ["compare", "--controllers", "pd", "--set", "nac.horizon=5"],
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(argv, capsys, monkeypatch):
@@ -155,6 +160,36 @@ def test_compare_with_quantisation_bias_and_preset(tmp_path):
 
 
 # ---- registry ---------------------------------------------------------------------------
+
+
+def test_compare_set_overrides_a_preset_setting(tmp_path, capsys):
+    """--set reaches the controller (the run changes), is recorded, and leaves the others."""
+    runs = {}
+    for label, extra in (("preset", []), ("set", ["--set", "pd.kp=[5, 0.5]"])):
+        out = tmp_path / f"{label}.json"
+        assert main(["compare", "--controllers", "pd,pdff", "--duration", "0.3", "--jobs", "1",
+                     "--json", str(out), *extra]) == 0
+        runs[label] = json.loads(out.read_text())
+    assert 'settings over the presets: pd {"kp": [5, 0.5]}' in capsys.readouterr().out
+    assert runs["set"]["scenario"]["settings"] == {"pd": {"kp": [5, 0.5]}}
+    assert runs["preset"]["scenario"]["settings"] == {}
+    pd_preset, pd_set = runs["preset"]["results"]["pd"], runs["set"]["results"]["pd"]
+    assert pd_set["max_link2_error_mm"] != pd_preset["max_link2_error_mm"]
+    timing = "controller_step_us"  # wall-clock, the one field that differs run to run
+    same = {k: v for k, v in runs["preset"]["results"]["pdff"].items() if k != timing}
+    assert {k: v for k, v in runs["set"]["results"]["pdff"].items() if k != timing} == same
+
+
+def test_registry_checks_option_names():
+    with pytest.raises(SettingError, match="pd has no setting 'kpp'.*kp"):
+        controllers.make_controller("pd", kpp=(1.0, 0.1))
+    assert "horizon_start" in controllers.settings_of("nampc")
+    assert controllers.settings_of("stc") >= {"bandwidth_hz", "forgetting"}
+    # every tuned preset names only settings its controller has
+    from tlfm_rs.tuning import tuned_options
+
+    for name in controllers.available():
+        assert set(tuned_options(name)) <= controllers.settings_of(name), name
 
 
 def test_registry_pd_and_unknown():

@@ -150,6 +150,20 @@ def _seeds(text: str) -> list[int]:
     return list(dict.fromkeys(_count(p) for p in parts))
 
 
+def _setting(text: str) -> tuple[str, str, Any]:
+    """``NAME.SETTING=VALUE`` (a JSON value; a bare word is taken as a string)."""
+    lhs, sep, value_text = text.partition("=")
+    name, dot, setting = lhs.partition(".")
+    if not sep or not dot or not name.strip() or not setting.strip() or not value_text.strip():
+        raise argparse.ArgumentTypeError(
+            f"expected CONTROLLER.SETTING=VALUE (e.g. nampc.horizon_start=1), got {text!r}")
+    try:
+        value = json.loads(value_text)
+    except json.JSONDecodeError:
+        value = value_text.strip()  # e.g. backend=reference
+    return name.strip().lower(), setting.strip(), value
+
+
 def _names(text: str) -> list[str]:
     names = [n.strip().lower() for n in text.split(",")]
     if not any(names):
@@ -224,6 +238,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="write comparison figures (PNG) to DIR")
     cmp_.add_argument("--jobs", type=_jobs, default=2, metavar="N",
                       help="worker processes, >= 1 (default 2; 1 runs in this process)")
+    cmp_.add_argument("--set", dest="settings", action="append", type=_setting, default=[],
+                      metavar="CONTROLLER.SETTING=VALUE",
+                      help="override one setting of a controller's tuned preset, a JSON value "
+                           "(e.g. nampc.horizon_start=1, 'nampc.r_du=[0.01,0.1]'); repeat")
 
     tun = sub.add_parser("tune", help="tune a controller on the tuning scenarios (Optuna TPE)")
     tun.add_argument("controller", type=str.lower, metavar="CONTROLLER",
@@ -319,6 +337,24 @@ def build_parser() -> argparse.ArgumentParser:
                      help="also re-run jobs whose stored row is an error")
     swp.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def _overrides(settings: Sequence[tuple[str, str, Any]],
+               names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``--set`` values by controller, each checked against the controller's settings."""
+    from tlfm_rs.controllers import settings_of
+
+    out: dict[str, dict[str, Any]] = {}
+    for name, setting, value in settings:
+        if name not in names:
+            raise UsageError(f"tlfm-rs: error: --set {name}.{setting}: {name!r} is not among "
+                             f"--controllers ({', '.join(names)})")
+        accepted = settings_of(name)
+        if accepted is not None and setting not in accepted:
+            raise UsageError(f"tlfm-rs: error: --set {name}.{setting}: {name} has no setting "
+                             f"{setting!r} (its settings: {', '.join(sorted(accepted))})")
+        out.setdefault(name, {})[setting] = value
+    return out
 
 
 def _check_controllers(names: Sequence[str]) -> None:
@@ -438,6 +474,7 @@ def _compare(args: argparse.Namespace) -> int:
     from tlfm_rs.scenario import run_scenario  # noqa: F401 - import errors surface early
 
     _check_controllers(args.controllers)
+    overrides = _overrides(args.settings, args.controllers)
     json_path = None if args.json is None else _output_file(args.json, "--json")
     plot_dir = None if args.plot is None else _output_dir(args.plot, "--plot")
     kwargs: dict[str, Any] = {
@@ -453,8 +490,12 @@ def _compare(args: argparse.Namespace) -> int:
     _validate_scenario(kwargs)
     print(_header(kwargs, args.controllers, args.model_payload)
           + (f"; seeds {','.join(str(s) for s in seeds)}" if len(seeds) > 1 else ""), flush=True)
+    if overrides:
+        print("settings over the presets: " + "; ".join(
+            f"{name} {json.dumps(opts)}" for name, opts in overrides.items()), flush=True)
     jobs = [Job("compare", name, {**kwargs, "sensors": sensors[seed]},
-                model_payload=args.model_payload, label=f"{name}{SEED_TAG}{seed}")
+                options=dict(overrides.get(name, {})), model_payload=args.model_payload,
+                label=f"{name}{SEED_TAG}{seed}")
             for seed in seeds for name in args.controllers]
     progress = Progress(len(jobs), enabled=len(jobs) > 1 and sys.stderr.isatty())
     runs = run_jobs(jobs, workers=args.jobs, progress=progress)["compare"]
@@ -475,7 +516,9 @@ def _compare(args: argparse.Namespace) -> int:
     scenario = dict(next(iter(first.values())).scenario)
     scenario["controllers"] = list(first)
     scenario.pop("seed", None)
+    scenario.pop("controller_options", None)  # one run's; all of them below
     scenario["seeds"] = list(seeds)
+    scenario["settings"] = overrides
     written: list[Path] = []
     if json_path is not None:
         doc = {"scenario": scenario, "results": median, "worst": worst,

@@ -20,12 +20,16 @@ Arguments a factory receives:
     none.  Factories that need a model should raise :class:`~tlfm_rs.errors.SettingError` with
     a clear message when it is None.  This package never identifies a model itself.
 ``**options``
-    Controller-specific settings.
+    Controller-specific settings.  A factory that declares them (:func:`declare_settings`,
+    the constructor's keywords of the class it builds) gets them checked by name before it
+    runs: an unknown one is a :class:`~tlfm_rs.errors.SettingError` listing the others
+    (:func:`settings_of` reads them).
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 from typing import Any, Callable
 
 from tlfm_rs.controllers.pd import PdController, PdffController
@@ -38,11 +42,13 @@ __all__ = [
     "PdController",
     "PdffController",
     "available",
+    "declare_settings",
     "lazy",
     "make_controller",
     "make_pd",
     "make_pdff",
     "model_options",
+    "settings_of",
 ]
 
 ControllerFactory = Callable[..., Any]
@@ -66,6 +72,21 @@ def lazy(path: str) -> ControllerFactory:
     return factory
 
 
+def _keywords(cls: type) -> frozenset[str]:
+    """The keyword settings of a controller class's constructor (not ``self``, ``model``)."""
+    params = inspect.signature(cls).parameters.values()
+    return frozenset(p.name for p in params
+                     if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
+                     and p.name not in ("self", "model"))
+
+
+def declare_settings(factory: Callable[..., Any], cls: type) -> Callable[..., Any]:
+    """Record on ``factory`` the settings it passes on to ``cls`` (read by :func:`settings_of`
+    and checked by :func:`make_controller`); returns the factory."""
+    factory.settings = _keywords(cls)  # type: ignore[attr-defined]
+    return factory
+
+
 def make_pd(
     *, payload_hint: float | None = None, model: Any = None, **options: Any
 ) -> PdController:
@@ -85,6 +106,9 @@ def make_pdff(
         options["payload"] = 0.157 if payload_hint is None else float(payload_hint)
     return PdffController(**options)
 
+
+declare_settings(make_pd, PdController)
+declare_settings(make_pdff, PdffController)
 
 #: Registry: controller name -> factory.
 CONTROLLERS: dict[str, ControllerFactory] = {
@@ -115,6 +139,30 @@ def available() -> list[str]:
     return sorted(CONTROLLERS)
 
 
+def settings_of(name: str) -> frozenset[str] | None:
+    """The settings controller ``name`` takes (keyword options of :func:`make_controller`), or
+    None when its factory declares none (a factory registered without
+    :func:`declare_settings`: its options are not checked up front).
+
+    Raises
+    ------
+    SettingError
+        If no controller is registered under ``name``.
+    """
+    key = str(name).strip().lower()
+    factory = CONTROLLERS.get(key)
+    if factory is None:
+        raise SettingError(
+            f"unknown controller {name!r} (available: {', '.join(available())})"
+        )
+    path = getattr(factory, "target_path", None)
+    if path is not None:  # a lazy factory: the declaration lives on its target
+        module_name, _, attr = path.partition(":")
+        factory = getattr(importlib.import_module(module_name), attr)
+    declared = getattr(factory, "settings", None)
+    return None if declared is None else frozenset(declared)
+
+
 def make_controller(
     name: str, *, payload_hint: float | None = None, model: Any = None, preset: bool = True,
     **options: Any,
@@ -140,14 +188,17 @@ def make_controller(
     Raises
     ------
     SettingError
-        If no controller is registered under ``name``.
+        If no controller is registered under ``name``, or an option is not one of its
+        settings (:func:`settings_of`).
     """
     key = str(name).strip().lower()
-    factory = CONTROLLERS.get(key)
-    if factory is None:
-        raise SettingError(
-            f"unknown controller {name!r} (available: {', '.join(available())})"
-        )
+    accepted = settings_of(key)
+    factory = CONTROLLERS[key]
+    if accepted is not None:
+        unknown = sorted(set(options) - accepted)
+        if unknown:
+            raise SettingError(f"{key} has no setting {unknown[0]!r} (its settings: "
+                               f"{', '.join(sorted(accepted))})")
     if preset:
         from tlfm_rs.tuning import tuned_options
 

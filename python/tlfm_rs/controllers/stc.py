@@ -67,6 +67,7 @@ from tlfm_rs._validate import (
     positive,
     reset_arguments,
 )
+from tlfm_rs.controllers import declare_settings
 from tlfm_rs.controllers.adaptive import (
     DEFAULT_BANDWIDTH_HZ,
     Limits,
@@ -552,6 +553,9 @@ def make_stc(
     ``payload_hint`` is not used: the STC follows the payload through its online RLS.
     """
     return StcController(model, **options)
+
+
+declare_settings(make_stc, StcController)
 
 
 #: Settings ``tlfm_rs.tuning`` searches for ``stc``: ``(kind, low, high, scale, default)``.
