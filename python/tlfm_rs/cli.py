@@ -39,6 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from tlfm_rs import _cli_values as values
 from tlfm_rs.errors import TlfmError
 from tlfm_rs.scenario import MAX_DURATION_S
 
@@ -57,120 +58,6 @@ class _Parser(argparse.ArgumentParser):
             flag = message[len("argument "):].split(":")[0].split("/")[-1]
             message += f" (for a value starting with '-' write {flag}=VALUE)"
         raise UsageError(f"{self.prog}: error: {message}")
-
-
-def _float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    value = _float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
-def _jobs(text: str) -> int:
-    value = _count(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 (1 runs in this process), got {text!r}")
-    return value
-
-
-def _positive_count(text: str) -> int:
-    value = _count(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return value
-
-
-def _max_payload() -> float:
-    from tlfm_rs.plant import MAX_PAYLOAD_KG
-
-    return float(MAX_PAYLOAD_KG)
-
-
-def _payload(text: str) -> float:
-    value = _float(text)
-    top = _max_payload()
-    if not 0.0 <= value <= top:
-        raise argparse.ArgumentTypeError(
-            f"payload {value:g} kg is outside the supported range 0-{top:g} kg")
-    return value
-
-
-def _duration(text: str) -> float:
-    value = _float(text)
-    if not 1e-3 <= value <= MAX_DURATION_S:
-        raise argparse.ArgumentTypeError(
-            f"run length {value:g} s is outside the supported range 0.001-{MAX_DURATION_S:g} s")
-    return value
-
-
-def _switch(text: str) -> tuple[float, float]:
-    t_text, sep, kg_text = text.partition(":")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"expected T:KG (e.g. 4:0.457), got {text!r}")
-    try:
-        t_s = _float(t_text)
-    except argparse.ArgumentTypeError as exc:
-        raise argparse.ArgumentTypeError(f"switch time: {exc}") from None
-    if t_s < 0:
-        raise argparse.ArgumentTypeError(f"switch time must be >= 0 s, got {t_text!r}")
-    return t_s, _payload(kg_text)
-
-
-def _seeds(text: str) -> list[int]:
-    parts = [p.strip() for p in text.split(",") if p.strip()]
-    if not parts:
-        raise argparse.ArgumentTypeError("expected a comma-separated list of seeds, e.g. 0,1,2")
-    return list(dict.fromkeys(_count(p) for p in parts))
-
-
-def _setting(text: str) -> tuple[str, str, Any]:
-    """``NAME.SETTING=VALUE`` (a JSON value; a bare word is taken as a string)."""
-    lhs, sep, value_text = text.partition("=")
-    name, dot, setting = lhs.partition(".")
-    if not sep or not dot or not name.strip() or not setting.strip() or not value_text.strip():
-        raise argparse.ArgumentTypeError(
-            f"expected CONTROLLER.SETTING=VALUE (e.g. nampc.horizon_start=1), got {text!r}")
-    try:
-        value = json.loads(value_text)
-    except json.JSONDecodeError:
-        value = value_text.strip()  # e.g. backend=reference
-    return name.strip().lower(), setting.strip(), value
-
-
-def _names(text: str) -> list[str]:
-    names = [n.strip().lower() for n in text.split(",")]
-    if not any(names):
-        raise argparse.ArgumentTypeError("expected a comma-separated list of controller names")
-    if not all(names):
-        raise argparse.ArgumentTypeError(f"empty name in the list {text!r}")
-    return list(dict.fromkeys(names))
 
 
 def _default_controllers() -> list[str]:
@@ -199,46 +86,46 @@ def build_parser() -> argparse.ArgumentParser:
 
     cmp_ = sub.add_parser("compare", help="run controllers on one scenario and compare them")
     defaults = _default_controllers()
-    top = _max_payload()
-    cmp_.add_argument("--controllers", type=_names, default=list(defaults),
+    top = values.max_payload()
+    cmp_.add_argument("--controllers", type=values.names, default=list(defaults),
                       help=_controllers_help(defaults))
-    cmp_.add_argument("--payload", type=_payload, default=0.157, metavar="KG",
+    cmp_.add_argument("--payload", type=values.payload, default=0.157, metavar="KG",
                       help=f"payload at the start, kg, 0-{top:g} (default 0.157)")
-    cmp_.add_argument("--target", type=_float, nargs=2, default=[math.pi / 4, math.pi / 6],
+    cmp_.add_argument("--target", type=values.number, nargs=2, default=[math.pi / 4, math.pi / 6],
                       metavar="RAD", help="final tip angles, rad (default pi/4 pi/6)")
-    cmp_.add_argument("--td", type=_positive, default=4.0, metavar="S",
+    cmp_.add_argument("--td", type=values.positive, default=4.0, metavar="S",
                       help="duration of the reference move, s (default 4)")
-    cmp_.add_argument("--duration", type=_duration, default=8.0, metavar="S",
+    cmp_.add_argument("--duration", type=values.duration, default=8.0, metavar="S",
                       help=f"length of the run, s, 0.001-{MAX_DURATION_S:g}; may be shorter "
                       "than --td (default 8)")
-    cmp_.add_argument("--payload-switch", type=_switch, default=None, metavar="T:KG",
+    cmp_.add_argument("--payload-switch", type=values.switch, default=None, metavar="T:KG",
                       help=f"change the payload to KG (0-{top:g}) at time T s, unannounced")
-    cmp_.add_argument("--model-payload", type=_payload, default=None, metavar="KG",
+    cmp_.add_argument("--model-payload", type=values.payload, default=None, metavar="KG",
                       help="identify the shared model at KG (and tell the controllers KG) "
                       "while the arm carries --payload: a model mismatch (default: --payload)")
-    cmp_.add_argument("--noise", type=_non_negative, default=0.0, metavar="RAD",
+    cmp_.add_argument("--noise", type=values.non_negative, default=0.0, metavar="RAD",
                       help="std of Gaussian noise on the measured tip angles, rad (default 0)")
-    cmp_.add_argument("--quantization", type=_non_negative, default=0.0, metavar="RAD",
+    cmp_.add_argument("--quantization", type=values.non_negative, default=0.0, metavar="RAD",
                       help="quantisation step of the measured tip angles, rad (0 = none)")
-    cmp_.add_argument("--bias", type=_float, nargs=2, default=[0.0, 0.0], metavar="RAD",
+    cmp_.add_argument("--bias", type=values.number, nargs=2, default=[0.0, 0.0], metavar="RAD",
                       help="constant bias of the measured tip angles, rad, link 1 and link 2 "
                       "(default 0 0)")
     cmp_.add_argument("--sensors", choices=["ideal", "realistic"], default=None,
                       help="a sensor preset (tlfm_rs.Sensors.ideal / .realistic) instead of "
                       "--noise/--quantization/--bias")
     seeds = cmp_.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", type=_count, default=None, metavar="N",
+    seeds.add_argument("--seed", type=values.count, default=None, metavar="N",
                        help="seed of the noise and the identification record (default 0)")
-    seeds.add_argument("--seeds", type=_seeds, default=None, metavar="N,N,...",
+    seeds.add_argument("--seeds", type=values.seeds, default=None, metavar="N,N,...",
                        help="run every controller once per seed and report the median and "
                        "the worst of each metric (e.g. 0,1,2)")
     cmp_.add_argument("--json", type=str, default=None, metavar="PATH",
                       help="write scenario and metrics as JSON")
     cmp_.add_argument("--plot", type=str, default=None, metavar="DIR",
                       help="write comparison figures (PNG) to DIR")
-    cmp_.add_argument("--jobs", type=_jobs, default=2, metavar="N",
+    cmp_.add_argument("--jobs", type=values.jobs, default=2, metavar="N",
                       help="worker processes, >= 1 (default 2; 1 runs in this process)")
-    cmp_.add_argument("--set", dest="settings", action="append", type=_setting, default=[],
+    cmp_.add_argument("--set", dest="settings", action="append", type=values.setting, default=[],
                       metavar="CONTROLLER.SETTING=VALUE",
                       help="override one setting of a controller's tuned preset, a JSON value "
                            "(e.g. nampc.horizon_start=1, 'nampc.r_du=[0.01,0.1]'); repeat")
@@ -246,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun = sub.add_parser("tune", help="tune a controller on the tuning scenarios (Optuna TPE)")
     tun.add_argument("controller", type=str.lower, metavar="CONTROLLER",
                      help="controller with a search space (pd, pdff, stc, nac, nampc)")
-    tun.add_argument("--trials", type=_count, default=60, metavar="N",
+    tun.add_argument("--trials", type=values.count, default=60, metavar="N",
                      help="trial budget of the study (default 60; trials already in the "
                      "study file count)")
     tun.add_argument("--out", type=Path, default=None, metavar="FILE",
@@ -254,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--study", type=Path, default=None, metavar="FILE",
                      help="study journal, for interrupting and resuming (default "
                      "tune-CONTROLLER.journal)")
-    tun.add_argument("--duration", type=_positive, default=6.0, metavar="S",
+    tun.add_argument("--duration", type=values.positive, default=6.0, metavar="S",
                      help="length of each tuning run, s (default 6: the 3 s move and 3 s at "
                      "rest)")
     tun.add_argument("--note", type=str, default="", help="text stored with the provenance")
@@ -262,12 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
     pap = sub.add_parser("paper", help="the paper study: report, figures and data")
     pap.add_argument("--out", type=str, default="out/paper", metavar="DIR",
                      help="output directory (default out/paper)")
-    pap.add_argument("--controllers", type=_names, default=list(defaults),
+    pap.add_argument("--controllers", type=values.names, default=list(defaults),
                      help=_controllers_help(defaults) + "; each scenario adds the report's "
                      "variant rows of the chosen controllers")
-    pap.add_argument("--duration", type=_duration, default=8.0, metavar="S",
+    pap.add_argument("--duration", type=values.duration, default=8.0, metavar="S",
                      help=f"run length, s, 0.001-{MAX_DURATION_S:g} (default 8, as in the paper)")
-    pap.add_argument("--jobs", type=_jobs, default=2, metavar="N",
+    pap.add_argument("--jobs", type=values.jobs, default=2, metavar="N",
                      help="worker processes, >= 1 (default 2)")
     pap.add_argument("--save-runs", action="store_true",
                      help="also write every run as runs/<scenario>_<row>.npz and .csv "
@@ -282,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "8 s runs of nampc, stc, nac and pdff at their tuned presets, whatever "
                      "--controllers and --duration say; about 200 runs) and add their section "
                      "to the report")
-    pap.add_argument("--checks-seeds", type=_seeds, default=None, metavar="N,N,...",
+    pap.add_argument("--checks-seeds", type=values.seeds, default=None, metavar="N,N,...",
                      help="seeds of the checks' noise scenarios, with --checks (default 0,1,2)")
 
     swp = sub.add_parser(
@@ -316,12 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--duration", default="8", metavar="S", help="run lengths, s (default 8)")
     swp.add_argument("--seeds", default="0", metavar="N",
                      help="seeds of the noise and the identification (default 0)")
-    swp.add_argument("--workers", type=_count, default=None, metavar="N",
+    swp.add_argument("--workers", type=values.count, default=None, metavar="N",
                      help="worker processes of the local Dask cluster (default: the cores; "
                      "0: run in this process)")
     swp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                      help="address of an existing Dask scheduler (e.g. tcp://host:8786)")
-    swp.add_argument("--batch", type=_positive_count, default=None, metavar="N",
+    swp.add_argument("--batch", type=values.positive_count, default=None, metavar="N",
                      help="jobs per Dask task (default: at most 8, at least 4 batches per "
                      "worker; 1: one task per job); rows are stored as each batch finishes")
     swp.add_argument("--out", type=str, default="out/sweep", metavar="DIR",
@@ -562,7 +449,7 @@ def _validate_scenario(kwargs: dict[str, Any]) -> None:
         )
     if kwargs["duration"] < 1e-3:
         raise UsageError("tlfm-rs: error: --duration must be at least one tick (0.001 s)")
-    top = _max_payload()
+    top = values.max_payload()
     for kg in (kwargs["payload"], None if sw is None else sw[1]):
         if kg is not None and not 0.0 <= kg <= top:
             _fail(f"payload {kg:g} kg is outside the supported range 0-{top:g} kg")
