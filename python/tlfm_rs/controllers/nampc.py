@@ -287,6 +287,7 @@ class NampcController:
     def __setstate__(self, state: dict[str, Any]) -> None:
         state = dict(state)
         state["_module"] = kernels(state["backend"])
+        state.setdefault("_first_change", None)  # absent from older pickles
         self.__dict__.update(state)
 
     def _build(self) -> Any:
@@ -399,7 +400,7 @@ class NampcController:
                 step[0] = c1
             if 0.0 < c2 < step[1]:
                 step[1] = c2
-            if getattr(self, "_first_change", None) is None and (c1 > 0.0 or c2 > 0.0):
+            if (c1 > 0.0 or c2 > 0.0) and self._first_change is None:
                 self._first_change = self._counter
         if self._counter < 2:
             return
@@ -441,7 +442,7 @@ class NampcController:
             # sensor's resolution (a quantised angle sits on one level until the arm has
             # moved a step): no update on that record, for at most UNSEEN_WAIT ticks after
             # the other angle changed (past that, it is held still: its resolution counts 0)
-            first = getattr(self, "_first_change", None)  # absent from older pickles
+            first = self._first_change
             unseen = (self.noise_settings["resolution"] is None
                       and math.isinf(max(self._step))
                       and (first is None or self._counter - first < UNSEEN_WAIT))
