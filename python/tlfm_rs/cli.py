@@ -229,17 +229,17 @@ def build_parser() -> argparse.ArgumentParser:
 def _overrides(settings: Sequence[tuple[str, str, Any]],
                names: Sequence[str]) -> dict[str, dict[str, Any]]:
     """``--set`` values by controller, each checked against the controller's settings."""
-    from tlfm_rs.controllers import settings_of
+    from tlfm_rs.controllers import check_settings
 
     out: dict[str, dict[str, Any]] = {}
     for name, setting, value in settings:
         if name not in names:
             raise UsageError(f"tlfm-rs: error: --set {name}.{setting}: {name!r} is not among "
                              f"--controllers ({', '.join(names)})")
-        accepted = settings_of(name)
-        if accepted is not None and setting not in accepted:
-            raise UsageError(f"tlfm-rs: error: --set {name}.{setting}: {name} has no setting "
-                             f"{setting!r} (its settings: {', '.join(sorted(accepted))})")
+        try:
+            check_settings(name, [setting])
+        except TlfmError as exc:
+            raise UsageError(f"tlfm-rs: error: --set {name}.{setting}: {exc}") from None
         out.setdefault(name, {})[setting] = value
     return out
 

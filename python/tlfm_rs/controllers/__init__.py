@@ -20,8 +20,8 @@ Arguments a factory receives:
     none.  Factories that need a model should raise :class:`~tlfm_rs.errors.SettingError` with
     a clear message when it is None.  This package never identifies a model itself.
 ``**options``
-    Controller-specific settings.  A factory that declares them (:func:`declare_settings`,
-    the constructor's keywords of the class it builds) gets them checked by name before it
+    Controller-specific settings.  A factory whose return annotation names the class it
+    builds gets them checked by name, against that class's constructor keywords, before it
     runs: an unknown one is a :class:`~tlfm_rs.errors.SettingError` listing the others
     (:func:`settings_of` reads them).
 """
@@ -42,7 +42,8 @@ __all__ = [
     "PdController",
     "PdffController",
     "available",
-    "declare_settings",
+    "built_by",
+    "check_settings",
     "lazy",
     "make_controller",
     "make_pd",
@@ -80,11 +81,19 @@ def _keywords(cls: type) -> frozenset[str]:
                      and p.name not in ("self", "model"))
 
 
-def declare_settings(factory: Callable[..., Any], cls: type) -> Callable[..., Any]:
-    """Record on ``factory`` the settings it passes on to ``cls`` (read by :func:`settings_of`
-    and checked by :func:`make_controller`); returns the factory."""
-    factory.settings = _keywords(cls)  # type: ignore[attr-defined]
-    return factory
+def built_by(factory: Any) -> tuple[Any, type | None]:
+    """(the function behind a registry factory, the class it builds or None).
+
+    A lazy factory (:func:`lazy`) is resolved to its target; the class is the target's return
+    annotation when that names a class of its module."""
+    path = getattr(factory, "target_path", None)
+    if path:
+        module, _, attr = path.partition(":")
+        factory = getattr(importlib.import_module(module), attr)
+    annotation = getattr(factory, "__annotations__", {}).get("return")
+    if isinstance(annotation, str):
+        annotation = getattr(factory, "__globals__", {}).get(annotation)
+    return factory, annotation if isinstance(annotation, type) else None
 
 
 def make_pd(
@@ -106,9 +115,6 @@ def make_pdff(
         options["payload"] = 0.157 if payload_hint is None else float(payload_hint)
     return PdffController(**options)
 
-
-declare_settings(make_pd, PdController)
-declare_settings(make_pdff, PdffController)
 
 #: Registry: controller name -> factory.
 CONTROLLERS: dict[str, ControllerFactory] = {
@@ -140,9 +146,9 @@ def available() -> list[str]:
 
 
 def settings_of(name: str) -> frozenset[str] | None:
-    """The settings controller ``name`` takes (keyword options of :func:`make_controller`), or
-    None when its factory declares none (a factory registered without
-    :func:`declare_settings`: its options are not checked up front).
+    """The settings controller ``name`` takes (keyword options of :func:`make_controller`): the
+    constructor keywords of the class its factory builds (:func:`built_by`), or None when the
+    factory names no class (its options are then not checked up front).
 
     Raises
     ------
@@ -155,12 +161,20 @@ def settings_of(name: str) -> frozenset[str] | None:
         raise SettingError(
             f"unknown controller {name!r} (available: {', '.join(available())})"
         )
-    path = getattr(factory, "target_path", None)
-    if path is not None:  # a lazy factory: the declaration lives on its target
-        module_name, _, attr = path.partition(":")
-        factory = getattr(importlib.import_module(module_name), attr)
-    declared = getattr(factory, "settings", None)
-    return None if declared is None else frozenset(declared)
+    cls = built_by(factory)[1]
+    return None if cls is None else _keywords(cls)
+
+
+def check_settings(name: str, keys: Any) -> None:
+    """Raise a SettingError naming the first of ``keys`` that is not a setting of controller
+    ``name`` (:func:`settings_of`; nothing is checked when its factory names no class)."""
+    accepted = settings_of(name)
+    if accepted is None:
+        return
+    unknown = sorted(set(keys) - accepted)
+    if unknown:
+        raise SettingError(f"{str(name).strip().lower()} has no setting {unknown[0]!r} "
+                           f"(its settings: {', '.join(sorted(accepted))})")
 
 
 def make_controller(
@@ -192,13 +206,8 @@ def make_controller(
         settings (:func:`settings_of`).
     """
     key = str(name).strip().lower()
-    accepted = settings_of(key)
+    check_settings(key, options)
     factory = CONTROLLERS[key]
-    if accepted is not None:
-        unknown = sorted(set(options) - accepted)
-        if unknown:
-            raise SettingError(f"{key} has no setting {unknown[0]!r} (its settings: "
-                               f"{', '.join(sorted(accepted))})")
     if preset:
         from tlfm_rs.tuning import tuned_options
 

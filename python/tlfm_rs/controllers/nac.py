@@ -34,7 +34,6 @@ import numpy as np
 
 from tlfm_rs import _core
 from tlfm_rs._validate import integer, non_negative, per_channel, positive, reset_arguments
-from tlfm_rs.controllers import declare_settings
 from tlfm_rs.controllers.adaptive import DEFAULT_BANDWIDTH_HZ, Limits, ModelTracker, model_view
 from tlfm_rs.errors import ShapeError
 
@@ -255,8 +254,6 @@ def make_nac(
     """
     return NacController(model, **options)
 
-
-declare_settings(make_nac, NacController)
 
 
 #: Settings ``tlfm_rs.tuning`` searches for ``nac``: ``(kind, low, high, scale, default)``.

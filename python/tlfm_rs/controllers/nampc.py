@@ -35,7 +35,6 @@ import numpy as np
 
 from tlfm_rs._validate import integer, non_negative, per_channel, reset_arguments
 from tlfm_rs.backend import kernels
-from tlfm_rs.controllers import declare_settings
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 from tlfm_rs.terms import parse_term
 
@@ -521,8 +520,6 @@ def make_nampc(
     _check_model(model)
     return NampcController(model, **options)
 
-
-declare_settings(make_nampc, NampcController)
 
 
 def _set_adapt(kernel: Any, adapt: bool) -> None:

@@ -67,7 +67,6 @@ from tlfm_rs._validate import (
     positive,
     reset_arguments,
 )
-from tlfm_rs.controllers import declare_settings
 from tlfm_rs.controllers.adaptive import (
     DEFAULT_BANDWIDTH_HZ,
     Limits,
@@ -554,8 +553,6 @@ def make_stc(
     """
     return StcController(model, **options)
 
-
-declare_settings(make_stc, StcController)
 
 
 #: Settings ``tlfm_rs.tuning`` searches for ``stc``: ``(kind, low, high, scale, default)``.

@@ -222,23 +222,6 @@ def _plain(value: Any) -> bool:
     return True
 
 
-def _built_by(factory: Any) -> tuple[Any, Any]:
-    """(the function behind a registry factory, the class it builds or None).
-
-    A lazy factory (:func:`tlfm_rs.controllers.lazy`) is resolved to its target; the class is
-    the target's return annotation when that names a class of its module."""
-    import importlib
-
-    path = getattr(factory, "target_path", None)
-    if path:
-        module, _, attr = path.partition(":")
-        factory = getattr(importlib.import_module(module), attr)
-    annotation = getattr(factory, "__annotations__", {}).get("return")
-    if isinstance(annotation, str):
-        annotation = getattr(factory, "__globals__", {}).get(annotation)
-    return factory, annotation if isinstance(annotation, type) else None
-
-
 def _keyword_defaults(fn: Any) -> dict[str, Any]:
     import inspect
 
@@ -299,7 +282,7 @@ def controller_defaults(name: str) -> dict[str, Any]:
     if factory is None:
         raise SettingError(f"unknown controller {name!r} "
                            f"(available: {', '.join(controllers.available())})")
-    fn, cls = _built_by(factory)
+    fn, cls = controllers.built_by(factory)
     defaults = _keyword_defaults(fn)
     if cls is not None:
         defaults.update(_keyword_defaults(cls))
@@ -309,7 +292,7 @@ def controller_defaults(name: str) -> dict[str, Any]:
     from tlfm_rs.provider import model_provider
 
     provider = model_provider()
-    identification = {} if provider is None else _keyword_defaults(_built_by(provider)[0])
+    identification = {} if provider is None else _keyword_defaults(controllers.built_by(provider)[0])
     return _canonical({"preset": tuning.tuned_options(key), "defaults": defaults,
                        "identification": identification})
 
