@@ -174,7 +174,8 @@ def _measure_on_arrays(sensors, y_true, rng):
         y += rng.normal(0.0, 1.0, 2) * np.asarray(sensors.noise)
     for i, step in enumerate(sensors.quantization):
         if step > 0.0:
-            y[i] = step * np.round(y[i] / step)
+            with np.errstate(over="ignore"):  # a diverged reading: inf passes through
+                y[i] = step * np.round(y[i] / step)
     return y
 
 
@@ -200,7 +201,8 @@ def test_measure_is_bit_identical_to_the_array_form(sensors):
         elif kind == 3:
             y = np.array([-0.0, 0.0])
         else:  # a diverged plant: the reading passes through, as through np.round
-            y = np.array([np.nan, np.inf]) if i % 2 else np.array([-np.inf, 0.1])
+            y = (np.array([np.nan, np.inf]) if i % 4 == 1 else np.array([-np.inf, 0.1])
+                 if i % 4 == 3 else np.array([1e305, -1e308]))  # the last overflows y / step
         a = sensors.measure(y, fast)
         b = _measure_on_arrays(sensors, y, slow)
         assert a.tobytes() == b.tobytes(), (i, y, a, b)

@@ -36,9 +36,12 @@ _STREAMS = {"run": None, "identification": 1}
 def _snap(value: float, step: float) -> float:
     """``step * np.round(value / step)`` on Python floats: ``round`` also rounds half to even,
     and a result of zero keeps the sign numpy gives it."""
-    if not math.isfinite(value):
-        return value  # np.round keeps NaN and infinities; round() refuses them
-    count = round(value / step)
+    ratio = value / step
+    if not math.isfinite(ratio):
+        # np.round keeps NaN and infinities (also a finite value whose ratio overflows);
+        # round() refuses them
+        return step * ratio
+    count = round(ratio)
     return step * (count if count else math.copysign(0.0, value))
 
 
@@ -163,7 +166,7 @@ class Sensors:
         # Python floats: numpy's scalar arithmetic on two elements costs several times more.
         # The same IEEE operations in the same order as on arrays, so the values are the same
         # (non-finite readings included: they pass through, as through np.round).
-        if not any(self.bias + self.noise + self.quantization):
+        if self.is_ideal:
             return np.array(y_true, dtype=float)
         y1, y2 = np.asarray(y_true, dtype=float).tolist()
         if self.bias[0] or self.bias[1]:
