@@ -223,9 +223,9 @@ class NampcController:
         self.filter = filter
         dead_zone = non_negative(dead_zone, "dead_zone")
         if noise_std is not None:
-            noise_std = _two_non_negative(noise_std, "noise_std")
+            noise_std = _two(noise_std, "noise_std", sensor=True)
         if resolution is not None:
-            resolution = _two_non_negative(resolution, "resolution")
+            resolution = _two(resolution, "resolution", sensor=True)
         self._module = kernels(backend)
         self.backend = "core" if self._module.__name__.endswith("_core") else "reference"
         self.settings: dict[str, Any] = {
@@ -270,6 +270,10 @@ class NampcController:
             # an infinite band that would stop the adaptation for the whole run
             floor = np.zeros(2)
         self._model_floor = (1e-3 * floor) ** 2
+        # the same three as plain floats for the dead zone of every model step
+        self._band_terms = (tuple(map(tuple, self._gains.tolist())),
+                            tuple(map(tuple, self._quant_gains.tolist())),
+                            tuple(self._model_floor.tolist()))
         self._kernel = self._build()  # validates every setting now, not at the first tick
         self._start(np.zeros(2))
 
@@ -286,7 +290,6 @@ class NampcController:
     def __setstate__(self, state: dict[str, Any]) -> None:
         state = dict(state)
         state["_module"] = kernels(state["backend"])
-        state.setdefault("_first_change", None)  # absent from older pickles
         self.__dict__.update(state)
 
     def _build(self) -> Any:
@@ -412,7 +415,7 @@ class NampcController:
     def noise_estimate(self) -> np.ndarray:
         """Measurement-noise standard deviation per tip angle (rad) the dead zone uses."""
         if self.noise_settings["noise_std"] is not None:
-            return np.full(2, self.noise_settings["noise_std"], dtype=float)  # a pair or a number
+            return np.array(self.noise_settings["noise_std"])
         return np.sqrt(np.asarray(self._noise_ms) / 6.0)
 
     @property
@@ -420,7 +423,7 @@ class NampcController:
         """Quantisation step per tip angle (rad) the dead zone uses (0 before the first
         change of a measurement)."""
         if self.noise_settings["resolution"] is not None:
-            return np.full(2, self.noise_settings["resolution"], dtype=float)  # a pair or a number
+            return np.array(self.noise_settings["resolution"])
         return np.asarray([0.0 if math.isinf(v) else v for v in self._step])
 
     def _gate(self, errors: np.ndarray) -> None:
@@ -431,12 +434,24 @@ class NampcController:
         dead_zone = self.noise_settings["dead_zone"]
         adapt = True
         if dead_zone > 0.0:
-            variance = np.maximum(
-                self._gains @ (self.noise_estimate**2)
-                + self._quant_gains @ (self.resolution_estimate**2 / 12.0),
-                self._model_floor,
-            )
-            threshold = dead_zone * np.sqrt(variance)
+            # on Python floats (this runs every model step): per output i, the larger of
+            # sum_j G_ij sigma_j^2 + sum_j G'_ij step_j^2 / 12 and the model's floor
+            gains, quant_gains, floor = self._band_terms
+            if self.noise_settings["noise_std"] is not None:
+                s1, s2 = self.noise_settings["noise_std"]
+            else:
+                s1, s2 = math.sqrt(self._noise_ms[0] / 6.0), math.sqrt(self._noise_ms[1] / 6.0)
+            if self.noise_settings["resolution"] is not None:
+                r1, r2 = self.noise_settings["resolution"]
+            else:
+                r1, r2 = (0.0 if math.isinf(v) else v for v in self._step)
+            n1, n2, q1, q2 = s1 * s1, s2 * s2, r1 * r1 / 12.0, r2 * r2 / 12.0
+            e1, e2 = errors.tolist()
+            opened = False
+            for i, e in enumerate((e1, e2)):
+                (g1, g2), (h1, h2) = gains[i], quant_gains[i]
+                variance = max(g1 * n1 + g2 * n2 + (h1 * q1 + h2 * q2), floor[i])
+                opened = opened or abs(e) > dead_zone * math.sqrt(variance)
             # a tip angle that has not changed since the reset says nothing yet about its
             # sensor's resolution (a quantised angle sits on one level until the arm has
             # moved a step): no update on that record, for at most UNSEEN_WAIT ticks after
@@ -445,7 +460,7 @@ class NampcController:
             unseen = (self.noise_settings["resolution"] is None
                       and math.isinf(max(self._step))
                       and (first is None or self._counter - first < UNSEEN_WAIT))
-            adapt = not unseen and bool(np.any(np.abs(errors) > threshold))
+            adapt = not unseen and opened
             _set_adapt(self._kernel, adapt)
         if adapt:
             self.updates += 1
@@ -464,15 +479,11 @@ class NampcController:
         return [np.asarray(t) for t in self._kernel.thetas]
 
 
-def _two(value: Weights, name: str) -> tuple[float, float]:
-    """A per-joint setting (a number is broadcast) as two floats; infinities pass to the kernel."""
-    arr = per_channel(value, name, 2, allow_inf=True)
-    return (float(arr[0]), float(arr[1]))
-
-
-def _two_non_negative(value: Weights, name: str) -> tuple[float, float]:
-    """A per-link sensor figure (a number is broadcast) as two finite floats ``≥ 0``."""
-    arr = per_channel(value, name, 2, lower=0.0)
+def _two(value: Weights, name: str, *, sensor: bool = False) -> tuple[float, float]:
+    """A per-joint setting (a number is broadcast) as two floats; infinities pass to the kernel.
+    ``sensor``: a per-link sensor figure, finite and ``≥ 0``."""
+    arr = (per_channel(value, name, 2, lower=0.0) if sensor
+           else per_channel(value, name, 2, allow_inf=True))
     return (float(arr[0]), float(arr[1]))
 
 
