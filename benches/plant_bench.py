@@ -115,7 +115,7 @@ def main() -> None:
         f"{statistics.median(cpu_step):.1f} us (min {min(cpu_step):.1f})"
     )
     print(
-        f"one dynamics eval:     median {statistics.median(per_eval):7.1f} us "
+        f"one dynamics eval (stage 1 form): median {statistics.median(per_eval):7.1f} us "
         f"(min {min(per_eval):.1f})"
     )
     print(

@@ -72,7 +72,7 @@ def runner_us_per_tick(sensors: Sensors, duration: float, repeat: int) -> float:
 
 
 def measure_us(sensors: Sensors, repeat: int) -> float:
-    """Median time of one ``Sensors.measure``, µs."""
+    """Best of ``repeat`` timings of one ``Sensors.measure``, µs."""
     rng = sensors.generator("run")
     y = np.array([0.3, -0.2])
     number = 20000

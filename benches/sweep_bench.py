@@ -160,11 +160,14 @@ def run_engine(jobs, client, batch=None) -> dict:
 def marginal(repeats: int, batch=None) -> None:
     """The engine's own CPU per job at the margin, apart from per-sweep costs: sweeps of 20
     and of 80 short jobs (0.2 s PD runs, one shared model, already identified) on one warm
-    1-worker cluster, alternately; (min own CPU of 80 - min of 20) / 60 jobs."""
+    1-worker cluster, alternately; (min own CPU of 80 - min of 20) / 60 jobs.  Both sweeps
+    run in batches of the same size (``batch``, default the engine's largest, ``MAX_BATCH``):
+    the automatic size grows with the sweep, and the difference would mix two sizes."""
     from distributed import Client
-    from tlfm_rs.engine import local_cluster
+    from tlfm_rs.engine import MAX_BATCH, local_cluster
     from tlfm_rs.sweep import Grid, run_sweep
 
+    batch = MAX_BATCH if batch is None else batch
     cluster = local_cluster(1)
     client = Client(cluster)
     client.wait_for_workers(1)
@@ -185,7 +188,7 @@ def marginal(repeats: int, batch=None) -> None:
         print(f"engine's own CPU at the margin: {per_job * 1e3:.1f} ms per job "
               f"(sweeps of 20 and 80 short jobs, {repeats} repeats, min of each; own CPU "
               f"20 jobs {min(own[20]):.2f} s, 80 jobs {min(own[80]):.2f} s; load average "
-              f"{os.getloadavg()[0]:.1f}; batch {batch or 'automatic'})")
+              f"{os.getloadavg()[0]:.1f}; batches of {batch})")
     finally:
         client.close()
         cluster.close()

@@ -160,8 +160,6 @@ class _Leaf:
 def _call(fn: Callable[..., Any], spec: Any, model: Any, key: str) -> Any:
     """Run one task on a worker; exceptions become a :class:`TaskError`."""
     start = time.perf_counter()
-    if isinstance(spec, _Leaf):
-        spec = spec.value
     try:
         # the model is shared by every task of this worker: each run adapts its own copy
         own = None if model is None else copy.deepcopy(model)
@@ -426,7 +424,6 @@ def _run_on(client: Any, tasks: Sequence[Task], task_models: Sequence[str | None
                             _Leaf([(tasks[i].key, tasks[i].spec) for i in idx]), model,
                             key=key, pure=False, retries=retries)
         futures[fut.key] = (fut, [tasks[i] for i in idx])
-    done: set[str] = set()
     # results are gathered in the background as the batches finish (no round trip per batch)
     for fut, result in as_completed([f for f, _ in futures.values()], with_results=True,
                                     raise_errors=False):
@@ -438,10 +435,7 @@ def _run_on(client: Any, tasks: Sequence[Task], task_models: Sequence[str | None
                        for t in members]
         else:
             results = result
-        for task, res in zip(members, results):
-            if task.key in done:  # pragma: no cover - as_completed yields each future once
-                continue
-            done.add(task.key)
+        for task, res in zip(members, results):  # as_completed yields each future once
             deliver(task, res)
         fut.release()
     return len(client.scheduler_info().get("workers", {})), len(batches)
