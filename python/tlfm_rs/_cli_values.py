@@ -46,18 +46,15 @@ def count(text: str) -> int:
     return value
 
 
+def positive_count(text: str, hint: str = "") -> int:
+    value = count(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1{hint}, got {text!r}")
+    return value
+
+
 def jobs(text: str) -> int:
-    value = count(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 (1 runs in this process), got {text!r}")
-    return value
-
-
-def positive_count(text: str) -> int:
-    value = count(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return value
+    return positive_count(text, " (1 runs in this process)")
 
 
 def max_payload() -> float:
