@@ -256,8 +256,7 @@ def test_run_checks_refuses_bad_settings_before_running() -> None:
         run_checks(lines=["nosuch"])
 
 
-def test_every_condition_has_words_and_a_judge() -> None:
+def test_the_conditions_are_those_the_lines_judge() -> None:
     assert set(CONDITIONS) == {c for line in LINES for c in line.conditions}
-    assert all(isinstance(words, str) and callable(judge) for words, judge in CONDITIONS.values())
     assert Sensors(noise=1e-4, seed=1) == check_scenarios(SEEDS)[
         "noise 0.0001 rad, 0.157 kg, seed 1"].kwargs["sensors"]

@@ -386,7 +386,8 @@ def test_checks_section_from_real_runs(tmp_path):
     assert all(r.scenario["duration"] == 8.0 for r in rows.values())
     text = write_report(tmp_path, checks.results, checks=checks).read_text()
     row = next(r for r in text.splitlines() if r.startswith("| noise-free 0.157 kg |"))
-    v = checks.verdict("noise-free 0.157 kg")
-    assert ("| pass |" if v.passed else "| **FAIL** |") in row
+    # a line the default holds (tests/test_nampc_acceptance.py): rendered as held
+    assert checks.verdict("noise-free 0.157 kg").passed
+    assert "| pass |" in row
     m = checks.measurements["noise-free 0.157 kg"]
     assert f"NAMPC {m['nampc']['link2_max_mm']:.3g} mm vs STC {m['stc']['link2_max_mm']:.3g}" in row

@@ -76,27 +76,30 @@ impl LinearPlan {
         let (no, ni) = (sys.n_outputs, sys.n_inputs);
         let mut cols: Vec<Column> = Vec::new();
         let mut lw = 1;
+        // the column of every term, structure by structure and term by term
+        let mut term_cols = Vec::new();
         for s in &sys.structures {
             for t in &s.terms {
                 let f = &t.factors[0];
                 lw = lw.max(f.lag);
-                if !cols.contains(&(f.kind, f.channel)) {
-                    cols.push((f.kind, f.channel));
-                }
+                let c = match cols.iter().position(|&c| c == (f.kind, f.channel)) {
+                    Some(c) => c,
+                    None => {
+                        cols.push((f.kind, f.channel));
+                        cols.len() - 1
+                    }
+                };
+                term_cols.push(c);
             }
         }
         let w = cols.len();
         let mut slots = Vec::new();
         let mut slot_ranges = Vec::with_capacity(no);
+        let mut next_col = term_cols.iter();
         for s in &sys.structures {
             let a = slots.len();
-            for t in &s.terms {
-                let f = &t.factors[0];
-                let c = cols
-                    .iter()
-                    .position(|&c| c == (f.kind, f.channel))
-                    .unwrap_or(0);
-                slots.push((lw - f.lag) * w + c);
+            for (t, &c) in s.terms.iter().zip(&mut next_col) {
+                slots.push((lw - t.factors[0].lag) * w + c);
             }
             slot_ranges.push((a, slots.len()));
         }

@@ -517,9 +517,12 @@ fn linear_path_matches_the_general_recursion() {
             assert!(same(&yhat, p.predictions()), "blocks {blocks:?}");
             assert!(same(&jac, p.jacobian()), "blocks {blocks:?}");
             assert!(jac.iter().any(|v| v.abs() > 1e-3));
-            // the values do not depend on whether derivatives are propagated
+            // without derivatives too, the linear path agrees with the general one
             p.run(&sys, &th, false);
-            assert_eq!(yhat, p.predictions(), "blocks {blocks:?}");
+            let fast = p.predictions().to_vec();
+            p.dy.fill(f64::NAN);
+            p.run_n::<0, _>(&sys, &th, false);
+            assert!(same(&fast, p.predictions()), "blocks {blocks:?}");
         }
     }
 }

@@ -160,6 +160,8 @@ struct ControllerCell {
 pub struct PyController {
     /// (n_outputs, n_inputs, horizon, moves, decimation): fixed at construction.
     dims: (usize, usize, usize, usize, usize),
+    /// First costed step N1: fixed at construction.
+    horizon_start: usize,
     /// Work units of one control step (see [`GIL_WORK`]).
     step_work: usize,
     cell: Mutex<ControllerCell>,
@@ -184,6 +186,7 @@ impl PyController {
             .saturating_mul(s.nampc.gn_iterations);
         PyController {
             dims: (no, ni, s.nampc.horizon, nc, s.decimation),
+            horizon_start: s.nampc.horizon_start,
             step_work,
             cell: Mutex::new(ControllerCell {
                 y: Vec::with_capacity(no),
@@ -431,8 +434,8 @@ impl PyController {
     }
     /// First costed step N1, in model steps (int).
     #[getter]
-    fn horizon_start(&self, py: Python<'_>) -> PyResult<usize> {
-        Ok(self.lock(py)?.ctrl.settings().nampc.horizon_start)
+    fn horizon_start(&self) -> usize {
+        self.horizon_start
     }
     /// Control horizon Nc: moves per input (int).
     #[getter]

@@ -70,14 +70,11 @@ impl<'py> NampcArgs<'py> {
         let mut s = NampcSettings::defaults(no, ni);
         s.horizon = count_or(horizon, "horizon", s.horizon)?;
         if let Some(v) = horizon_start.as_ref().filter(|v| !v.is_none()) {
-            // its own bound in the message (a count's ">= 0" would be wrong for N1)
+            // a negative value here (a count's ">= 0" would be the wrong bound for N1); the
+            // range itself is NampcSettings::validate's
             let n = int_arg(v, "horizon_start")?;
-            s.horizon_start = usize::try_from(n).ok().filter(|&n| n >= 1).ok_or_else(|| {
-                setting_err(format!(
-                    "horizon_start (N1) is {n}, expected 1 <= horizon_start <= horizon (Np) = {}",
-                    s.horizon
-                ))
-            })?;
+            s.horizon_start = usize::try_from(n)
+                .map_err(|_| setting_err(format!("horizon_start (N1) is {n}, expected >= 1")))?;
         }
         let moves = count_or(moves, "moves", s.moves())?;
         s.blocks = blocks_arg(blocks, moves)?;
