@@ -1,4 +1,5 @@
-"""The acceptance checks of NAMPC's one default, as data: the grid, its lines and their verdicts.
+"""The acceptance checks of NAMPC's one default (the registry's, its tuned preset), as data:
+the grid, its lines and their verdicts.
 
 One definition, used by ``tlfm-rs paper --checks`` (a section of ``report.md``),
 ``scripts/nampc_checks.py`` (the measured table of ``docs/nampc.md``) and
@@ -27,7 +28,7 @@ The lines (:func:`check_lines`) are what NAMPC has to hold there, each a set of 
   included), final error < 1 mrad on both links, link-2 max error and link-2 RMS error below
   every baseline's;
 - noise and quantisation (one line per kind, level and payload over the seeds): stable, peak
-  torque < 1 N m (no chatter at the clip), link-2 max error below every baseline's;
+  torque < 1 N m, link-2 max error below every baseline's;
 - payload changes: stable, link-2 deflection below 0.05 mm from 2 s after the move ends
   (``max |d2|`` over ``t ≥ td + 2 s``);
 - harder moves: stable.
