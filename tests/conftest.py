@@ -80,4 +80,5 @@ METRIC_KEYS = {
     "deflection_settling_s",
     "controller_step_us",
     "stable",
+    "unstable_because",
 }

@@ -160,7 +160,7 @@ def test_lines_cover_the_specification() -> None:
 
 
 def _m(**over: Any) -> dict[str, Any]:
-    base = {"stable": True, "growth_ratio": 1.0, "growth_p": 1.0,
+    base = {"stable": True, "unstable_because": "", "growth_ratio": 1.0, "growth_p": 1.0,
             "torque_at_limit_fraction": 0.0, "max_error_mrad": 1.0, "link2_max_mm": 0.1,
             "link2_rms_mrad": 0.1, "final_error_mrad": 0.01, "peak_torque_nm": 0.1,
             "late_deflection_mm": 0.01, "late_from_s": 6.0}
@@ -181,7 +181,9 @@ def test_verdicts_hold_on_good_numbers_and_fail_on_each_bad_one() -> None:
     one = "noise 0.0001 rad, 0.457 kg"
     line = [x for x in LINES if x.key == one]
     cases = {
-        "stable": ({"stable": False, "growth_ratio": 3.0, "growth_p": 1e-6}, "growth 3"),
+        "stable": ({"stable": False, "growth_ratio": 3.0, "growth_p": 1e-6,
+                    "unstable_because": "growth 3 after the move, p 1e-06"},
+                   "(growth 3 after the move, p 1e-06)"),
         "peak_torque": ({"peak_torque_nm": PEAK_TORQUE_NM}, "peak torque 1 N m"),
         "link2_max_below": ({"link2_max_mm": 0.2}, "not above NAMPC: STC, NAC, PD+FF"),
     }

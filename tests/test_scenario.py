@@ -154,7 +154,7 @@ def test_pd_tracks_on_stand_in_plant():
     res = run_scenario(stand_in_pd(), plant=StandInPlant(), duration=6.0)
     m = res.metrics()
     assert set(m) == METRIC_KEYS
-    assert m["stable"] is True
+    assert m["stable"] is True and m["unstable_because"] == ""
     assert max(m["final_tracking_error_mrad"]) < 5.0
     assert isinstance(m["max_tip_deflection_mm"], float)
     assert len(m["max_torque_nm"]) == 2 and all(isinstance(v, float) for v in m["max_torque_nm"])
@@ -167,6 +167,7 @@ def test_diverging_run_stops_early_without_garbage():
     m = res.metrics()
     assert m["stable"] is False
     assert res.stopped_at is not None and res.stopped_at < 5.0
+    assert m["unstable_because"].startswith(f"run stopped at {res.stopped_at:g} s")
     k = int(np.searchsorted(res.t, res.stopped_at))
     assert np.all(np.isfinite(res.tip_angle[: k + 1]))
     assert np.all(np.isnan(res.tip_angle[k + 1 :]))
@@ -373,10 +374,13 @@ def test_settling_time_and_stability_flags():
     r.tip_deflection[:, 1] = 0.0
     assert r.metrics()["deflection_settling_s"] == 0.0
     r.tip_angle[2, 0] = 0.6  # |e| above 0.5 rad
-    assert r.metrics()["stable"] is False
+    m = r.metrics()
+    assert m["stable"] is False and m["unstable_because"].startswith("tracking error ")
+    assert "(bound 500)" in m["unstable_because"]
     r = hand_result()
     r.torque[3, 0] = np.nan
-    assert r.metrics()["stable"] is False
+    m = r.metrics()
+    assert m["stable"] is False and m["unstable_because"] == "a non-finite sample"
 
 
 def test_metrics_are_json_serialisable():
@@ -531,6 +535,8 @@ def test_stable_false_when_torque_sits_at_its_limit():
     m = r.metrics()
     assert m["torque_at_limit_fraction"] == pytest.approx((int(0.01 * n) + 2) / n)
     assert m["stable"] is False
+    share = 100 * m["torque_at_limit_fraction"]
+    assert m["unstable_because"] == f"torque at its limit {share:.3g} % of the run (bound 1 %)"
     # a lower limit recorded with the scenario counts
     r = _long_result(torque_limit=[0.1, 2.0])
     assert r.metrics()["stable"] is False
@@ -561,6 +567,8 @@ def test_stable_false_when_an_oscillation_grows_whatever_its_amplitude():
         assert m["growth_ratio"] == pytest.approx(_fit_growth(t, grow, 5.0, 10.0), rel=1e-9)
         assert m["growth_ratio"] == pytest.approx(1.69, rel=0.02)
         assert m["growth_p"] < 1e-6 and m["stable"] is False
+        assert m["unstable_because"] == (f"growth {m['growth_ratio']:.3g} after the move, "
+                                         f"p {m['growth_p']:.2g}")
         # doubling per 2.5 s under white noise of 30 % of its starting amplitude: flagged
         # (seeds 0-4)
         fast = amp * np.exp(t * math.log(2.0) / 2.5) * np.sin(2 * np.pi * 9.6 * t)
@@ -571,7 +579,7 @@ def test_stable_false_when_an_oscillation_grows_whatever_its_amplitude():
         r.tip_deflection[:, 1] = amp * np.exp(t * math.log(1.1) / 5.0) * np.sin(2 * np.pi * 9.6 * t)
         m = r.metrics()
         assert m["growth_ratio"] == pytest.approx(1.1, rel=0.02)
-        assert m["growth_p"] == 1.0 and m["stable"] is True
+        assert m["growth_p"] == 1.0 and m["stable"] is True and m["unstable_because"] == ""
     # a growing tracking error counts too
     r = _long_result()
     r.tip_angle[:, 0] = r.reference[:, 0] - 1e-6 * np.exp(r.t / 4.0) * np.cos(30 * r.t)

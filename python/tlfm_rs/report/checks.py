@@ -51,9 +51,6 @@ import numpy as np
 
 from tlfm_rs.report.jobs import Job, Progress, run_jobs
 from tlfm_rs.scenario import (
-    GROWTH_ALPHA,
-    SATURATION_FRACTION,
-    STABLE_ERROR_RAD,
     ScenarioResult,
 )
 from tlfm_rs.sensors import Sensors
@@ -249,7 +246,8 @@ def measure(result: ScenarioResult) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``stable``, ``growth_ratio``, ``growth_p``, ``torque_at_limit_fraction`` (from
+        ``stable``, ``unstable_because``, ``growth_ratio``, ``growth_p``,
+        ``torque_at_limit_fraction`` (from
         :meth:`ScenarioResult.metrics`), ``max_error_mrad`` (the larger link's max |e|,
         mrad), ``link2_max_mm`` (``l2·max|e2|``, mm),
         ``link2_rms_mrad`` (RMS of e2, mrad), ``final_error_mrad`` (the larger link's |e| at
@@ -264,6 +262,7 @@ def measure(result: ScenarioResult) -> dict[str, Any]:
     late = float(finite.max()) * 1e3 if finite.size and finite.size == d2.size else math.nan
     return {
         "stable": bool(m["stable"]),
+        "unstable_because": str(m["unstable_because"]),
         "growth_ratio": m["growth_ratio"],
         "growth_p": m["growth_p"],
         "torque_at_limit_fraction": float(m["torque_at_limit_fraction"]),
@@ -337,16 +336,7 @@ def _judge_stable(runs: list[dict[str, dict[str, Any]]], keys: Sequence[str],
         detail = "stable" + (f" at {len(ok)} of {len(ok)} seeds" if len(ok) > 1 else "")
     else:
         k, m = bad[0]
-        why = []
-        if not math.isfinite(m["max_error_mrad"]) or m["max_error_mrad"] >= 1e3 * STABLE_ERROR_RAD:
-            why.append(f"max error {_g(m['max_error_mrad'])} mrad")
-        p = m["growth_p"]
-        if m["growth_ratio"] is not None and p is not None and p < GROWTH_ALPHA:
-            why.append(f"growth {_g(float(m['growth_ratio']))}, p {float(p):.2g}")
-        if m["torque_at_limit_fraction"] > SATURATION_FRACTION:
-            why.append(f"torque at its limit {100 * m['torque_at_limit_fraction']:.3g} % of "
-                       "the run")
-        reason = f" ({'; '.join(why)})" if why else ""
+        reason = f" ({m['unstable_because']})" if m["unstable_because"] else ""
         where = f" at {len(bad)} of {len(ok)} seeds, e.g. {_seed_of(k)}" if len(ok) > 1 else ""
         detail = f"**unstable**{where}{reason}"
     return ConditionVerdict("stable", not bad, sum(ok), len(ok), detail)

@@ -292,7 +292,8 @@ def aggregate_metrics(runs: Sequence[dict[str, Any]]) -> tuple[dict[str, Any], d
         Same keys as the inputs.  Numbers and per-link lists: the median and the largest value
         (element-wise; NaN ignored unless every value is NaN); ``stable`` and ``settled``: the
         share of runs holding (median dict: True when every run holds; the worst dict as well);
-        ``deflection_settling_s``: None in both when any run did not settle.
+        ``deflection_settling_s``: None in both when any run did not settle; text
+        (``unstable_because``): the first non-empty one, in both.
     """
     if not runs:
         raise ValueError("aggregate_metrics needs at least one run")
@@ -308,6 +309,9 @@ def aggregate_metrics(runs: Sequence[dict[str, Any]]) -> tuple[dict[str, Any], d
             else:
                 median[key] = float(np.median(vals))
                 worst[key] = float(max(vals))
+        elif isinstance(first, str):
+            # the words of the first run that has any (``unstable_because``)
+            median[key] = worst[key] = next((str(v) for v in vals if v), "")
         elif isinstance(first, dict):
             med, wst = aggregate_metrics([dict(v) for v in vals])
             median[key], worst[key] = med, wst

@@ -354,7 +354,9 @@ class ScenarioResult:
             ``growth_p`` (float or None: that growth's significance, the test's adjusted
             one-sided p-value; 1.0 when nothing grows by more than 20 %),
             ``controller_step_us`` ({``median``, ``p99``} wall time of ``controller.step``),
-            ``stable`` (bool: see Notes).
+            ``stable`` (bool: see Notes),
+            ``unstable_because`` (str: each criterion of ``stable`` the run fails, in words,
+            joined by ``"; "``; empty when stable).
 
         Notes
         -----
@@ -428,13 +430,23 @@ class ScenarioResult:
         growth = GrowthTest(float("nan"), float("nan"), False) if td is None else growth_test(
             t_valid, np.column_stack([self.tip_deflection[sl, 1], e]), move_end=float(td)
         )
+        # each failed criterion of `stable`, in words (the checks and tables quote them)
+        reasons: list[str] = []
+        if self.stopped_at is not None:
+            reasons.append(f"run stopped at {self.stopped_at:g} s (divergence)")
+        elif not finite:
+            reasons.append("a non-finite sample")
         with np.errstate(invalid="ignore"):
-            stable = bool(
-                finite
-                and np.all(np.abs(self.tracking_error) < STABLE_ERROR_RAD)
-                and sat_fraction <= SATURATION_FRACTION
-                and not growth.growing
-            )
+            worst_e = float(_max(abs_e))
+        if math.isfinite(worst_e) and worst_e >= STABLE_ERROR_RAD:
+            reasons.append(f"tracking error {worst_e * 1e3:.4g} mrad "
+                           f"(bound {STABLE_ERROR_RAD * 1e3:g})")
+        if sat_fraction > SATURATION_FRACTION:
+            reasons.append(f"torque at its limit {100 * sat_fraction:.3g} % of the run "
+                           f"(bound {100 * SATURATION_FRACTION:g} %)")
+        if growth.growing:
+            reasons.append(f"growth {growth.ratio:.3g} after the move, p {growth.p_value:.2g}")
+        stable = not reasons
         with np.errstate(all="ignore"):
             rms = np.sqrt(np.nanmean(e**2, axis=0))
             cart = self.cartesian_error[sl]
@@ -457,6 +469,7 @@ class ScenarioResult:
             "growth_p": None if math.isnan(growth.p_value) else float(growth.p_value),
             "controller_step_us": step_us,
             "stable": stable,
+            "unstable_because": "; ".join(reasons),
         }
 
     def _n_valid(self) -> int:
