@@ -121,6 +121,13 @@ def test_aggregate_median_and_worst_against_hand_values():
     runs[1]["deflection_settling_s"] = None
     med, worst = aggregate_metrics(runs)
     assert med["deflection_settling_s"] is None and worst["deflection_settling_s"] is None
+    # the reasons of instability: every run's, each once, in run order
+    for r, why in zip(runs, ("", "growth 3 after the move, p 1e-06", "a non-finite sample")):
+        r["unstable_because"] = why
+    runs.append({**runs[1]})
+    med, worst = aggregate_metrics(runs)
+    both = "growth 3 after the move, p 1e-06 | a non-finite sample"
+    assert med["unstable_because"] == both and worst["unstable_because"] == both
 
 
 @pytest.mark.slow

@@ -235,8 +235,11 @@ def test_claim_needs_a_stable_nampc(fake_result):
     lines = "\n".join(_ranking_lines(m))
     assert "NAMPC (unstable) < STC < NAC" in lines
     assert "does **not** fully hold" in lines and "**unstable**" in lines
+    reason = m["nampc"]["unstable_because"]
+    assert reason and f"- Why unstable: NAMPC: {reason}." in lines
     m["nampc"]["stable"] = True
-    assert "holds in this run" in "\n".join(_ranking_lines(m))
+    lines = "\n".join(_ranking_lines(m))
+    assert "holds in this run" in lines and "Why unstable" not in lines
 
 
 # ---- comparison figures: drawing order, zoom, clipping, switch marks, titles -------------------

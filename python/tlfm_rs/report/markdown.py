@@ -149,6 +149,11 @@ def _ranking_lines(
         + ("holds in this run." if err and rms and tq and stable
            else "does **not** fully hold in this run."),
     ]
+    why = [f"{(display or {}).get(n, n.upper())}: {m[n]['unstable_because']}"
+           for n in order if not m[n]["stable"] and m[n].get("unstable_because")]
+    if why:
+        # over several seeds, each unstable seed's words (aggregate_metrics)
+        lines.append(f"- Why unstable: {'; '.join(why)}.")
     for c in extra:
         e2, r2, t2 = _claim(m, c)
         ok = e2 and r2 and t2 and bool(m[c]["stable"])
@@ -293,7 +298,8 @@ def aggregate_metrics(runs: Sequence[dict[str, Any]]) -> tuple[dict[str, Any], d
         (element-wise; NaN ignored unless every value is NaN); ``stable`` and ``settled``: the
         share of runs holding (median dict: True when every run holds; the worst dict as well);
         ``deflection_settling_s``: None in both when any run did not settle; text
-        (``unstable_because``): the first non-empty one, in both.
+        (``unstable_because``): the runs' non-empty texts, each once, joined by ``" | "``, in
+        both.
     """
     if not runs:
         raise ValueError("aggregate_metrics needs at least one run")
@@ -310,8 +316,8 @@ def aggregate_metrics(runs: Sequence[dict[str, Any]]) -> tuple[dict[str, Any], d
                 median[key] = float(np.median(vals))
                 worst[key] = float(max(vals))
         elif isinstance(first, str):
-            # the words of the first run that has any (``unstable_because``)
-            median[key] = worst[key] = next((str(v) for v in vals if v), "")
+            # ``unstable_because``: every run's words, each once, in run order
+            median[key] = worst[key] = " | ".join(dict.fromkeys(str(v) for v in vals if v))
         elif isinstance(first, dict):
             med, wst = aggregate_metrics([dict(v) for v in vals])
             median[key], worst[key] = med, wst
