@@ -13,6 +13,7 @@ optuna = pytest.importorskip("optuna")
 
 from tlfm_rs import tuning
 from tlfm_rs.controllers import available, make_controller
+from tlfm_rs.errors import SettingError
 from tlfm_rs.report import EXTRA_SCENARIOS, PAPER_SCENARIOS
 
 SHORT = 1.6  # s: covers the switch at 1.5 s; enough to exercise the machinery
@@ -145,3 +146,51 @@ def test_cli_tune_rejects_unknown_controller(capsys):
 
     assert main(["tune", "nosuch", "--trials", "1"]) == 2
     assert "no search space" in capsys.readouterr().err
+
+
+def test_tune_on_caller_scenarios_runs_only_those_and_records_them(tmp_path):
+    seen: list[dict] = []
+
+    def fake_evaluate(name, options, *, duration, scenarios):
+        seen.append({"name": name, "duration": duration, "scenarios": scenarios})
+        per = {k: float(kw["payload"]) for k, kw in scenarios.items()}
+        return float(np.mean(list(per.values()))), per
+
+    mine = {"heavy": {"payload": 0.25, "target": (0.6, 0.3), "td": 3.0,
+                      "payload_switch": (1.8, 0.8)}}
+    entry = tuning.tune("pd", trials=2, storage=tmp_path / "s.journal", out=tmp_path / "t.json",
+                        duration=2.0, progress=io.StringIO(), evaluate_fn=fake_evaluate,
+                        scenarios=mine)
+    assert len(seen) == 2
+    for call in seen:
+        assert set(call["scenarios"]) == {"heavy"}
+        assert call["scenarios"]["heavy"]["duration"] == 2.0
+        assert call["scenarios"]["heavy"]["payload_switch"] == (1.8, 0.8)
+    assert entry["per_scenario_mm"] == {"heavy": 0.25}
+    assert set(entry["provenance"]["scenarios"]) == {"heavy"}
+    assert entry["provenance"]["scenarios"]["heavy"]["payload_switch"] == [1.8, 0.8]
+    # the default set when none is given
+    seen.clear()
+    tuning.tune("pd", trials=1, storage=tmp_path / "d.journal", out=tmp_path / "t.json",
+                duration=2.0, progress=io.StringIO(), evaluate_fn=fake_evaluate)
+    assert set(seen[0]["scenarios"]) == set(tuning.TUNING_SCENARIOS)
+
+
+@pytest.mark.parametrize(("scenarios", "duration", "match"), [
+    ({}, 6.0, "non-empty mapping"),
+    ([("a", {})], 6.0, "non-empty mapping"),
+    ({"a": 0.25}, 6.0, r"scenarios\['a'\] must be a mapping"),
+    ({"a": {"payload": 0.25, "duration": 6.0}}, 6.0, r"unknown keyword\(s\) \['duration'\]"),
+    ({"a": {"payloads": 0.25}}, 6.0, r"unknown keyword\(s\) \['payloads'\]"),
+    ({"a": {"payload": 0.25, "payload_switch": (3.5, 0.8)}}, 3.0, r"last payload switch \(at 3.5"),
+    ({"a": {"payload": 0.25}}, float("nan"), "duration must be positive"),
+])
+def test_tune_rejects_bad_scenarios_before_any_trial(tmp_path, scenarios, duration, match):
+    def never(*_a, **_k):
+        raise AssertionError("no trial may run")
+
+    with pytest.raises(SettingError, match=match):
+        tuning.tune("pd", trials=1, storage=tmp_path / "s.journal", out=tmp_path / "t.json",
+                    duration=duration, progress=io.StringIO(), evaluate_fn=never,
+                    scenarios=scenarios)
+    assert not (tmp_path / "t.json").exists()

@@ -247,6 +247,7 @@ def tune(
     progress: TextIO | None = None,
     note: str = "",
     evaluate_fn: Callable[..., tuple[float, dict[str, float]]] | None = None,
+    scenarios: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Tune controller ``name`` on the tuning scenarios and store the best settings.
 
@@ -269,6 +270,11 @@ def tune(
         Free text stored with the provenance (e.g. why the runs were shortened).
     evaluate_fn : callable, optional
         Stand-in for :func:`evaluate` (tests).
+    scenarios : mapping, optional
+        Scenarios to tune on instead of :data:`TUNING_SCENARIOS`: key -> keywords of
+        :func:`tlfm_rs.run_scenario` without ``duration`` (set by ``duration``).  They are
+        stored in the provenance; comparing presets tuned on different sets is not comparing
+        controllers by one procedure.
 
     Returns
     -------
@@ -288,9 +294,14 @@ def tune(
     space = search_space(key)
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise SettingError(f"trials must be an integer >= 1, got {trials!r}")
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration)
-            and duration >= TUNING_SCENARIOS["switch_0.25_to_0.35"]["payload_switch"][0]):
-        raise SettingError(f"duration must cover the payload switch at 1.5 s, got {duration!r}")
+    chosen = _checked_scenarios(TUNING_SCENARIOS if scenarios is None else scenarios)
+    last_switch = max((float(kw["payload_switch"][0]) for kw in chosen.values()
+                       if kw.get("payload_switch") is not None), default=0.0)
+    if not (isinstance(duration, (int, float)) and not isinstance(duration, bool)
+            and math.isfinite(duration) and duration > 0 and duration >= last_switch):
+        raise SettingError(f"duration must be positive and cover the last payload switch "
+                           f"(at {last_switch:g} s), got {duration!r}")
+    runs = {k: {**v, "duration": float(duration)} for k, v in chosen.items()}
     stream = sys.stderr if progress is None else progress
     path = Path(storage) if storage is not None else Path(f"tune-{key}.journal")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -313,7 +324,8 @@ def tune(
                 params[k] = trial.suggest_int(k, int(low), int(high), log=scale == "log")
             else:
                 params[k] = trial.suggest_float(k, float(low), float(high), log=scale == "log")
-        value, per = evaluate_impl(key, options_from_params(params), duration=duration)
+        value, per = evaluate_impl(key, options_from_params(params), duration=duration,
+                                   scenarios=runs)
         trial.set_user_attr("per_scenario_mm", per)
         return value
 
@@ -334,7 +346,7 @@ def tune(
         "per_scenario_mm": dict(best.user_attrs.get("per_scenario_mm", {})),
         "provenance": {
             "scenarios": {k: json.loads(json.dumps(v, default=_jsonable))
-                          for k, v in _scenario_kwargs(duration).items()},
+                          for k, v in runs.items()},
             "budget_trials": int(trials),
             "completed_trials": int(completed),
             "best_trial": int(best.number),
@@ -351,6 +363,32 @@ def tune(
     }
     _write_preset(Path(out) if out is not None else PRESETS_PATH, key, entry)
     return entry
+
+
+def _checked_scenarios(scenarios: Any) -> dict[str, dict[str, Any]]:
+    """``scenarios`` as a dict of dicts, each key a keyword of ``run_scenario``."""
+    import inspect
+
+    from tlfm_rs.scenario import run_scenario
+
+    allowed = set(inspect.signature(run_scenario).parameters) - {"controller", "duration",
+                                                                 "plant"}
+    if not isinstance(scenarios, Mapping) or not scenarios:
+        raise SettingError(f"scenarios must be a non-empty mapping of name -> run_scenario "
+                           f"keywords, got {scenarios!r}")
+    out: dict[str, dict[str, Any]] = {}
+    for k, kw in scenarios.items():
+        if not isinstance(k, str) or not k:
+            raise SettingError(f"scenarios: each name must be a non-empty string, got {k!r}")
+        if not isinstance(kw, Mapping):
+            raise SettingError(f"scenarios[{k!r}] must be a mapping of run_scenario keywords, "
+                               f"got {kw!r}")
+        unknown = sorted(set(kw) - allowed)
+        if unknown:
+            raise SettingError(f"scenarios[{k!r}]: unknown keyword(s) {unknown} (allowed: "
+                               f"{sorted(allowed)}; the duration is tune's)")
+        out[k] = dict(kw)
+    return out
 
 
 def _jsonable(v: Any) -> Any:
