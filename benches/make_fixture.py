@@ -24,7 +24,7 @@ Run from the repository root with the compiled core built::
 
     PYTHONPATH=$PWD/python python benches/make_fixture.py
 
-It takes about 20 s and overwrites ``benches/study_models.json``.
+It takes 4-6 s on the shared 2-core machine (docs/benchmarks-core.md) and overwrites ``benches/study_models.json``.
 """
 
 from __future__ import annotations

@@ -10,9 +10,9 @@ of several repetitions, with the load average before and after.  Run with
 Target: <= 20 us per step.  Measured with ``--repeat 11`` on the shared 2-core machine: at
 load average 3.1, 21.7 us median CPU time per step, 24.2 us wall (min 21.5), the reference form
 2.0x slower in the same run; at load 8.8-9.3, 22.6 us CPU (79 us wall).  So missed by about
-8 %; not measured quiet.  Where the time goes (``perf record`` of 1e5 steps): 57 % Python
-interpreter (about 60 float operations per evaluation and the lists they travel in), 16 %
-numpy call and conversion overhead, 13 % OpenBLAS; each evaluation makes five small numpy /
+8 %; not measured quiet.  Where the time goes (``perf record`` of 1e5 steps): 56-57 % Python
+interpreter (about 60 float operations per evaluation and the lists they travel in), 16-17 %
+numpy call and conversion overhead, 15 % OpenBLAS; each evaluation makes five small numpy /
 LAPACK calls (docs/plant.md, "Speed").
 """
 

@@ -259,8 +259,8 @@ def _worker_env() -> dict[str, str]:
 
 #: Dask settings of the engine's own LocalCluster.  The defaults sample every worker's stack
 #: every 10 ms (statistical profiler), check each event loop every 20 ms, the memory every
-#: 100 ms and the system every 500 ms (with GIL polling): about 5 % of a core per idle
-#: 1-worker cluster on the 2-core machine of docs/sweep.md, 1 % with these settings, and the
+#: 100 ms and the system every 500 ms (with GIL polling): 3.5-4.3 % of a core per idle
+#: 1-worker cluster on the 2-core machine of docs/sweep.md, 0.7-1.0 % with these settings, and the
 #: profiler's sampling takes the GIL from the running job.  Nothing here changes what a job
 #: computes; a cluster given by address or client keeps its own settings.
 QUIET_CLUSTER = {
