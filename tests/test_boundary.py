@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from small_kernel import TH, S, controller
 from tlfm_rs import _core
+from tlfm_rs.controllers import make_controller
 from tlfm_rs.errors import (
     ArrayTypeError,
     InternalError,
@@ -329,6 +330,17 @@ _NOT_REAL = ["1", True, math.nan, None]
         (lambda m, v: _nampc(m, noise_std=v), "noise_std",
          ["1e-4", True, -1.0, [1e-4], [1e-4, math.inf]]),
         (lambda m, v: _pd(rate_filter_s=v), "rate_filter_s", [*_NOT_REAL, -1.0]),
+        (lambda m, v: _nampc(m, horizon=v), "horizon", ["x", True, 2.5, math.nan, 0, -1]),
+        (lambda m, v: _nampc(m, moves=v), "moves", ["3", 2.5, 0]),
+        (lambda m, v: _nampc(m, gn_iterations=v), "gn_iterations", ["x", 1.5, 0]),
+        (lambda m, v: _nampc(m, blocks=v), "blocks", ["abc", 3, [2, "a"], [2, 0]]),
+        (lambda m, v: _nampc(m, adapt=v), "adapt", ["no", 1, None]),
+        (lambda m, v: _nampc(m, forgetting=v), "forgetting", ["x", True, math.nan]),
+        (lambda m, v: _nampc(m, p0=v), "p0", ["x", math.nan]),
+        (lambda m, v: _nampc(m, trace_max=v), "trace_max", ["x", math.nan]),
+        (lambda m, v: make_controller("pdff", payload_hint=v), "payload_hint",
+         ["x", -1.0, math.nan]),
+        (lambda m, v: make_controller("pd", preset=v), "preset", ["no", 1, None]),
     ],
 )
 def test_python_controller_settings_are_strict(model, make, name, bad):
@@ -337,6 +349,15 @@ def test_python_controller_settings_are_strict(model, make, name, bad):
     for value in bad:
         with pytest.raises(SettingError, match=name):
             make(model, value)
+
+
+def test_make_controller_passes_a_name_setting_on():
+    """``name`` is make_controller's positional argument and also every controller's label
+    setting: the label goes to the controller."""
+    assert make_controller("pd", name="mine").name == "mine"
+    assert make_controller("pdff", name="ff").name == "ff"
+    with pytest.raises(TypeError):
+        make_controller(name="pd")  # the controller's key is positional
 
 
 def test_per_link_settings_are_strict():

@@ -222,3 +222,14 @@ def test_identify_model_names_a_bad_setting_before_it_runs(monkeypatch, name, ba
     monkeypatch.setattr(fit, "run_experiment", no_experiment)
     with pytest.raises(SettingError, match=name):
         identify_model(**{name: bad})
+
+
+def test_an_experiment_longer_than_600_s_is_refused_before_running():
+    from tlfm_rs.identification import experiment, fit
+    from tlfm_rs.identification.experiment import run_experiment
+
+    fit._identify_cached.cache_clear()
+    for call in (lambda: identify_model(duration=1e6), lambda: run_experiment(duration=601.0)):
+        with pytest.raises(SettingError, match="duration must be at most 600 s"):
+            call()
+    assert experiment.MAX_EXPERIMENT_S == 600.0

@@ -227,6 +227,14 @@ def test_report_heading_names_a_mismatch_outside_the_extra_specs(tmp_path, fake_
     assert "(0.2)" not in text and "Beyond the paper" not in text
 
 
+def test_report_states_the_run_length_it_ran(tmp_path, fake_result):
+    runs = {"x": {n: fake_result(n, 1.0, duration=2.0) for n in ("nampc", "stc")}}
+    text = write_report(tmp_path, runs).read_text()
+    assert "2 s runs" in text and "8 s runs" not in text
+    runs["y"] = {"nampc": fake_result("nampc", 1.0, duration=8.0)}
+    assert "runs of 2-8 s" in write_report(tmp_path, runs).read_text()
+
+
 def test_claim_needs_a_stable_nampc(fake_result):
     m = {"nampc": fake_result("nampc", 1.0, stable=False).metrics(),
          "stc": fake_result("stc", 2.0).metrics(), "nac": fake_result("nac", 3.0).metrics()}

@@ -672,3 +672,43 @@ def test_shipped_pd_old_gains_judged_unstable_over_30_s(duration, stable):
     assert m["growth_ratio"] > 1.2 and m["growth_p"] < 0.01
     # the finite, |e| < 0.5 rad test alone passed it
     assert max(m["max_tracking_error_mrad"]) < 500 and m["torque_at_limit_fraction"] == 0.0
+
+
+def test_a_preview_longer_than_the_longest_run_is_refused_before_running():
+    class Greedy(PdController):
+        preview = 10**9
+
+    with pytest.raises(SettingError, match=r"controller.preview must cover at most 600 s"):
+        run_scenario(Greedy(kp=1.0, kd=0.1), duration=0.1)
+
+
+def test_load_of_a_foreign_or_damaged_file_is_a_file_format_error(tmp_path):
+    import tlfm_rs
+    from tlfm_rs.errors import FileFormatError
+
+    assert tlfm_rs.FileFormatError is FileFormatError and issubclass(FileFormatError, ValueError)
+    np.savez(tmp_path / "other.npz", a=np.zeros(3))
+    (tmp_path / "junk.npz").write_bytes(b"not a zip archive")
+    for name in ("other.npz", "junk.npz"):
+        with pytest.raises(FileFormatError, match=f"{name} is not a ScenarioResult"):
+            ScenarioResult.load(tmp_path / name)
+    with pytest.raises(FileNotFoundError):
+        ScenarioResult.load(tmp_path / "missing.npz")
+
+
+def test_plot_creates_the_folders_of_its_path(tmp_path):
+    pytest.importorskip("matplotlib")
+    r = run_scenario(PdController(kp=1.0, kd=0.1), duration=0.05)
+    path = tmp_path / "a" / "b" / "run.png"
+    r.plot(path=path)
+    assert path.stat().st_size > 0
+
+
+def test_the_errors_and_the_controller_protocol_are_importable_from_the_package():
+    import tlfm_rs
+    from tlfm_rs import errors
+    from tlfm_rs.scenario import Controller
+
+    for name in errors.__all__:
+        assert getattr(tlfm_rs, name) is getattr(errors, name) and name in tlfm_rs.__all__
+    assert tlfm_rs.Controller is Controller

@@ -551,3 +551,31 @@ def test_paper_runs_its_jobs_through_the_engine(monkeypatch):
     assert len(calls) == 1 and len(calls[0][0]) == 2 and calls[0][1:] == (2, None)
     assert res["a"]["pd"].scenario["payload"] == 0.157
     assert res["b"]["pd"].scenario["payload"] == 0.457
+
+
+def test_without_the_sweep_extra_jobs_run_here_or_fail_naming_the_extra(tmp_path, monkeypatch):
+    """Without Dask, compare and paper default to this process; asking for worker processes,
+    or a sweep without pyarrow, is an OptionalDependencyError naming the extra, raised before
+    anything is written."""
+    import importlib.util
+
+    from tlfm_rs import cli, engine
+    from tlfm_rs.engine import Task, execute
+    from tlfm_rs.errors import OptionalDependencyError
+
+    real_find = importlib.util.find_spec
+    missing = {"distributed", "pyarrow"}
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a, **k: None if name in missing else real_find(name, *a, **k))
+    assert not engine.has_dask()
+    assert cli._jobs(None) == 1 and cli._jobs(3) == 3
+    got: dict = {}
+    task = Task(key="t", fn=_echo, spec={"i": 1})
+    execute([task], lambda t, r: got.__setitem__(t.key, r), workers=0, progress=False)
+    assert got == {"t": _echo({"i": 1}, None)}
+    with pytest.raises(OptionalDependencyError, match=r"tlfm-rs\[sweep\]"):
+        execute([task], lambda t, r: None, workers=2, progress=False)
+    out = tmp_path / "sweep"
+    with pytest.raises(OptionalDependencyError, match=r"pyarrow.*tlfm-rs\[sweep\]"):
+        run_sweep(Grid(controllers=["pd"], payload=[0.157]), out, workers=0, progress=False)
+    assert not out.exists()

@@ -13,7 +13,18 @@ import importlib
 from typing import Any
 
 from tlfm_rs._core import __version__
-from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError, SolverError, TlfmError
+from tlfm_rs.errors import (
+    ArrayTypeError,
+    FileFormatError,
+    InternalError,
+    NonFiniteError,
+    OptionalDependencyError,
+    SettingError,
+    SettingTypeError,
+    ShapeError,
+    SolverError,
+    TlfmError,
+)
 
 # public name -> module that defines it
 _LAZY = {
@@ -30,24 +41,31 @@ _LAZY = {
     "FlexibleArm": "tlfm_rs.plant",
     # study
     "run_scenario": "tlfm_rs.scenario",
+    "Controller": "tlfm_rs.scenario",
     "ScenarioResult": "tlfm_rs.scenario",
     "paper_reference": "tlfm_rs.trajectory",
     "Sensors": "tlfm_rs.sensors",
 }
 
 __all__ = [
+    "ArrayTypeError",
+    "Controller",
+    "FileFormatError",
     "FlexibleArm",
+    "InternalError",
     "Nampc",
     "NampcKernel",
     "NampcSolution",
     "NarmaxStructure",
     "NarmaxSystem",
     "NonFiniteError",
+    "OptionalDependencyError",
     "PlantParams",
     "Rls",
     "ScenarioResult",
     "Sensors",
     "SettingError",
+    "SettingTypeError",
     "ShapeError",
     "SolverError",
     "TlfmError",

@@ -123,8 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="write scenario and metrics as JSON")
     cmp_.add_argument("--plot", type=str, default=None, metavar="DIR",
                       help="write comparison figures (PNG) to DIR")
-    cmp_.add_argument("--jobs", type=values.jobs, default=2, metavar="N",
-                      help="worker processes, >= 1 (default 2; 1 runs in this process)")
+    cmp_.add_argument("--jobs", type=values.jobs, default=None, metavar="N",
+                      help="worker processes, >= 1 (default 2 with the sweep extra installed, "
+                      "else 1; 1 runs in this process)")
     cmp_.add_argument("--set", dest="settings", action="append", type=values.setting, default=[],
                       metavar="CONTROLLER.SETTING=VALUE",
                       help="override one setting of a controller's tuned preset, a JSON value "
@@ -142,8 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="study journal, for interrupting and resuming (default "
                      "tune-CONTROLLER.journal)")
     tun.add_argument("--duration", type=values.positive, default=6.0, metavar="S",
-                     help="length of each tuning run, s (default 6: the 3 s move and 3 s at "
-                     "rest)")
+                     help="length of each tuning run, s, at least 1.5 (the payload switch of "
+                     "the tuning scenarios; default 6: the 3 s move and 3 s at rest)")
     tun.add_argument("--note", type=str, default="", help="text stored with the provenance")
 
     pap = sub.add_parser("paper", help="the paper study: report, figures and data")
@@ -154,8 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "variant rows of the chosen controllers")
     pap.add_argument("--duration", type=values.duration, default=8.0, metavar="S",
                      help=f"run length, s, 0.001-{MAX_DURATION_S:g} (default 8, as in the paper)")
-    pap.add_argument("--jobs", type=values.jobs, default=2, metavar="N",
-                     help="worker processes, >= 1 (default 2)")
+    pap.add_argument("--jobs", type=values.jobs, default=None, metavar="N",
+                     help="worker processes, >= 1 (default 2 with the sweep extra installed, "
+                     "else 1; 1 runs in this process)")
     pap.add_argument("--save-runs", action="store_true",
                      help="also write every run as runs/<scenario>_<row>.npz and .csv "
                      "(default: report, figures and results.json only)")
@@ -385,7 +387,7 @@ def _compare(args: argparse.Namespace) -> int:
                 label=f"{name}{SEED_TAG}{seed}")
             for seed in seeds for name in args.controllers]
     progress = Progress(len(jobs), enabled=len(jobs) > 1 and sys.stderr.isatty())
-    runs = run_jobs(jobs, workers=args.jobs, progress=progress)["compare"]
+    runs = run_jobs(jobs, workers=_jobs(args.jobs), progress=progress)["compare"]
     per_seed = {seed: {name: runs[f"{name}{SEED_TAG}{seed}"].metrics()
                        for name in args.controllers} for seed in seeds}
     median: dict[str, dict[str, Any]] = {}
@@ -472,6 +474,15 @@ def _title(scenario: dict[str, Any]) -> str:
     return text
 
 
+def _jobs(jobs: int | None) -> int:
+    """``--jobs``, or its default: 2 worker processes with Dask installed, else this process."""
+    if jobs is not None:
+        return jobs
+    from tlfm_rs.engine import has_dask
+
+    return 2 if has_dask() else 1
+
+
 def _tune(args: argparse.Namespace) -> int:
     from tlfm_rs.tuning import search_space, tune
 
@@ -497,7 +508,7 @@ def _paper(args: argparse.Namespace) -> int:
         _check_controllers([CHALLENGER, *BASELINES])
     out = _output_dir(args.out, "--out")
     start = time.perf_counter()
-    path = run_paper(out, controllers=args.controllers, workers=args.jobs,
+    path = run_paper(out, controllers=args.controllers, workers=_jobs(args.jobs),
                      scheduler=args.scheduler,
                      progress=not args.no_progress, duration=args.duration,
                      extra=not args.no_extra, save_runs=args.save_runs, checks=args.checks,

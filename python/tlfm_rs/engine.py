@@ -285,8 +285,22 @@ def local_cluster(workers: int | None = None) -> Any:
                             host="127.0.0.1", dashboard_address=":0", env=_worker_env())
 
 
+def has_dask() -> bool:
+    """Whether Dask distributed (the ``sweep`` extra) is installed: without it, jobs run in
+    this process only."""
+    import importlib.util
+
+    return importlib.util.find_spec("distributed") is not None
+
+
 def _make_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
     """(client, cluster-or-None) for an address or a new LocalCluster."""
+    if not has_dask():
+        from tlfm_rs.errors import OptionalDependencyError
+
+        raise OptionalDependencyError(
+            "running jobs on worker processes needs Dask distributed: pip install "
+            "'tlfm-rs[sweep]' (or run them in this process: --jobs 1, workers=0)")
     from distributed import Client
 
     if scheduler:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 __all__ = [
     "ArrayTypeError",
+    "FileFormatError",
     "InternalError",
     "NonFiniteError",
     "OptionalDependencyError",
@@ -66,3 +67,8 @@ class InternalError(TlfmError, RuntimeError):
 
 class OptionalDependencyError(TlfmError, ImportError):
     """A feature needs an optional package that is not installed (the message names the extra)."""
+
+
+class FileFormatError(TlfmError, ValueError):
+    """A file is not one tlfm-rs wrote, or is damaged (e.g. ``ScenarioResult.load`` of another
+    ``.npz``)."""

@@ -32,8 +32,9 @@ import importlib
 import inspect
 from typing import Any, Callable
 
+from tlfm_rs._validate import non_negative
 from tlfm_rs.controllers.pd import PdController, PdffController
-from tlfm_rs.errors import SettingError
+from tlfm_rs.errors import SettingError, SettingTypeError
 
 __all__ = [
     "CONTROLLERS",
@@ -178,7 +179,7 @@ def check_settings(name: str, keys: Any) -> None:
 
 
 def make_controller(
-    name: str, *, payload_hint: float | None = None, model: Any = None, preset: bool = True,
+    name: str, /, *, payload_hint: float | None = None, model: Any = None, preset: bool = True,
     **options: Any,
 ) -> Any:
     """Build the controller registered as ``name``, at its tuned preset unless told otherwise.
@@ -186,9 +187,10 @@ def make_controller(
     Parameters
     ----------
     name : str
-        A key of :data:`CONTROLLERS` (case-insensitive).
+        A key of :data:`CONTROLLERS` (case-insensitive); positional, so that a controller's
+        own ``name`` setting (its label) can be passed among ``options``.
     payload_hint : float, optional
-        Payload the scenario starts with, kg.
+        Payload the scenario starts with, kg (finite, ``>= 0``).
     model : object, optional
         The identified model (from :func:`tlfm_rs.identification.identify_model`), shared by every
         controller of a comparison.
@@ -207,6 +209,10 @@ def make_controller(
     """
     key = str(name).strip().lower()
     check_settings(key, options)
+    if payload_hint is not None:
+        payload_hint = non_negative(payload_hint, "payload_hint")
+    if not isinstance(preset, bool):
+        raise SettingTypeError(f"preset must be True or False, got {preset!r}")
     factory = CONTROLLERS[key]
     if preset:
         from tlfm_rs.tuning import tuned_options

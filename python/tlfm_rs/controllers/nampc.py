@@ -33,9 +33,9 @@ from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs._validate import integer, non_negative, per_channel, reset_arguments
+from tlfm_rs._validate import integer, non_negative, per_channel, real, reset_arguments
 from tlfm_rs.backend import kernels
-from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
+from tlfm_rs.errors import NonFiniteError, SettingError, SettingTypeError, ShapeError
 from tlfm_rs.terms import parse_term
 
 __all__ = [
@@ -230,22 +230,25 @@ class NampcController:
         self.backend = "core" if self._module.__name__.endswith("_core") else "reference"
         self.settings: dict[str, Any] = {
             "horizon": (max(1, round(HORIZON_S / (self.decimation * float(self.model.tick))))
-                        if horizon is None else int(horizon)),
+                        if horizon is None else integer(horizon, "horizon", 1)),
             "horizon_start": integer(horizon_start, "horizon_start", 1),
-            "moves": int(moves),
-            "blocks": None if blocks is None else [int(b) for b in blocks],
+            "moves": integer(moves, "moves", 1),
+            "blocks": None if blocks is None else _blocks(blocks),
             "q": _two(q, "q"),
             "r_u": _two(r_u, "r_u"),
             "r_du": _two(r_du, "r_du"),
             "u_min": _two(u_min, "u_min"),
             "u_max": _two(u_max, "u_max"),
             "du_max": _two(du_max, "du_max"),
-            "gn_iterations": int(gn_iterations),
+            "gn_iterations": integer(gn_iterations, "gn_iterations", 1),
         }
+        if not isinstance(adapt, (bool, np.bool_)):
+            raise SettingTypeError(f"adapt must be True or False, got {adapt!r}")
         self.rls_settings: dict[str, Any] = {
-            "forgetting": float(forgetting),
-            "p0": float(p0),
-            "trace_max": None if trace_max is None else float(trace_max),
+            "forgetting": real(forgetting, "forgetting"),
+            "p0": real(p0, "p0"),
+            "trace_max": None if trace_max is None else real(trace_max, "trace_max",
+                                                             finite=False),
             "adapt": bool(adapt),
         }
         self.noise_settings: dict[str, Any] = {
@@ -477,6 +480,13 @@ class NampcController:
     def thetas(self) -> list[np.ndarray]:
         """Current (adapted) model parameters."""
         return [np.asarray(t) for t in self._kernel.thetas]
+
+
+def _blocks(blocks: Any) -> list[int]:
+    """Move-blocking lengths: a sequence of integers >= 1 (model periods)."""
+    if isinstance(blocks, (str, bytes)) or not isinstance(blocks, Sequence):
+        raise SettingError(f"blocks must be a sequence of integers >= 1, got {blocks!r}")
+    return [integer(b, f"blocks[{i}]", 1) for i, b in enumerate(blocks)]
 
 
 def _two(value: Weights, name: str, *, sensor: bool = False) -> tuple[float, float]:

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from tlfm_rs._validate import positive
 from tlfm_rs.controllers.pd import PdController
 from tlfm_rs.errors import SettingError
 
@@ -22,6 +23,8 @@ __all__ = [
 
 #: Payload (kg) of the identification experiment when no ``payload_hint`` is given.
 DEFAULT_PAYLOAD = 0.157
+#: Longest identification experiment, s (as :data:`tlfm_rs.scenario.MAX_DURATION_S` for a run).
+MAX_EXPERIMENT_S = 600.0
 
 #: Torque amplitudes of the excitation (N m), joint 1 and joint 2: the paper's bang-bang values.
 EXCITATION_AMPLITUDE: tuple[float, float] = (0.042, 0.008)
@@ -36,6 +39,15 @@ SAMPLINGS: tuple[str, ...] = ("point", "mean")
 
 _HOLD_CHOICES = (2, 4, 8, 16, 32)
 _BANG_BANG_SPAN = 5.0  # s of the paper's bang-bang signal at the start of the record
+
+
+def experiment_duration(duration: Any) -> float:
+    """``duration`` (s) of an identification experiment, checked: finite, ``> 0`` and at most
+    :data:`MAX_EXPERIMENT_S`."""
+    duration = positive(duration, "duration")
+    if duration > MAX_EXPERIMENT_S:
+        raise SettingError(f"duration must be at most {MAX_EXPERIMENT_S:g} s, got {duration!r}")
+    return duration
 
 
 def excitation_signal(
@@ -141,6 +153,7 @@ def run_experiment(
 
     if sampling not in SAMPLINGS:
         raise SettingError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
+    duration = experiment_duration(duration)
     from tlfm_rs.sensors import resolve
 
     meter = resolve(sensors, noise, noise_seed, where="run_experiment")

@@ -17,7 +17,12 @@ import numpy as np
 from tlfm_rs._validate import integer, non_negative, positive, real
 from tlfm_rs.backend import kernels
 from tlfm_rs.errors import SettingError
-from tlfm_rs.identification.experiment import DEFAULT_PAYLOAD, SAMPLINGS, run_experiment
+from tlfm_rs.identification.experiment import (
+    DEFAULT_PAYLOAD,
+    SAMPLINGS,
+    experiment_duration,
+    run_experiment,
+)
 from tlfm_rs.identification.model import IdentifiedModel
 
 __all__ = ["identify_model"]
@@ -294,7 +299,7 @@ def identify_model(
     decimation = integer(decimation, "decimation", 1)
     ny, nu = integer(ny, "ny", 1), integer(nu, "nu", 1)
     validation_horizon = integer(validation_horizon, "validation_horizon", 1)
-    duration = positive(duration, "duration")
+    duration = experiment_duration(duration)
     holdout = real(holdout, "holdout")
     ridge = non_negative(ridge, "ridge")
     noise = real(noise, "noise")

@@ -412,11 +412,15 @@ def write_report(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     extras = {k: v for k, v in (extra_scenarios or {}).items() if k in runs}
+    lengths = sorted({float(next(iter(v.values())).scenario.get("duration", 8.0))
+                      for v in runs.values() if v})
+    run_length = (f"{lengths[0]:.3g} s runs" if len(lengths) == 1 else
+                  f"runs of {lengths[0]:.3g}-{lengths[-1]:.3g} s" if lengths else "runs")
     lines = [
         "# tlfm-rs: the paper study",
         "",
         ("Reproduction of Pradhan & Subudhi (2014), simulation section: quintic reference "
-        "(eq. 62) to (π/4, π/6) rad in 4 s, 8 s runs, 1 ms tick, on the assumed-modes plant "
+        f"(eq. 62) to (π/4, π/6) rad in 4 s, {run_length}, 1 ms tick, on the assumed-modes plant "
         "with the Quanser 2DSFL parameters. Our values come first in each cell, the paper's "
         "published simulation value (`docs/model.md`, \"Published results\") second where it "
         "gives one. Tracking error is "

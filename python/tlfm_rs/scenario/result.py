@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from tlfm_rs.errors import ShapeError
+from tlfm_rs.errors import FileFormatError, ShapeError, TlfmError
 
 __all__ = [
     "GROWTH_ALPHA",
@@ -326,7 +327,8 @@ class ScenarioResult:
         return np.linalg.norm(tip - self.reference_position(), axis=1)
 
     def metrics(self) -> dict[str, Any]:
-        """Scalar summary of the run (plain Python types, JSON-ready; NaN for "no value").
+        """Scalar summary of the run (plain Python types, JSON-ready; None where a key has no
+        value, as listed below).
 
         Returns
         -------
@@ -529,6 +531,7 @@ class ScenarioResult:
             a0.text(float(switch[0]), 0.02, f" payload → {float(switch[1]):g} kg",
                     transform=a0.get_xaxis_transform(), fontsize="x-small", color="0.3")
         if path is not None:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)  # as save() does
             fig.savefig(str(path), dpi=120)
         return fig
 
@@ -612,10 +615,28 @@ class ScenarioResult:
 
     @classmethod
     def load(cls, path: str | Path) -> ScenarioResult:
-        """Read a result written by :meth:`save` (give the ``.npz`` path or the base path)."""
+        """Read a result written by :meth:`save` (give the ``.npz`` path or the base path).
+
+        Raises
+        ------
+        FileNotFoundError
+            If the file does not exist.
+        FileFormatError
+            If it is not a result :meth:`save` wrote (another or a damaged ``.npz``).
+        """
         p = Path(path)
         if p.suffix != ".npz":
             p = p.with_name(p.name + ".npz") if p.suffix != ".csv" else p.with_suffix(".npz")
+        try:
+            return cls._from_npz(p)
+        except (KeyError, ValueError, TypeError, zipfile.BadZipFile, EOFError) as exc:
+            if isinstance(exc, TlfmError):
+                raise
+            raise FileFormatError(f"{p} is not a ScenarioResult written by save(): "
+                                  f"{type(exc).__name__}: {exc}") from None
+
+    @classmethod
+    def _from_npz(cls, p: Path) -> ScenarioResult:
         with np.load(p, allow_pickle=False) as z:
             stopped = float(z["stopped_at"])
             return cls(

@@ -67,7 +67,8 @@ class Controller(Protocol):
     name : str
         Short label used in tables, plots and JSON (e.g. ``"nampc"``).
     preview : int
-        Number of future reference samples the controller needs at every tick (``≥ 0``).
+        Number of future reference samples the controller needs at every tick (``≥ 0``, at
+        most :data:`MAX_DURATION_S` worth of ticks).
 
     Notes
     -----
@@ -147,7 +148,7 @@ def run_scenario(
     td: float = 4.0,
     duration: float = 8.0,
     payload_switch: tuple[float, float] | None = None,
-    noise: float = 0.0,
+    noise: float | Sequence[float] = 0.0,
     seed: int = 0,
     sensors: Any = None,
     dt: float = 1e-3,
@@ -233,6 +234,9 @@ def run_scenario(
     dt = positive(dt, "dt")
     if dt > 0.1:
         raise SettingError(f"dt must be <= 0.1 s, got {dt!r}")
+    if preview * dt > MAX_DURATION_S:  # the reference array holds the run plus the preview
+        raise SettingError(f"controller.preview must cover at most {MAX_DURATION_S:g} s "
+                           f"({round(MAX_DURATION_S / dt)} ticks of {dt:g} s), got {preview}")
     duration = positive(duration, "duration")
     if duration < dt:
         raise SettingError(f"duration must be >= dt ({dt} s), got {duration!r}")

@@ -14,7 +14,14 @@ import numpy as np
 
 from tlfm_rs.engine import Task, TaskError, execute
 from tlfm_rs.sweep.grid import Grid, SweepJob, sensors_of
-from tlfm_rs.sweep.store import _compact, _drop_keys, _present, _RowLog, load_results
+from tlfm_rs.sweep.store import (
+    _compact,
+    _drop_keys,
+    _present,
+    _RowLog,
+    load_results,
+    require_pyarrow,
+)
 
 # --------------------------------------------------------------------------------------------
 # One job (runs on a worker)
@@ -164,6 +171,7 @@ def run_sweep(
         (identifications), ``workers``, ``batch`` (jobs per Dask task, 0 in this process),
         ``batches`` (Dask tasks that ran the jobs), ``wall_s``, ``out``.
     """
+    require_pyarrow()  # before anything is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jobs = list({j.key: j for j in (grid.jobs() if isinstance(grid, Grid) else grid)}.values())

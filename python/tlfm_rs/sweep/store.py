@@ -112,9 +112,22 @@ def _load(out: Path) -> tuple[Any, list[Path]]:
     return (table.take(keep) if len(keep) != len(keys) else table), logs + singles
 
 
+def require_pyarrow() -> None:
+    """Raise :class:`~tlfm_rs.errors.OptionalDependencyError` unless pyarrow (the ``sweep``
+    extra, the sweep's row store) is installed."""
+    import importlib.util
+
+    if importlib.util.find_spec("pyarrow") is None:
+        from tlfm_rs.errors import OptionalDependencyError
+
+        raise OptionalDependencyError(
+            "sweeps store their rows with pyarrow: pip install 'tlfm-rs[sweep]'")
+
+
 def load_results(out_dir: str | os.PathLike[str]) -> Any:
     """All rows of a sweep directory (compacted and not yet compacted) as a pyarrow Table,
     one row per key (the first one found)."""
+    require_pyarrow()
     return _load(Path(out_dir))[0]
 
 
