@@ -47,7 +47,10 @@ def count(text: str) -> int:
 
 
 def positive_count(text: str, hint: str = "") -> int:
-    value = count(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1{hint}, got {text!r}")
     return value

@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun = sub.add_parser("tune", help="tune a controller on the tuning scenarios (Optuna TPE)")
     tun.add_argument("controller", type=str.lower, metavar="CONTROLLER",
                      help="controller with a search space (pd, pdff, stc, nac, nampc)")
-    tun.add_argument("--trials", type=values.count, default=60, metavar="N",
+    tun.add_argument("--trials", type=values.positive_count, default=60, metavar="N",
                      help="trial budget of the study (default 60; trials already in the "
                      "study file count)")
     tun.add_argument("--out", type=Path, default=None, metavar="FILE",
@@ -487,8 +487,6 @@ def _tune(args: argparse.Namespace) -> int:
     from tlfm_rs.tuning import search_space, tune
 
     search_space(args.controller)  # SettingError (exit 2) for a controller without one
-    if args.trials < 1:
-        raise UsageError("tlfm-rs: error: --trials must be at least 1")
     entry = tune(args.controller, trials=args.trials, storage=args.study, out=args.out,
                  duration=args.duration, note=args.note)
     print(f"{args.controller}: best J = {entry['objective_mm']:.4g} mm "
