@@ -45,8 +45,21 @@ def test_a_panic_becomes_internal_error():
     except Exception as exc:  # noqa: BLE001 (a PanicException, a BaseException, would escape)
         assert isinstance(exc, InternalError)
         assert "forced by the test hook" in str(exc)
+        assert re.search(r" at rust/\S+\.rs:\d+\)", str(exc)), str(exc)  # where it panicked
     else:
         pytest.fail("no exception")
+
+
+def test_a_caught_panic_is_reported_once_not_also_on_stderr():
+    import subprocess
+    import sys
+
+    code = ("from tlfm_rs import _core\n"
+            "try:\n    _core._force_panic()\nexcept Exception as e:\n    print(type(e).__name__)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True)
+    assert run.stdout.strip() == "InternalError"
+    assert "panicked" not in run.stderr, run.stderr
 
 
 @pytest.mark.parametrize("n", [2**31, 2**32])

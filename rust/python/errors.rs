@@ -98,7 +98,10 @@ pub(super) fn setting_type_err(msg: String) -> PyErr {
 /// `tlfm_rs.errors.InternalError`, an ordinary `Exception`, instead of pyo3's
 /// `PanicException` (a `BaseException` that `except Exception` does not catch).
 pub(super) fn guard<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
-    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+    let outer = IN_GUARD.with(|g| g.replace(true));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    IN_GUARD.with(|g| g.set(outer));
+    match result {
         Ok(r) => r,
         Err(payload) => {
             let what = payload
@@ -106,12 +109,40 @@ pub(super) fn guard<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
                 .map(|s| s.to_string())
                 .or_else(|| payload.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "unknown panic".to_string());
+            let at = PANIC_AT
+                .with(|p| p.borrow_mut().take())
+                .map(|loc| format!(" at {loc}"))
+                .unwrap_or_default();
             Err(err(
                 Kind::Internal,
-                format!("internal error in the compiled core ({what}); please report it"),
+                format!("internal error in the compiled core ({what}{at}); please report it"),
             ))
         }
     }
+}
+
+thread_local! {
+    /// Whether this thread runs inside [`guard`], whose caller reports the panic.
+    static IN_GUARD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    /// Where the last panic inside [`guard`] on this thread happened (`file:line`).
+    static PANIC_AT: std::cell::RefCell<Option<String>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Panic hook of the extension: a panic inside [`guard`] is reported once, by the
+/// `InternalError` that carries its message and location, instead of also on stderr; any
+/// other panic goes to the hook that was installed before (Rust's default: stderr).
+pub(super) fn install_panic_hook() {
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if IN_GUARD.with(|g| g.get()) {
+            let at = info
+                .location()
+                .map(|l| format!("{}:{}", l.file(), l.line()));
+            PANIC_AT.with(|p| *p.borrow_mut() = at);
+        } else {
+            previous(info);
+        }
+    }));
 }
 
 /// Lock the state of a shared object. Uncontended (the usual case): at once, with the GIL held.

@@ -26,6 +26,7 @@ use rls::*;
 /// ``tlfm_rs.errors``.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    errors::install_panic_hook();
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     let limits = PyDict::new(m.py());
     for (name, value) in crate::limits::ALL {
