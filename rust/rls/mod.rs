@@ -286,7 +286,7 @@ impl Rls {
         let e = y - p;
         if !e.is_finite() {
             return Err(CoreError::NonFinite(format!(
-                "a-priori error y - phi^T theta overflows ({e}) for y = {y}"
+                "a-priori error y - phi^T theta overflows ({e:e}) for y = {y:e}"
             )));
         }
         Ok(e)
@@ -342,8 +342,8 @@ impl Rls {
         }
         if bad {
             return Err(CoreError::NonFinite(format!(
-                "RLS update with this phi and y = {y} would overflow theta or P \
-                 (a-priori error {eps}, phi^T P phi + forgetting = {alpha}); state left unchanged"
+                "RLS update with this phi and y = {y:e} would overflow theta or P \
+                 (a-priori error {eps:e}, phi^T P phi + forgetting = {alpha:e}); state left unchanged"
             )));
         }
         cand.eps = eps;
