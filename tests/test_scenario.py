@@ -712,3 +712,11 @@ def test_the_errors_and_the_controller_protocol_are_importable_from_the_package(
     for name in errors.__all__:
         assert getattr(tlfm_rs, name) is getattr(errors, name) and name in tlfm_rs.__all__
     assert tlfm_rs.Controller is Controller
+
+
+def test_repr_summarises_the_run_without_its_arrays():
+    r = run_scenario(PdController(kp=1.0, kd=0.1), duration=0.5, payload_switch=(0.2, 0.457))
+    text = repr(r)
+    assert text == ("ScenarioResult(controller='pd', 501 samples over 0.5 s, "
+                    "payload 0.157 kg -> 0.457 kg at 0.2 s)")
+    assert "array" not in text and len(text) < 200

@@ -299,6 +299,15 @@ class ScenarioResult:
     stopped_at: float | None = None
     tip_position: np.ndarray | None = None
 
+    def __repr__(self) -> str:
+        # a summary, not the arrays (a default dataclass repr prints every sample)
+        n = int(np.asarray(self.t).shape[0])
+        span = float(self.t[-1] - self.t[0]) if n > 1 else 0.0
+        stop = "" if self.stopped_at is None else f", stopped at {self.stopped_at:g} s"
+        label = _scenario_label(self.scenario)
+        return (f"ScenarioResult(controller={self.controller!r}, {n} samples over {span:g} s"
+                f"{', ' + label if label else ''}{stop})")
+
     # ---- derived signals ------------------------------------------------------------------
 
     @property
