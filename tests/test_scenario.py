@@ -720,3 +720,11 @@ def test_repr_summarises_the_run_without_its_arrays():
     assert text == ("ScenarioResult(controller='pd', 501 samples over 0.5 s, "
                     "payload 0.157 kg -> 0.457 kg at 0.2 s)")
     assert "array" not in text and len(text) < 200
+
+
+def test_paper_reference_refuses_non_finite_times():
+    from tlfm_rs.errors import NonFiniteError
+
+    for bad in ([0.0, math.nan], [math.inf], -math.inf):
+        with pytest.raises(NonFiniteError, match="non-finite time"):
+            paper_reference(bad)

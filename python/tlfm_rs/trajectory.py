@@ -9,7 +9,7 @@ from typing import Union
 import numpy as np
 
 from tlfm_rs._validate import pair, positive
-from tlfm_rs.errors import ShapeError
+from tlfm_rs.errors import NonFiniteError, ShapeError
 
 __all__ = ["paper_reference", "quintic_reference"]
 
@@ -48,12 +48,16 @@ def quintic_reference(
     ------
     ShapeError
         If ``t`` is not a scalar or 1-D.
+    NonFiniteError
+        If ``t`` holds NaN or an infinity.
     SettingError
         If ``target`` or ``start`` is not two finite numbers, or ``td`` is not finite and > 0.
     """
     tt = np.atleast_1d(np.asarray(t, dtype=float))
     if tt.ndim != 1:
         raise ShapeError(f"t must be a scalar or a 1-D array, got shape {tt.shape}")
+    if not np.all(np.isfinite(tt)):
+        raise NonFiniteError(f"t holds a non-finite time at index {int(np.argmin(np.isfinite(tt)))}")
     th0 = pair(start, "start")
     thf = pair(target, "target")
     td = positive(td, "td")
@@ -90,7 +94,7 @@ def paper_reference(
 
     Raises
     ------
-    ShapeError, SettingError
+    ShapeError, NonFiniteError, SettingError
         As :func:`quintic_reference`.
     """
     return quintic_reference(t, target=target, td=td, start=start)[0]
