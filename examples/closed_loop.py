@@ -42,7 +42,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--record", type=float, default=None,
                         help="identification record, s (default: the controller's setting)")
     parser.add_argument("--short", action="store_true",
-                        help="a 1 s run (switch at 0.5 s) on a 10 s record: a check, not a result")
+                        help="a 1 s run (switch at 0.5 s) on a 10 s record (replaces "
+                        "--duration, --record and the switch time): a check, not a result")
     parser.add_argument("--out", type=Path, default=Path("out/closed_loop"))
     args = parser.parse_args(argv)
     if args.short:

@@ -70,7 +70,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--validation", type=float, default=10.0, help="fresh record, s")
     parser.add_argument("--horizon", type=int, default=30, help="free-run length, model periods")
     parser.add_argument("--short", action="store_true",
-                        help="a 10 s record and a 3 s fresh record: a check, not a result")
+                        help="a 10 s record and a 3 s fresh record (replaces --record and "
+                        "--validation): a check, not a result")
     parser.add_argument("--out", type=Path, default=Path("out/identification"))
     args = parser.parse_args(argv)
     if args.short:

@@ -48,11 +48,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--duration", type=float, default=8.0, help="loop length, s")
     parser.add_argument("--record", type=float, default=40.0, help="identification record, s")
     parser.add_argument("--short", action="store_true",
-                        help="a 1 s loop on a 10 s record: a check, not a result")
+                        help="a 1 s loop on a 10 s record (replaces --duration and --record): "
+                        "a check, not a result")
     parser.add_argument("--out", type=Path, default=Path("out/own_loop"))
     args = parser.parse_args(argv)
     if args.short:
         args.duration, args.record = 1.0, 10.0
+    if not args.duration > 0 or not args.record > 0:
+        parser.error(f"--duration and --record must be > 0 s, got {args.duration} and "
+                     f"{args.record}")
 
     # A 20 ms model sampled at the model steps, which is what the kernel is fed below.
     model = identify_model(payload_hint=args.payload, decimation=20, duration=args.record)

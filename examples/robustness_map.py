@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="workers (default: cores; 0: in this process)")
     parser.add_argument("--out", type=Path, default=Path("out/robustness_map"))
     parser.add_argument("--short", action="store_true",
-                        help="2 payloads, no noise, 1 seed, pd and nac, 1 s runs, in-process")
+                        help="2 payloads, no noise, 1 seed, pd and nac, 1 s runs, in-process "
+                        "(replaces the grid options)")
     args = parser.parse_args(argv)
     if args.short:
         args.payload, args.noise, args.seeds, args.duration = "0.157,0.457", "0", "0", "1"
