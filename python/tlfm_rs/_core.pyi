@@ -278,7 +278,14 @@ class Nampc:
     def __deepcopy__(self, memo: object = None) -> Self: ...
 
 class NampcKernel:
-    """The closed-loop NAMPC kernel: RLS and a NAMPC step every `decimation` ticks."""
+    """The closed-loop NAMPC kernel: RLS and a NAMPC step every `decimation` ticks.
+
+    `horizon`, `horizon_start` and `blocks` count model periods (`decimation` loop ticks);
+    `q` weighs squared output errors (1/rad² for the arm), `r_u` and `r_du` squared inputs and
+    moves (1/(N m)²); `u_min`, `u_max` are input limits (N m) and `du_max` the largest move per
+    model period (N m); `forgetting`, `p0` and `trace_max` configure each output's RLS. The
+    runtime docstring (`help(NampcKernel)`) gives every setting's range.
+    """
 
     def __init__(
         self,
@@ -305,7 +312,9 @@ class NampcKernel:
     def reset(self, y0: _ArrayLike, u0: _ArrayLike | None = None) -> None:
         """Fill the history with y0, u0 (default 0) and zero errors; counter = 0; hold u0."""
     def tick(self, y: _ArrayLike, reference: _ArrayLike) -> _F64:
-        """One 1 ms tick: y (n_outputs,), reference (Np, n_outputs); returns the held input."""
+        """One loop tick (the loop's dt, 1 ms in the study): the measured outputs y
+        (n_outputs,), rad for the arm, and the reference at the next Np model steps
+        (Np, n_outputs); returns the input to hold until the next tick, N m for the arm."""
     def prediction_errors(self, y: _ArrayLike) -> _F64:
         """A-priori one-step errors (n_outputs,) the next model step would compute for y."""
     def set_thetas(
