@@ -28,12 +28,14 @@ def main() -> None:
     parser.add_argument("--only", default="", help="run only lines whose key contains this")
     parser.add_argument("--runs", action="store_true", help="also print one row per run")
     parser.add_argument("--json", type=Path, default=None, help="write verdicts and numbers")
+    parser.add_argument("--presets", type=Path, default=None,
+                        help="presets file (tlfm-rs tune --out) instead of the package's")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     keys = [line.key for line in check_lines(seeds) if args.only in line.key]
     report = run_checks(seeds=seeds, controllers=names, lines=keys, workers=args.jobs,
-                        progress=True)
+                        progress=True, presets=args.presets)
     print("\n".join(checks_markdown(report)))
     if args.runs:
         print("| scenario | controller | stable | link-2 max error (mm) | link-2 RMS error "

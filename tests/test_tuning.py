@@ -194,3 +194,32 @@ def test_tune_rejects_bad_scenarios_before_any_trial(tmp_path, scenarios, durati
                     duration=duration, progress=io.StringIO(), evaluate_fn=never,
                     scenarios=scenarios)
     assert not (tmp_path / "t.json").exists()
+
+
+def test_a_presets_file_replaces_the_package_presets(tmp_path, capsys, monkeypatch):
+    from tlfm_rs import report
+    from tlfm_rs.cli import main
+    from tlfm_rs.report import Job, with_presets
+
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"pd": {"options": {"kp": [2.0, 0.2], "kd": [0.05, 0.01]}}}))
+    c = make_controller("pd", preset=path)
+    np.testing.assert_array_equal(c.kp, [2.0, 0.2])
+    assert make_controller("pd", preset=str(path), kp=3.0).kp.tolist() == [3.0, 3.0]
+    assert tuning.tuned_options("pd", path) == {"kp": (2.0, 0.2), "kd": (0.05, 0.01)}
+    with pytest.raises(SettingError, match=r"has no preset for 'nac' \(it has: pd\)"):
+        make_controller("nac", preset=path)
+    with pytest.raises(SettingError, match="not a readable presets file"):
+        make_controller("pd", preset=tmp_path / "missing.json")
+    jobs = with_presets([Job("s", "pd"), Job("s", "stc", options={"preset": False}),
+                         Job("s", "pd", options={"kp": 1.0})], path)
+    assert [j.options for j in jobs] == [{"preset": str(path)}, {"preset": False},
+                                        {"preset": str(path), "kp": 1.0}]
+    assert with_presets(jobs[:1], None) == jobs[:1]
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("a simulation started before the presets were checked")
+
+    monkeypatch.setattr(report, "run_jobs", no_simulation)
+    assert main(["compare", "--controllers", "pd,nac", "--presets", str(path)]) == 2
+    assert "has no preset for 'nac'" in capsys.readouterr().err

@@ -126,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--jobs", type=values.jobs, default=None, metavar="N",
                       help="worker processes, >= 1 (default 2 with the sweep extra installed, "
                       "else 1; 1 runs in this process)")
+    cmp_.add_argument("--presets", type=str, default=None, metavar="FILE",
+                      help="presets file written by `tlfm-rs tune --out FILE` for every "
+                      "controller instead of the package's")
     cmp_.add_argument("--set", dest="settings", action="append", type=values.setting, default=[],
                       metavar="CONTROLLER.SETTING=VALUE",
                       help="override one setting of a controller's tuned preset, a JSON value "
@@ -158,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     pap.add_argument("--jobs", type=values.jobs, default=None, metavar="N",
                      help="worker processes, >= 1 (default 2 with the sweep extra installed, "
                      "else 1; 1 runs in this process)")
+    pap.add_argument("--presets", type=str, default=None, metavar="FILE",
+                     help="presets file written by `tlfm-rs tune --out FILE` for every "
+                     "controller instead of the package's (the class-default rows keep theirs)")
     pap.add_argument("--save-runs", action="store_true",
                      help="also write every run as runs/<scenario>_<row>.npz and .csv "
                      "(default: report, figures and results.json only)")
@@ -359,10 +365,12 @@ def _compare(args: argparse.Namespace) -> int:
         comparison_figures,
         json_ready,
         run_jobs,
+        with_presets,
     )
     from tlfm_rs.scenario import run_scenario  # noqa: F401 - import errors surface early
 
     _check_controllers(args.controllers)
+    _check_presets(args.presets, args.controllers)
     overrides = _overrides(args.settings, args.controllers)
     json_path = None if args.json is None else _output_file(args.json, "--json")
     plot_dir = None if args.plot is None else _output_dir(args.plot, "--plot")
@@ -382,10 +390,10 @@ def _compare(args: argparse.Namespace) -> int:
     if overrides:
         print("settings over the presets: " + "; ".join(
             f"{name} {json.dumps(opts)}" for name, opts in overrides.items()), flush=True)
-    jobs = [Job("compare", name, {**kwargs, "sensors": sensors[seed]},
-                options=dict(overrides.get(name, {})), model_payload=args.model_payload,
-                label=f"{name}{SEED_TAG}{seed}")
-            for seed in seeds for name in args.controllers]
+    jobs = with_presets([Job("compare", name, {**kwargs, "sensors": sensors[seed]},
+                             options=dict(overrides.get(name, {})),
+                             model_payload=args.model_payload, label=f"{name}{SEED_TAG}{seed}")
+                         for seed in seeds for name in args.controllers], args.presets)
     progress = Progress(len(jobs), enabled=len(jobs) > 1 and sys.stderr.isatty())
     runs = run_jobs(jobs, workers=_jobs(args.jobs), progress=progress)["compare"]
     per_seed = {seed: {name: runs[f"{name}{SEED_TAG}{seed}"].metrics()
@@ -474,6 +482,17 @@ def _title(scenario: dict[str, Any]) -> str:
     return text
 
 
+def _check_presets(presets: str | None, controllers: Sequence[str]) -> None:
+    """SettingError (exit 2, before any run) unless ``presets`` is None or a presets file with
+    an entry for every controller in ``controllers``."""
+    if presets is None:
+        return
+    from tlfm_rs.tuning import tuned_options
+
+    for name in dict.fromkeys(controllers):
+        tuned_options(name, presets)
+
+
 def _jobs(jobs: int | None) -> int:
     """``--jobs``, or its default: 2 worker processes with Dask installed, else this process."""
     if jobs is not None:
@@ -506,8 +525,10 @@ def _paper(args: argparse.Namespace) -> int:
         _check_controllers([CHALLENGER, *BASELINES])
     out = _output_dir(args.out, "--out")
     start = time.perf_counter()
+    _check_presets(args.presets, [*args.controllers, *((CHALLENGER, *BASELINES)
+                                                        if args.checks else ())])
     path = run_paper(out, controllers=args.controllers, workers=_jobs(args.jobs),
-                     scheduler=args.scheduler,
+                     scheduler=args.scheduler, presets=args.presets,
                      progress=not args.no_progress, duration=args.duration,
                      extra=not args.no_extra, save_runs=args.save_runs, checks=args.checks,
                      check_seeds=SEEDS if args.checks_seeds is None else args.checks_seeds)

@@ -420,12 +420,40 @@ def tuned_presets(path: str | Path | None = None) -> dict[str, Any]:
     return copy.deepcopy(_PRESETS[0])
 
 
-def tuned_options(name: str) -> dict[str, Any]:
+def tuned_options(name: str, path: str | Path | None = None) -> dict[str, Any]:
     """Factory options of controller ``name``'s tuned preset (``{}`` when it has none).
 
     Per-link pairs come back as tuples.
+
+    Parameters
+    ----------
+    name : str
+        A registered controller.
+    path : str or Path, optional
+        A presets file written by :func:`tune` (``out=``) instead of the package's; it must
+        hold an entry for ``name``.
+
+    Raises
+    ------
+    SettingError
+        If ``path`` is not a readable presets file or has no entry for ``name``.
     """
-    entry = tuned_presets().get(str(name).strip().lower())
+    key = str(name).strip().lower()
+    if path is None:
+        entry = tuned_presets().get(key)
+    else:
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise SettingError(f"preset file {str(p)!r} is not a readable presets file: "
+                               f"{exc}") from None
+        entry = data.get(key) if isinstance(data, dict) else None
+        if not isinstance(entry, dict) or not isinstance(entry.get("options"), dict):
+            have = sorted(data) if isinstance(data, dict) else []
+            raise SettingError(f"preset file {str(p)!r} has no preset for {key!r} "
+                               f"(it has: {', '.join(have) or 'none'}); tune it with "
+                               f"tlfm-rs tune {key} --out {p}")
     if not entry:
         return {}
     return {k: tuple(v) if isinstance(v, list) else v for k, v in entry["options"].items()}

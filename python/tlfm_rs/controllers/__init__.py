@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import os
 from typing import Any, Callable
 
 from tlfm_rs._validate import non_negative
@@ -179,8 +180,8 @@ def check_settings(name: str, keys: Any) -> None:
 
 
 def make_controller(
-    name: str, /, *, payload_hint: float | None = None, model: Any = None, preset: bool = True,
-    **options: Any,
+    name: str, /, *, payload_hint: float | None = None, model: Any = None,
+    preset: bool | str | os.PathLike[str] = True, **options: Any,
 ) -> Any:
     """Build the controller registered as ``name``, at its tuned preset unless told otherwise.
 
@@ -194,10 +195,11 @@ def make_controller(
     model : object, optional
         The identified model (from :func:`tlfm_rs.identification.identify_model`), shared by every
         controller of a comparison.
-    preset : bool
+    preset : bool or path
         Start from the controller's tuned preset (:func:`tlfm_rs.tuning.tuned_options`, the
         package's ``tuned.json``); ``options`` override single settings.  False: the factory's
-        own defaults.
+        own defaults.  A path: the preset of a presets file written by ``tlfm-rs tune --out``
+        (it must hold one for this controller).
     **options
         Passed to the factory.
 
@@ -211,11 +213,12 @@ def make_controller(
     check_settings(key, options)
     if payload_hint is not None:
         payload_hint = non_negative(payload_hint, "payload_hint")
-    if not isinstance(preset, bool):
-        raise SettingTypeError(f"preset must be True or False, got {preset!r}")
+    if not isinstance(preset, (bool, str, os.PathLike)):
+        raise SettingTypeError(f"preset must be True, False or a presets file, got {preset!r}")
     factory = CONTROLLERS[key]
-    if preset:
+    if preset is not False:
         from tlfm_rs.tuning import tuned_options
 
-        options = {**tuned_options(key), **options}
+        path = None if preset is True else preset
+        options = {**tuned_options(key, path), **options}
     return factory(payload_hint=payload_hint, model=model, **options)

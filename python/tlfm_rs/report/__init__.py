@@ -20,6 +20,7 @@ With ``checks=True`` (``tlfm-rs paper --checks``) the acceptance checks of NAMPC
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -39,6 +40,7 @@ from tlfm_rs.report.jobs import (
     _variants,
     run_jobs,
     study_jobs,
+    with_presets,
 )
 from tlfm_rs.report.markdown import (
     CLAIM_METRICS,
@@ -81,6 +83,7 @@ __all__ = [
     "run_jobs",
     "run_paper",
     "study_jobs",
+    "with_presets",
     "write_report",
 ]
 
@@ -98,6 +101,7 @@ def run_paper(
     extra: bool = True,
     checks: bool = False,
     check_seeds: Sequence[int] = CHECK_SEEDS,
+    presets: str | os.PathLike[str] | None = None,
 ) -> Path:
     """Run the paper study and write report, figures, results.json (and, on request, runs).
 
@@ -133,6 +137,9 @@ def run_paper(
         report and ``"checks"`` to ``results.json``.
     check_seeds : sequence of int
         Seeds of the checks' noise scenarios (default 0, 1, 2).
+    presets : str or path, optional
+        A presets file (``tlfm-rs tune --out``) for every controller instead of the package's
+        (rows that choose their own, such as the class-default STC, keep theirs).
 
     Returns
     -------
@@ -141,7 +148,7 @@ def run_paper(
     """
     from tlfm_rs.controllers import make_controller  # noqa: F401 - fail early on import errors
 
-    jobs = study_jobs(controllers, duration=duration, extra=extra)
+    jobs = with_presets(study_jobs(controllers, duration=duration, extra=extra), presets)
     start = time.perf_counter()
     bar = Progress(len(jobs), stream=stream, enabled=progress)
     out = Path(out_dir)
@@ -176,6 +183,6 @@ def run_paper(
     found = None
     if checks:
         found = run_checks(seeds=check_seeds, workers=workers, scheduler=scheduler,
-                           progress=progress, stream=stream)
+                           progress=progress, stream=stream, presets=presets)
     return write_report(out, runs, figures=figures, elapsed_s=elapsed,
                         workers=workers, extra_scenarios=extras, checks=found)

@@ -42,6 +42,7 @@ PD+FF is the same practitioner's loop with the reference's feedforward added.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -49,7 +50,7 @@ from typing import Any, Callable, TextIO
 
 import numpy as np
 
-from tlfm_rs.report.jobs import Job, Progress, run_jobs
+from tlfm_rs.report.jobs import Job, Progress, run_jobs, with_presets
 from tlfm_rs.scenario import (
     ScenarioResult,
 )
@@ -523,6 +524,7 @@ def run_checks(
     progress: bool = False,
     stream: TextIO | None = None,
     keep_results: bool = False,
+    presets: str | os.PathLike[str] | None = None,
 ) -> CheckReport:
     """Run the grid through :func:`tlfm_rs.report.run_jobs` and judge every line.
 
@@ -545,6 +547,8 @@ def run_checks(
         Progress stream (default stderr).
     keep_results : bool
         Keep every :class:`ScenarioResult` in :attr:`CheckReport.results`.
+    presets : str or path, optional
+        A presets file (``tlfm-rs tune --out``) for every controller instead of the package's.
 
     Returns
     -------
@@ -577,7 +581,7 @@ def run_checks(
         every = [line for line in every if line.key in set(lines)]
     needed = {k for line in every for k in line.scenarios}
     scenarios = [s for k, s in check_scenarios(seeds).items() if k in needed]
-    jobs = check_jobs(scenarios, names)
+    jobs = with_presets(check_jobs(scenarios, names), presets)
     bar = Progress(len(jobs), stream=stream, enabled=progress)
     start = time.perf_counter()
     runs = run_jobs(jobs, workers=workers, scheduler=scheduler, progress=bar)

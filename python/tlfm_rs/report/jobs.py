@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -310,6 +311,17 @@ def _scaled_switch(kwargs: dict[str, Any], duration: float) -> dict[str, Any]:
 def _variants(spec: ExtraScenario | None) -> dict[str, tuple[str, str, dict[str, Any]]]:
     """Variant rows of a scenario: its own (extra scenarios) and :data:`COMMON_VARIANTS`."""
     return {**(spec.variants if spec is not None else {}), **COMMON_VARIANTS}
+
+
+def with_presets(jobs: Iterable[Job], presets: str | os.PathLike[str] | None) -> list[Job]:
+    """``jobs`` with their controllers at the presets of file ``presets`` (written by
+    ``tlfm-rs tune --out``) instead of the package's; a job whose options choose a preset
+    (e.g. ``preset=False``, a class-default row) keeps its choice.  None: ``jobs`` unchanged."""
+    if presets is None:
+        return list(jobs)
+    path = os.fspath(presets)
+    return [j if "preset" in j.options else dataclasses.replace(
+        j, options={"preset": path, **j.options}) for j in jobs]
 
 
 def study_jobs(
