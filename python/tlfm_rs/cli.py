@@ -141,7 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="trial budget of the study (default 60; trials already in the "
                      "study file count)")
     tun.add_argument("--out", type=Path, default=None, metavar="FILE",
-                     help="presets file to update (default: the package's tuned.json)")
+                     help="presets file to update (default tuned.json in the current directory; "
+                     "use it with --presets FILE)")
     tun.add_argument("--study", type=Path, default=None, metavar="FILE",
                      help="study journal, for interrupting and resuming (default "
                      "tune-CONTROLLER.journal)")

@@ -261,7 +261,10 @@ def tune(
     storage : str or Path, optional
         The study's journal file (default ``tune-<name>.journal`` in the current directory).
     out : str or Path, optional
-        Presets file to update with the result (default: the package's ``tuned.json``).
+        Presets file to update with the result (default ``tuned.json`` in the current
+        directory: tuning never edits an installed package; use the file with
+        ``make_controller(name, preset=FILE)`` or ``--presets FILE``, or give the package's
+        :data:`PRESETS_PATH` to change the shipped presets).
     duration : float
         Length of each tuning run, s (the move takes 3 s; shorter runs are for tests).
     progress : TextIO, optional
@@ -361,7 +364,7 @@ def tune(
             "note": note,
         },
     }
-    _write_preset(Path(out) if out is not None else PRESETS_PATH, key, entry)
+    _write_preset(Path(out) if out is not None else Path("tuned.json"), key, entry)
     return entry
 
 
