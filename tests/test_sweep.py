@@ -579,3 +579,19 @@ def test_without_the_sweep_extra_jobs_run_here_or_fail_naming_the_extra(tmp_path
     with pytest.raises(OptionalDependencyError, match=r"pyarrow.*tlfm-rs\[sweep\]"):
         run_sweep(Grid(controllers=["pd"], payload=[0.157]), out, workers=0, progress=False)
     assert not out.exists()
+
+
+def test_a_grid_above_max_jobs_is_refused_before_anything_runs(tmp_path):
+    from tlfm_rs.sweep.grid import MAX_JOBS
+
+    with pytest.raises(SettingError, match=r"range '0:1:1000000' has 1000000 values"):
+        Grid.from_axes(payload="0:1:1000000")
+    with pytest.raises(SettingError, match=rf"the grid has 600000 jobs .*above MAX_JOBS = {MAX_JOBS}"):
+        Grid.from_axes(controllers="pd,nac,stc", payload="0:1:1000", noise="0:1e-4:200")
+    # the bound itself is allowed: 1000 x 100 x 1 jobs
+    Grid.from_axes(controllers="pd", payload="0:1:1000", noise="0:1e-4:100")
+    assert MAX_JOBS == 100_000
+    out = tmp_path / "s"
+    assert main(["sweep", "--payload", "0:1:1000", "--noise", "0:1e-4:200", "--out",
+                 str(out)]) == 2
+    assert not out.exists()

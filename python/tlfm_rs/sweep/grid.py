@@ -41,6 +41,11 @@ def _number(text: Any, axis: str) -> float:
     return value
 
 
+#: Most jobs a grid may hold (about a day of 8 s runs on one core): a larger grid is refused
+#: rather than started; split it into several sweeps into the same directory.
+MAX_JOBS = 100_000
+
+
 def _range(text: str, axis: str) -> list[float]:
     parts = text.split(":")
     start, stop = _number(parts[0], axis), _number(parts[1], axis)
@@ -51,6 +56,9 @@ def _range(text: str, axis: str) -> list[float]:
         raise SettingError(f"{axis}: range count must be an integer, got {num_text!r}") from None
     if num < 1:
         raise SettingError(f"{axis}: range {text!r} needs num >= 1, got {num}")
+    if num > MAX_JOBS:
+        raise SettingError(f"{axis}: range {text!r} has {num} values, above the "
+                           f"{MAX_JOBS} jobs a grid may hold")
     # 15 significant digits: 0:3e-4:4 gives exactly 1e-4, not 9.999999999999999e-05
     return [float(f"{v:.15g}") for v in np.linspace(start, stop, num)]
 
@@ -408,6 +416,13 @@ class Grid:
         shortest = min(self.duration)
         if shortest < self.dt:
             raise SettingError(f"duration: {shortest:g} s is shorter than one tick ({self.dt} s)")
+        n_jobs = math.prod(len(getattr(self, name)) for name in AXES)
+        if n_jobs > MAX_JOBS:
+            sizes = ", ".join(f"{name} {len(getattr(self, name))}" for name in AXES
+                              if len(getattr(self, name)) > 1)
+            raise SettingError(f"the grid has {n_jobs} jobs ({sizes}), above MAX_JOBS = "
+                               f"{MAX_JOBS}: split it into sweeps of at most {MAX_JOBS} jobs "
+                               "into the same directory")
         switches = [sw[0] for sw in self.payload_switch if sw is not None]
         if switches and max(switches) > shortest:
             raise SettingError(f"payload_switch: time {max(switches):g} s is after the end of "
