@@ -141,8 +141,12 @@ def heatmaps(rows: list[dict[str, Any]], path: Path, *, metric: str, x_axis: str
     finite = np.concatenate([g[np.isfinite(g)] for g in grids.values()] or [np.zeros(0)])
     if finite.size and finite.min() > 0 and finite.max() / finite.min() > 10:
         norm: Any = LogNorm(vmin=finite.min(), vmax=finite.max())
-    elif finite.size:
-        norm = Normalize(vmin=finite.min(), vmax=max(finite.max(), finite.min() + 1e-12))
+    elif finite.size and finite.max() > finite.min():
+        norm = Normalize(vmin=finite.min(), vmax=finite.max())
+    elif finite.size:  # one value: a band around it, so the colour bar reads that value
+        v = float(finite.min())
+        pad = 0.05 * abs(v) or 1.0
+        norm = Normalize(vmin=v - pad, vmax=v + pad)
     else:
         norm = Normalize(0, 1)
     n = len(controllers)
@@ -156,8 +160,11 @@ def heatmaps(rows: list[dict[str, Any]], path: Path, *, metric: str, x_axis: str
             for j in range(len(xs)):
                 if bad[i, j]:
                     ax.add_patch(_hatch(j, i))
+                    # on a white box: red text straight on the red hatching is unreadable
                     ax.text(j, i, f"{bad[i, j]} unst.", ha="center", va="center",
-                            color="red", fontsize=7, fontweight="bold")
+                            color="red", fontsize=7, fontweight="bold",
+                            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "red",
+                                  "lw": 0.6})
                 elif np.isfinite(z[i, j]):
                     light = float(norm(z[i, j])) > 0.6  # viridis is light at the top
                     ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7,
@@ -169,8 +176,10 @@ def heatmaps(rows: list[dict[str, Any]], path: Path, *, metric: str, x_axis: str
     axes[0].set_ylabel(AXIS_LABELS[y_axis])
     if image is not None:
         fig.colorbar(image, ax=list(axes), label=f"median {metric}")
-    fig.suptitle(f"Robustness map: median over seeds of {metric} (hatched: unstable runs)",
-                 fontsize=9)
+    title = f"Robustness map: median over seeds of {metric} (hatched: unstable runs)"
+    if n == 1:  # one panel: the title on two lines, or it is wider than the figure
+        title = title.replace(" (", "\n(")
+    fig.suptitle(title, fontsize=9)
     fig.savefig(path, dpi=120)
     return path
 
