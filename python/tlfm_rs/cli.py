@@ -74,6 +74,16 @@ def _controllers_help(defaults: Sequence[str]) -> str:
             f"(default: {','.join(defaults)})")
 
 
+def _add_run_options(parser: argparse.ArgumentParser, presets_note: str = "") -> None:
+    """``--jobs`` and ``--presets``, shared by ``compare`` and ``paper``."""
+    parser.add_argument("--jobs", type=values.jobs, default=None, metavar="N",
+                        help="worker processes, >= 1 (default 2 with the sweep extra "
+                        "installed, else 1; 1 runs in this process)")
+    parser.add_argument("--presets", type=str, default=None, metavar="FILE",
+                        help="presets file written by `tlfm-rs tune --out FILE` for every "
+                        f"controller instead of the package's{presets_note}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``tlfm-rs`` (exposed for documentation and tests)."""
     from tlfm_rs import __version__
@@ -123,12 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="write scenario and metrics as JSON")
     cmp_.add_argument("--plot", type=str, default=None, metavar="DIR",
                       help="write comparison figures (PNG) to DIR")
-    cmp_.add_argument("--jobs", type=values.jobs, default=None, metavar="N",
-                      help="worker processes, >= 1 (default 2 with the sweep extra installed, "
-                      "else 1; 1 runs in this process)")
-    cmp_.add_argument("--presets", type=str, default=None, metavar="FILE",
-                      help="presets file written by `tlfm-rs tune --out FILE` for every "
-                      "controller instead of the package's")
+    _add_run_options(cmp_)
     cmp_.add_argument("--set", dest="settings", action="append", type=values.setting, default=[],
                       metavar="CONTROLLER.SETTING=VALUE",
                       help="override one setting of a controller's tuned preset, a JSON value "
@@ -159,12 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "variant rows of the chosen controllers")
     pap.add_argument("--duration", type=values.duration, default=8.0, metavar="S",
                      help=f"run length, s, 0.001-{MAX_DURATION_S:g} (default 8, as in the paper)")
-    pap.add_argument("--jobs", type=values.jobs, default=None, metavar="N",
-                     help="worker processes, >= 1 (default 2 with the sweep extra installed, "
-                     "else 1; 1 runs in this process)")
-    pap.add_argument("--presets", type=str, default=None, metavar="FILE",
-                     help="presets file written by `tlfm-rs tune --out FILE` for every "
-                     "controller instead of the package's (the class-default rows keep theirs)")
+    _add_run_options(pap, " (the class-default rows keep theirs)")
     pap.add_argument("--save-runs", action="store_true",
                      help="also write every run as runs/<scenario>_<row>.npz and .csv "
                      "(default: report, figures and results.json only)")
