@@ -39,6 +39,7 @@ import dataclasses
 import datetime
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Mapping
@@ -423,7 +424,7 @@ def tuned_presets(path: str | Path | None = None) -> dict[str, Any]:
     return copy.deepcopy(_PRESETS[0])
 
 
-def tuned_options(name: str, path: str | Path | None = None) -> dict[str, Any]:
+def tuned_options(name: str, path: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """Factory options of controller ``name``'s tuned preset (``{}`` when it has none).
 
     Per-link pairs come back as tuples.
@@ -432,7 +433,7 @@ def tuned_options(name: str, path: str | Path | None = None) -> dict[str, Any]:
     ----------
     name : str
         A registered controller.
-    path : str or Path, optional
+    path : str or path-like, optional
         A presets file written by :func:`tune` (``out=``) instead of the package's; it must
         hold an entry for ``name``.
 
