@@ -109,7 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help=f"length of the run, s, 0.001-{MAX_DURATION_S:g}; may be shorter "
                       "than --td (default 8)")
     cmp_.add_argument("--payload-switch", type=values.switch, default=None, metavar="T:KG",
-                      help=f"change the payload to KG (0-{top:g}) at time T s, unannounced (default: no change)")
+                      help=f"change the payload to KG (0-{top:g}) at time T s, unannounced "
+                      "(default: no change)")
     cmp_.add_argument("--model-payload", type=values.payload, default=None, metavar="KG",
                       help="identify the shared model at KG (and tell the controllers KG) "
                       "while the arm carries --payload: a model mismatch (default: --payload)")
