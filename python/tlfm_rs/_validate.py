@@ -24,12 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
+from tlfm_rs.errors import NonFiniteError, SettingError, SettingTypeError, ShapeError
 
 __all__ = [
     "as_matrix",
     "as_scalar",
     "as_vector",
+    "flag",
     "fraction",
     "integer",
     "non_negative",
@@ -83,6 +84,19 @@ def integer(value: Any, name: str, minimum: int | None = None) -> int:
     if minimum is not None and v < minimum:
         raise SettingError(f"{name} must be >= {minimum}, got {value!r}")
     return v
+
+
+def flag(value: Any, name: str) -> bool:
+    """``value`` as a bool, if it is one (``bool`` or numpy bool; not 0/1, a string or None).
+
+    Raises
+    ------
+    SettingTypeError
+        If ``value`` is not a bool.
+    """
+    if not isinstance(value, (bool, np.bool_)):
+        raise SettingTypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def positive(value: Any, name: str) -> float:

@@ -14,6 +14,7 @@ from typing import Any, Union
 import numpy as np
 
 from tlfm_rs import _core
+from tlfm_rs._validate import flag, real
 from tlfm_rs.controllers._state import rls_from_state, rls_state
 from tlfm_rs.errors import SettingError
 
@@ -155,12 +156,13 @@ class ModelTracker:
         trace_max: float | None = None,
         adapt: bool = True,
     ) -> None:
+        forgetting, p0 = real(forgetting, "forgetting"), real(p0, "p0")
         if not (0 < forgetting <= 1):
             raise SettingError(f"forgetting must be in (0, 1], got {forgetting!r}")
         if not (np.isfinite(p0) and p0 > 0):
             raise SettingError(f"p0 must be finite and > 0, got {p0!r}")
         self.view = view
-        self.adapt = bool(adapt)
+        self.adapt = flag(adapt, "adapt")
         self.rls = [
             _core.Rls(
                 s.n_params,

@@ -33,9 +33,9 @@ from typing import Any, Union
 
 import numpy as np
 
-from tlfm_rs._validate import integer, non_negative, per_channel, real, reset_arguments
+from tlfm_rs._validate import flag, integer, non_negative, per_channel, real, reset_arguments
 from tlfm_rs.backend import kernels
-from tlfm_rs.errors import NonFiniteError, SettingError, SettingTypeError, ShapeError
+from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 from tlfm_rs.terms import parse_term
 
 __all__ = [
@@ -242,14 +242,12 @@ class NampcController:
             "du_max": _two(du_max, "du_max"),
             "gn_iterations": integer(gn_iterations, "gn_iterations", 1),
         }
-        if not isinstance(adapt, (bool, np.bool_)):
-            raise SettingTypeError(f"adapt must be True or False, got {adapt!r}")
         self.rls_settings: dict[str, Any] = {
             "forgetting": real(forgetting, "forgetting"),
             "p0": real(p0, "p0"),
             "trace_max": None if trace_max is None else real(trace_max, "trace_max",
                                                              finite=False),
-            "adapt": bool(adapt),
+            "adapt": flag(adapt, "adapt"),
         }
         self.noise_settings: dict[str, Any] = {
             "dead_zone": dead_zone, "noise_std": noise_std, "resolution": resolution,

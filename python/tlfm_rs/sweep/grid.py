@@ -41,8 +41,9 @@ def _number(text: Any, axis: str) -> float:
     return value
 
 
-#: Most jobs a grid may hold (about a day of 8 s runs on one core): a larger grid is refused
-#: rather than started; split it into several sweeps into the same directory.
+#: Most jobs a grid may hold: a larger grid is refused rather than started; split it into
+#: several sweeps into the same directory.  At the README's sweep (300 runs of 8 s, 249 s of
+#: CPU with their identifications) it is about 23 h of CPU.
 MAX_JOBS = 100_000
 
 
