@@ -116,6 +116,8 @@ pub struct Controller {
     next_run: Vec<u32>,
     rejected: Vec<bool>,
     next_rejected: Vec<bool>,
+    /// Per model: the sample weight of its RLS updates (1: plain RLS).
+    update_weights: Vec<f64>,
     n_outliers: u64,
     /// Output buffer of `prediction_errors` (not state).
     pred: Vec<f64>,
@@ -199,6 +201,7 @@ impl Controller {
             next_run: vec![0; no],
             rejected: vec![false; no],
             next_rejected: vec![false; no],
+            update_weights: vec![1.0; no],
             n_outliers: 0,
             pred: vec![0.0; no],
             held: vec![0.0; ni],
@@ -230,6 +233,21 @@ impl Controller {
     }
     pub fn set_adapt(&mut self, adapt: bool) {
         self.settings.adapt = adapt;
+    }
+    /// Per model: the sample weight its RLS updates use (see [`Rls::prepare_weighted`]).
+    pub fn update_weights(&self) -> &[f64] {
+        &self.update_weights
+    }
+    /// Set the sample weights of the next RLS updates, one per model (each finite, > 0);
+    /// they stay until set again (a reset keeps them). On error nothing changes.
+    pub fn set_update_weights(&mut self, weights: &[f64]) -> Result<()> {
+        check_len("update_weights", weights.len(), self.update_weights.len())?;
+        for (i, &w) in weights.iter().enumerate() {
+            crate::rls::check_weight(w)
+                .map_err(|e| prefix(e, &format!("update_weights[{i}]: ")))?;
+        }
+        self.update_weights.copy_from_slice(weights);
+        Ok(())
     }
     pub fn last_solution(&self) -> Option<&Solution> {
         self.has_solution.then_some(&self.solution)
@@ -416,7 +434,7 @@ impl Controller {
             self.next_n[i] = self.err_n[i].saturating_add(1);
             self.eps[i] = if self.settings.adapt {
                 self.rls[i]
-                    .prepare(phi, target, &mut self.cands[i])
+                    .prepare_weighted(phi, target, self.update_weights[i], &mut self.cands[i])
                     .map_err(|e| prefix(e, &format!("model {i}: ")))?
             } else {
                 eps

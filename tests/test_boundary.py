@@ -344,6 +344,7 @@ _NOT_REAL = ["1", True, math.nan, None]
         (lambda m, v: _nampc(m, resolution=v), "resolution",
          ["abc", True, [1e-4, 2e-4, 3e-4], [1e-4, -1e-4], [1e-4, math.nan], -1.0]),
         (lambda m, v: _nampc(m, dead_zone=v), "dead_zone", [*_NOT_REAL, -1.0]),
+        (lambda m, v: _nampc(m, huber=v), "huber", ["x", True, math.nan, 0.0, -1.0]),
         (lambda m, v: _nampc(m, noise_std=v), "noise_std",
          ["1e-4", True, -1.0, [1e-4], [1e-4, math.inf]]),
         (lambda m, v: _pd(rate_filter_s=v), "rate_filter_s", [*_NOT_REAL, -1.0]),

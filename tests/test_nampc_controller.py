@@ -337,3 +337,45 @@ def test_short_run_sees_the_long_runs_preview(model: IdentifiedModel) -> None:
     assert abs(d_short - d_full) <= 0.10 * d_full
     # the controller cannot tell the two runs apart: the same torques to rounding
     np.testing.assert_allclose(short.torque, full.torque[window], rtol=0, atol=1e-12)
+
+
+class _WeightSpy(NampcController):
+    """Records, per adapting model step, the a-priori errors, the band and the kernel's
+    update weights after the gate."""
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        self.seen: list[tuple[list[float], tuple[float, float], list[float]]] = []
+
+    def _gate(self, errors: np.ndarray) -> None:
+        before = self.updates
+        sigmas = self._band_sigmas()
+        super()._gate(errors)
+        if self.updates > before:
+            self.seen.append((errors.tolist(), sigmas, self._kernel.update_weights.tolist()))
+
+
+def test_huber_weights_bound_each_errors_influence(model: IdentifiedModel) -> None:
+    """On an arm far heavier than the model's, the adapting model steps carry the Huber weight
+    min(1, c sigma_i / |eps_i|) per model, c the dead zone's multiple by default; huber=inf
+    leaves every weight at 1."""
+    runs = {}
+    for huber in (None, 2.0, float("inf")):
+        loop = _WeightSpy(model, dead_zone=4.0, huber=huber)
+        run_scenario(loop, payload=1.0, duration=1.5)
+        runs[huber] = loop
+        c = 4.0 if huber is None else huber
+        assert loop.seen, "the mismatched arm must open the dead zone"
+        for errors, sigmas, weights in loop.seen:
+            want = [min(1.0, c * s / abs(e)) if c * s < abs(e) else 1.0
+                    for e, s in zip(errors, sigmas)]
+            if c == float("inf"):
+                want = [1.0, 1.0]
+            np.testing.assert_allclose(weights, want, rtol=1e-12)
+    assert min(min(w) for _, _, w in runs[None].seen) < 0.5
+    assert all(w == [1.0, 1.0] for _, _, w in runs[float("inf")].seen)
+    # the bounded updates move the estimate less than the plain ones
+    first = [np.asarray(t) for t in model.thetas]
+    step = {k: sum(np.linalg.norm(np.asarray(a) - b) for a, b in zip(v.thetas, first))
+            for k, v in runs.items()}
+    assert step[2.0] < step[float("inf")]

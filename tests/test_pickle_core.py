@@ -107,6 +107,18 @@ def test_controller_copies_continue_bit_identically(how, setup):
     assert controller_state(d) == controller_state(c)
 
 
+@pytest.mark.parametrize("how", sorted(COPIES))
+def test_controller_copies_keep_the_update_weights(how):
+    c = _core.NampcKernel([S.increment(0), S.increment(1)], TH, u_min=-1.0, u_max=1.0,
+                          decimation=1)  # fmt: skip
+    loop(c, 10)
+    c.update_weights = [0.125, 0.5]
+    d = COPIES[how](c)
+    np.testing.assert_array_equal(d.update_weights, [0.125, 0.5])
+    assert loop(d, 20, start=10) == loop(c, 20, start=10)
+    assert controller_state(d) == controller_state(c)
+
+
 def test_controller_copy_is_independent_and_fresh_state_copies():
     c = _core.NampcKernel([S.increment(0), S.increment(1)], TH, u_min=-1.0, u_max=1.0)
     fresh = pickled(c)  # no solution yet

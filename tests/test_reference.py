@@ -883,3 +883,58 @@ def test_controller_without_adaptation_keeps_thetas(lib):
         np.testing.assert_array_equal(a, b)
     ctrl.reset(np.zeros(2))
     assert ctrl.counter == 0
+
+
+def test_weighted_rls_is_weighted_ridge_least_squares(lib):
+    # forgetting 1, no trace bound: from theta0 = 0, P0 = p0 I, the weighted updates give the
+    # closed form theta = (Phi^T W Phi + I / p0)^-1 Phi^T W y and P = (Phi^T W Phi + I / p0)^-1
+    rng = np.random.default_rng(7)
+    n, m, p0 = 5, 80, 30.0
+    phis = rng.normal(size=(m, n))
+    ys = phis @ np.arange(n) + 0.2 * rng.normal(size=m)
+    weights = 10.0 ** rng.uniform(-3.0, 0.0, size=m)
+    weights[::4] = 1.0
+    rls = lib.Rls(n, forgetting=1.0, p0=p0, trace_max=INF)
+    for phi, y, w in zip(phis, ys, weights):
+        rls.update(phi, y, weight=float(w))
+    info = phis.T @ (weights[:, None] * phis) + np.eye(n) / p0
+    np.testing.assert_allclose(rls.theta, np.linalg.solve(info, phis.T @ (weights * ys)),
+                               rtol=1e-10, atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(rls.covariance, np.linalg.inv(info), rtol=1e-9, atol=1e-13)
+
+
+@pytest.mark.parametrize("weight, error", [(0.0, SettingError), (-0.5, SettingError),
+                                           (np.nan, NonFiniteError), (np.inf, NonFiniteError)])
+def test_a_bad_rls_weight_is_refused_and_changes_nothing(lib, weight, error):
+    rls = lib.Rls(3, forgetting=0.99, p0=10.0)
+    rls.update(np.array([1.0, 2.0, 3.0]), 0.5)
+    before = (rls.theta.tobytes(), rls.covariance.tobytes(), rls.n_updates)
+    with pytest.raises(error, match="weight"):
+        rls.update(np.array([1.0, 0.0, 0.0]), 1.0, weight=weight)
+    assert before == (rls.theta.tobytes(), rls.covariance.tobytes(), rls.n_updates)
+
+
+def test_controller_update_weights_weight_each_model(lib):
+    ctrl, structures, thetas = _controller(lib, decimation=1)
+    np.testing.assert_array_equal(ctrl.update_weights, [1.0, 1.0])
+    ctrl.reset(np.array([0.1, -0.2]))
+    ctrl.update_weights = [0.25, 1.0]
+    np.testing.assert_array_equal(ctrl.update_weights, [0.25, 1.0])
+    y1 = np.array([0.12, -0.21])
+    ctrl.tick(y1, np.tile([[0.3, 0.1]], (10, 1)))
+    rows = max(s.max_lag for s in structures)
+    y_hist, u_hist = np.tile([0.1, -0.2], (rows, 1)), np.zeros((rows, 2))
+    for i, (s, w) in enumerate(zip(structures, (0.25, 1.0))):
+        rls = lib.Rls(s.n_params, forgetting=0.998, p0=100.0, theta0=thetas[i])
+        rls.update(s.regressor(y_hist, u_hist, np.zeros((rows, 2))),
+                   y1[i] - y_hist[-1, i], weight=w)  # fmt: skip
+        np.testing.assert_allclose(ctrl.thetas[i], rls.theta, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(ctrl.covariances[i], rls.covariance, rtol=1e-12, atol=1e-15)
+    # the weights stay across a reset; bad ones are refused and change nothing
+    ctrl.reset(np.zeros(2))
+    np.testing.assert_array_equal(ctrl.update_weights, [0.25, 1.0])
+    for bad, error in (([0.5], ShapeError), ([0.5, 0.0], SettingError),
+                       ([np.nan, 1.0], NonFiniteError)):  # fmt: skip
+        with pytest.raises(error):
+            ctrl.update_weights = bad
+        np.testing.assert_array_equal(ctrl.update_weights, [0.25, 1.0])

@@ -215,14 +215,15 @@ def progress_during(call) -> tuple[int, float]:
     return counter.between(t0 + 0.02, t1 - 0.02), t1 - t0
 
 
-def long_calls():
+def long_calls(scale: int = 1):
+    """The long calls, each about 0.15 s here at ``scale`` 1 (``scale`` multiplies the work)."""
     rng = np.random.default_rng(0)
-    n = 60_000
+    n = 60_000 * scale
     y, u = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
     paper = S.paper(0, ny=3, nu=3)
     system = _core.NarmaxSystem([S.paper(0, ny=3, nu=3), S.paper(1, ny=3, nu=3)])
     phi, target = paper.regressor_matrix(y, u)
-    horizon, gn = 5000, 150  # one step: about 0.15 s here
+    horizon, gn = 5000, 150 * scale
     nampc = _core.Nampc(_core.NarmaxSystem(structures()), horizon=horizon, gn_iterations=gn)
     h = np.zeros((3, 2))
     ref = np.full((horizon, 2), 0.1)
@@ -253,5 +254,10 @@ def calls():
 )
 def test_long_calls_let_other_threads_run(calls, name):
     stamps, duration = progress_during(calls[name])
+    # on a fast machine, a larger case: the call must outlast the two 20 ms margins
+    scale = 1
+    while duration <= 0.06 and scale < 16:
+        scale *= 2
+        stamps, duration = progress_during(long_calls(scale)[name])
     assert duration > 0.06, f"{name} took only {duration * 1e3:.0f} ms: make the test case larger"
     assert stamps > 0, f"another Python thread made no progress during {name} ({duration:.2f} s)"

@@ -158,8 +158,9 @@ class Rls:
         theta0: _ArrayLike | None = None,
     ) -> None:
         """p0 defaults to 100 (P0 = p0 I); trace_max defaults to trace(P0) (inf: no bound)."""
-    def update(self, phi: _ArrayLike, y: float) -> float:
-        """One update; returns the a-priori error. A rejected call changes nothing."""
+    def update(self, phi: _ArrayLike, y: float, *, weight: float = 1.0) -> float:
+        """One update (sample weight ``weight``, finite and > 0); returns the a-priori error.
+        A rejected call changes nothing."""
     def predict(self, phi: _ArrayLike) -> float: ...
     @property
     def theta(self) -> _F64: ...
@@ -348,6 +349,11 @@ class NampcKernel:
     def adapt(self) -> bool: ...
     @adapt.setter
     def adapt(self, value: bool) -> None: ...
+    @property
+    def update_weights(self) -> _F64:
+        """Per model: the sample weight of its RLS updates (1: plain RLS)."""
+    @update_weights.setter
+    def update_weights(self, value: _ArrayLike) -> None: ...
     @property
     def n_outputs(self) -> int: ...
     @property

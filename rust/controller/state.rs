@@ -3,7 +3,7 @@
 //! solution, the estimators). Workspaces are not state: every tick overwrites them.
 
 use super::{Controller, Ring};
-use crate::error::{check_finite, CoreError, Result};
+use crate::error::{check_finite, check_len, CoreError, Result};
 use crate::nampc::{Solution, Status};
 use crate::rls::Rls;
 
@@ -19,6 +19,8 @@ pub struct RingState {
 pub struct ControllerState {
     pub counter: u64,
     pub adapt: bool,
+    /// Per model: the sample weight of its RLS updates.
+    pub update_weights: Vec<f64>,
     pub held: Vec<f64>,
     pub y_ring: RingState,
     pub u_ring: RingState,
@@ -77,6 +79,7 @@ impl Controller {
         ControllerState {
             counter: self.counter,
             adapt: self.settings.adapt,
+            update_weights: self.update_weights.clone(),
             held: self.held.clone(),
             y_ring: self.y_ring.state(),
             u_ring: self.u_ring.state(),
@@ -107,6 +110,20 @@ impl Controller {
         self.nampc
             .check_u_prev(&s.held)
             .map_err(|e| CoreError::Setting(format!("held input: {}", e.message())))?;
+        check_len(
+            "update_weights",
+            s.update_weights.len(),
+            self.update_weights.len(),
+        )?;
+        for (i, &w) in s.update_weights.iter().enumerate() {
+            crate::rls::check_weight(w).map_err(|e| match e {
+                CoreError::Setting(m) => CoreError::Setting(format!("update_weights[{i}]: {m}")),
+                CoreError::NonFinite(m) => {
+                    CoreError::NonFinite(format!("update_weights[{i}]: {m}"))
+                }
+                other => other,
+            })?;
+        }
         self.y_ring.check("y history", &s.y_ring)?;
         self.u_ring.check("u history", &s.u_ring)?;
         self.e_ring.check("e history", &s.e_ring)?;
@@ -169,6 +186,7 @@ impl Controller {
         self.n_outliers = o.n_outliers;
         self.counter = s.counter;
         self.settings.adapt = s.adapt;
+        self.update_weights = s.update_weights;
         self.held = s.held;
         self.y_ring.head = s.y_ring.head;
         self.y_ring.data = s.y_ring.data;

@@ -458,6 +458,18 @@ impl PyController {
         self.lock(py)?.ctrl.set_adapt(adapt);
         Ok(())
     }
+    /// Per model: the sample weight of its RLS updates, a copy ((n_outputs,) float64 array;
+    /// settable, each finite and > 0; 1 is plain RLS). They apply to every update until set
+    /// again: a weight below 1 moves the estimate less (e.g. a Huber weight on a large error).
+    #[getter]
+    fn update_weights<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        Ok(out1(py, self.lock(py)?.ctrl.update_weights()))
+    }
+    #[setter]
+    fn set_update_weights(&self, py: Python<'_>, weights: &Bound<'_, PyAny>) -> PyResult<()> {
+        let w = arr1(weights, "update_weights", Some(self.dims.0))?;
+        self.lock(py)?.ctrl.set_update_weights(&w).py()
+    }
     /// Outputs (int).
     #[getter]
     fn n_outputs(&self) -> usize {

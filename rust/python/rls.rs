@@ -168,6 +168,9 @@ impl PyRls {
     /// ----------
     /// phi : (n_params,) array
     /// y : float
+    /// weight : float, default 1.0
+    ///     Sample weight (finite, > 0): the update of weighted least squares, the
+    ///     measurement variance ``forgetting / weight``; 1 is the plain update.
     ///
     /// Returns
     /// -------
@@ -178,15 +181,20 @@ impl PyRls {
     /// ------
     /// ShapeError, NonFiniteError
     ///     For a wrong or non-finite input, or an update that would not be finite; nothing changes.
-    #[pyo3(text_signature = "($self, phi, y)")]
+    #[pyo3(signature = (phi, y, *, weight = None), text_signature = "($self, phi, y, *, weight=1.0)")]
     fn update(
         &self,
         py: Python<'_>,
         phi: &Bound<'_, PyAny>,
         y: &Bound<'_, PyAny>,
+        weight: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<f64> {
         guard(|| {
             let y = float_arg(y, "y")?;
+            let weight = match weight {
+                Some(w) => float_arg(w, "weight")?,
+                None => 1.0,
+            };
             let mut guard = self.lock(py)?;
             let cell = &mut *guard;
             let shape = read_array(phi, "phi", &mut cell.phi)?;
@@ -198,7 +206,10 @@ impl PyRls {
             }
             let n = cell.rls.n_params();
             let (rls, phi) = (&mut cell.rls, &cell.phi);
-            release_if(py, n.saturating_mul(n) > GIL_WORK, || rls.update(phi, y)).py()
+            release_if(py, n.saturating_mul(n) > GIL_WORK, || {
+                rls.update_weighted(phi, y, weight)
+            })
+            .py()
         })
     }
 

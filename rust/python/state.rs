@@ -249,6 +249,7 @@ pub(super) fn controller_state<'py>(
     let st = c.state();
     d.set_item("counter", st.counter)?;
     d.set_item("adapt", st.adapt)?;
+    d.set_item("update_weights", st.update_weights.clone())?;
     d.set_item("held", st.held.clone())?;
     d.set_item("y_ring", ring_state(py, &st.y_ring)?)?;
     d.set_item("u_ring", ring_state(py, &st.u_ring)?)?;
@@ -329,6 +330,11 @@ pub(super) fn controller_from_state(obj: &Bound<'_, PyAny>) -> PyResult<Controll
             u64::try_from(c).map_err(|_| setting_err(format!("counter is {c}, expected >= 0")))?
         },
         adapt: bool_arg(&state_item(&d, "adapt")?, "adapt")?,
+        // a state written before the weights existed: plain RLS (weight 1)
+        update_weights: match d.get_item("update_weights")? {
+            Some(w) => arr1(&w, "update_weights", Some(no))?,
+            None => vec![1.0; no],
+        },
         held: arr1(&state_item(&d, "held")?, "held", None)?,
         y_ring: ring_from_state(&state_item(&d, "y_ring")?, "y history")?,
         u_ring: ring_from_state(&state_item(&d, "u_ring")?, "u history")?,

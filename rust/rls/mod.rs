@@ -303,22 +303,58 @@ impl Rls {
         res
     }
 
+    /// One weighted RLS update (see [`Rls::prepare_weighted`]); returns the a-priori error.
+    /// On any error the state is unchanged.
+    pub fn update_weighted(&mut self, phi: &[f64], y: f64, weight: f64) -> Result<f64> {
+        let mut cand = std::mem::take(&mut self.scratch);
+        let res = self.prepare_weighted(phi, y, weight, &mut cand);
+        if res.is_ok() {
+            self.commit(&mut cand);
+        }
+        self.scratch = cand;
+        res
+    }
+
     /// Compute the update into `cand` without touching the state.
     ///
     /// Refused (an error, nothing changed) only for a wrong-length or non-finite `phi` / `y`, or
     /// when the result would overflow (theta, the gain or a factor not finite); never for a loss
     /// of definiteness, which the factorised update cannot produce.
     pub fn prepare(&self, phi: &[f64], y: f64, cand: &mut RlsCandidate) -> Result<f64> {
+        self.prepare_weighted(phi, y, 1.0, cand)
+    }
+
+    /// [`Rls::prepare`] for a sample of weight `weight` (finite, > 0): the update of weighted
+    /// least squares, `theta += P phi eps / (lam / weight + phi^T P phi)` and
+    /// `P <- (P - P phi phi^T P / (lam / weight + phi^T P phi)) / lam`. Weight 1 is the plain
+    /// update (bit for bit); a weight below 1 moves the estimate less and keeps more of `P`
+    /// (a sample trusted less, e.g. a Huber weight on a large error).
+    pub fn prepare_weighted(
+        &self,
+        phi: &[f64],
+        y: f64,
+        weight: f64,
+        cand: &mut RlsCandidate,
+    ) -> Result<f64> {
         let n = self.n;
         check_len("phi", phi.len(), n)?;
         check_finite("phi", phi)?;
         check_finite("y", &[y])?;
+        check_weight(weight)?;
         if cand.theta.len() != n || cand.u.len() != n * n {
             *cand = RlsCandidate::new(n);
         }
         let lam = self.forgetting;
         let eps = y - dot(phi, &self.theta);
-        let (ok, alpha, trace) = bierman(&self.u, &self.d, phi, lam, cand);
+        // Bierman's "measurement variance" lam / weight (exactly lam for a unit weight: the
+        // forgetting division below then gives the usual update)
+        let variance = lam / weight;
+        if !variance.is_finite() {
+            return Err(CoreError::Setting(format!(
+                "weight {weight:e} is too small for forgetting {lam} (lam / weight overflows)"
+            )));
+        }
+        let (ok, alpha, trace) = bierman(&self.u, &self.d, phi, variance, cand);
         // forgetting and the wind-up guard act on D only: trace(P) is linear in D
         let trace_new = trace / lam;
         let scale = if trace_new > self.trace_max {
@@ -371,6 +407,21 @@ impl Rls {
         std::mem::swap(&mut self.u, &mut cand.u);
         std::mem::swap(&mut self.d, &mut cand.d);
         self.n_updates += 1;
+    }
+}
+
+/// A sample weight: finite and > 0.
+pub(crate) fn check_weight(weight: f64) -> Result<()> {
+    if !weight.is_finite() {
+        Err(CoreError::NonFinite(format!(
+            "weight is {weight}, expected a finite value > 0"
+        )))
+    } else if weight > 0.0 {
+        Ok(())
+    } else {
+        Err(CoreError::Setting(format!(
+            "weight is {weight}, expected a finite value > 0"
+        )))
     }
 }
 

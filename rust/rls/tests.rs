@@ -300,3 +300,86 @@ fn factors_round_trip() {
     assert_eq!(copy, r);
     assert!(Rls::from_state(0.99, 9.0, vec![0.0; 3], u.to_vec(), vec![1.0, 0.0, 1.0], 0).is_err());
 }
+
+#[test]
+fn weighted_updates_equal_weighted_ridge_least_squares() {
+    // With forgetting 1 and no trace bound, RLS from theta0 = 0, P0 = p0 I over samples of
+    // weights w_k is weighted ridge least squares in closed form:
+    // theta = (Phi^T W Phi + I / p0)^-1 Phi^T W y.
+    let (n, m, p0) = (4, 60, 50.0);
+    let mut rng = Lcg(11);
+    let mut rls = Rls::new(
+        n,
+        1.0,
+        InitialCovariance::Scalar(p0),
+        Some(f64::INFINITY),
+        None,
+    )
+    .unwrap();
+    let mut info = DMatrix::<f64>::identity(n, n) / p0;
+    let mut rhs = DVector::<f64>::zeros(n);
+    for k in 0..m {
+        let phi: Vec<f64> = (0..n).map(|_| rng.next()).collect();
+        let y = phi
+            .iter()
+            .enumerate()
+            .map(|(j, v)| (j as f64 - 1.5) * v)
+            .sum::<f64>()
+            + 0.3 * rng.next();
+        // weights across four decades, and exactly 1 on every third sample
+        let w = if k % 3 == 0 {
+            1.0
+        } else {
+            10f64.powf(-2.0 * (0.5 + 0.5 * rng.next()))
+        };
+        rls.update_weighted(&phi, y, w).unwrap();
+        let x = DVector::from_column_slice(&phi);
+        info += w * &x * x.transpose();
+        rhs += w * y * &x;
+    }
+    let exact = info.clone().lu().solve(&rhs).unwrap();
+    for j in 0..n {
+        assert!((rls.theta()[j] - exact[j]).abs() < 1e-10, "theta[{j}]");
+    }
+    let p_exact = info.try_inverse().unwrap();
+    let p = rls.covariance();
+    for i in 0..n {
+        for j in 0..n {
+            assert!(
+                (p[i * n + j] - p_exact[(i, j)]).abs() < 1e-10 * p0,
+                "P[{i}, {j}]"
+            );
+        }
+    }
+}
+
+#[test]
+fn unit_weight_is_the_plain_update_and_bad_weights_change_nothing() {
+    let mut a = Rls::new(3, 0.97, InitialCovariance::Scalar(10.0), None, None).unwrap();
+    let mut b = a.clone();
+    let mut rng = Lcg(5);
+    for _ in 0..40 {
+        let phi: Vec<f64> = (0..3).map(|_| rng.next()).collect();
+        let y = rng.next();
+        assert_eq!(
+            a.update(&phi, y).unwrap(),
+            b.update_weighted(&phi, y, 1.0).unwrap()
+        );
+    }
+    assert_eq!(a, b);
+    for w in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e-320] {
+        let before = b.clone();
+        match b.update_weighted(&[1.0, 2.0, 3.0], 1.0, w) {
+            Err(CoreError::Setting(m)) if w.is_finite() => assert!(m.contains("weight"), "{m}"),
+            Err(CoreError::NonFinite(m)) if !w.is_finite() => assert!(m.contains("weight"), "{m}"),
+            other => panic!("weight {w}: {other:?}"),
+        }
+        assert_eq!(b, before, "weight {w}");
+    }
+    // a smaller weight moves the estimate less along the same regressor
+    let (mut lo, mut hi) = (a.clone(), a.clone());
+    let theta0 = a.theta().to_vec();
+    lo.update_weighted(&[1.0, 0.0, 0.0], 5.0, 0.1).unwrap();
+    hi.update_weighted(&[1.0, 0.0, 0.0], 5.0, 0.9).unwrap();
+    assert!((lo.theta()[0] - theta0[0]).abs() < (hi.theta()[0] - theta0[0]).abs());
+}

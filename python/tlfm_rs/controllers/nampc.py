@@ -79,6 +79,7 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "trace_max": None,
     "adapt": True,
     "dead_zone": 6.0,
+    "huber": None,
     "noise_std": None,
     "resolution": None,
 }
@@ -152,6 +153,15 @@ class NampcController:
         linear noise gain; noise-free the held-out error sets the band, and updates run when
         the arm departs from the identified model (a payload change), not on the residual
         the model always leaves.  ``0`` updates on every sample.
+    huber : float, optional
+        Bound on one sample's influence on the RLS update, in the same standard deviations
+        of each model's band (``> 0``; ``inf``: none): an update whose a-priori error
+        ``|eps_i|`` exceeds ``huber · sigma_eps_i`` enters with the Huber weight
+        ``huber · sigma_eps_i / |eps_i|`` (weighted least squares: the step and the covariance
+        reduction both shrink), so a large error, such as a heavy payload change in the middle
+        of a fast move, moves the estimate at a bounded rate instead of in proportion to the
+        error.  Default None: the dead zone's multiple (an error counts in full up to the
+        band's edge); with ``dead_zone = 0`` and no ``huber`` every update has weight 1.
     noise_std : float or (2,) sequence, optional
         Standard deviation of the tip-angle measurement noise (rad, ``≥ 0``; a number is both
         links').  Default None: estimated
@@ -198,6 +208,7 @@ class NampcController:
         trace_max: float | None = DEFAULT_SETTINGS["trace_max"],
         adapt: bool = DEFAULT_SETTINGS["adapt"],
         dead_zone: float = DEFAULT_SETTINGS["dead_zone"],
+        huber: float | None = DEFAULT_SETTINGS["huber"],
         noise_std: Weights | None = DEFAULT_SETTINGS["noise_std"],
         resolution: Weights | None = DEFAULT_SETTINGS["resolution"],
         filter: str | None = None,
@@ -222,6 +233,10 @@ class NampcController:
             )
         self.filter = filter
         dead_zone = non_negative(dead_zone, "dead_zone")
+        if huber is not None:
+            huber = real(huber, "huber", finite=False)
+            if math.isnan(huber) or huber <= 0.0:
+                raise SettingError(f"huber must be > 0 (inf: no bound), got {huber!r}")
         if noise_std is not None:
             noise_std = _two(noise_std, "noise_std", sensor=True)
         if resolution is not None:
@@ -250,7 +265,8 @@ class NampcController:
             "adapt": flag(adapt, "adapt"),
         }
         self.noise_settings: dict[str, Any] = {
-            "dead_zone": dead_zone, "noise_std": noise_std, "resolution": resolution,
+            "dead_zone": dead_zone, "huber": huber, "noise_std": noise_std,
+            "resolution": resolution,
         }
         self.preview = self.settings["horizon"] * self.decimation
         self._dt = float(self.model.tick)
@@ -320,6 +336,7 @@ class NampcController:
         self._first_change: int | None = None  # tick of the first change of either angle
         self._r_model = np.zeros((self.settings["horizon"], 2))  # passed on hold ticks
         self._counter = 0
+        self._weights = (1.0, 1.0)  # the kernel's update weights (a fresh kernel: 1, 1)
         self.updates = 0  # model steps with an RLS update since the reset
         self.skipped = 0  # ... and without one (inside the dead zone)
 
@@ -428,45 +445,67 @@ class NampcController:
         return np.asarray([0.0 if math.isinf(v) else v for v in self._step])
 
     def _gate(self, errors: np.ndarray) -> None:
-        """Dead zone: let the kernel's RLS update this model step only if some output's a-priori
-        error leaves its noise band ``dead_zone · sigma_eps_i`` (and, with the resolution
-        estimated online, once both measured angles have changed since the reset or
-        :data:`UNSEEN_WAIT` ticks have passed since the first did)."""
+        """Dead zone and Huber weights of this model step's RLS update.
+
+        The update runs only if some output's a-priori error leaves its noise band
+        ``dead_zone · sigma_eps_i`` (and, with the resolution estimated online, once both
+        measured angles have changed since the reset or :data:`UNSEEN_WAIT` ticks have passed
+        since the first did); each model's update then has the weight
+        ``min(1, huber · sigma_eps_i / |eps_i|)``."""
         dead_zone = self.noise_settings["dead_zone"]
+        huber = self.noise_settings["huber"]
+        bound = dead_zone if huber is None else huber
         adapt = True
-        if dead_zone > 0.0:
-            # on Python floats (this runs every model step): per output i, the larger of
-            # sum_j G_ij sigma_j^2 + sum_j G'_ij step_j^2 / 12 and the model's floor
-            gains, quant_gains, floor = self._band_terms
-            if self.noise_settings["noise_std"] is not None:
-                s1, s2 = self.noise_settings["noise_std"]
-            else:
-                s1, s2 = math.sqrt(self._noise_ms[0] / 6.0), math.sqrt(self._noise_ms[1] / 6.0)
-            if self.noise_settings["resolution"] is not None:
-                r1, r2 = self.noise_settings["resolution"]
-            else:
-                r1, r2 = (0.0 if math.isinf(v) else v for v in self._step)
-            n1, n2, q1, q2 = s1 * s1, s2 * s2, r1 * r1 / 12.0, r2 * r2 / 12.0
+        weights = (1.0, 1.0)
+        if dead_zone > 0.0 or 0.0 < bound < math.inf:
+            sigmas = self._band_sigmas()
             e1, e2 = errors.tolist()
-            opened = False
-            for i, e in enumerate((e1, e2)):
-                (g1, g2), (h1, h2) = gains[i], quant_gains[i]
-                variance = max(g1 * n1 + g2 * n2 + (h1 * q1 + h2 * q2), floor[i])
-                opened = opened or abs(e) > dead_zone * math.sqrt(variance)
-            # a tip angle that has not changed since the reset says nothing yet about its
-            # sensor's resolution (a quantised angle sits on one level until the arm has
-            # moved a step): no update on that record, for at most UNSEEN_WAIT ticks after
-            # the other angle changed (past that, it is held still: its resolution counts 0)
-            first = self._first_change
-            unseen = (self.noise_settings["resolution"] is None
-                      and math.isinf(max(self._step))
-                      and (first is None or self._counter - first < UNSEEN_WAIT))
-            adapt = not unseen and opened
-            _set_adapt(self._kernel, adapt)
+            if dead_zone > 0.0:
+                opened = (abs(e1) > dead_zone * sigmas[0]
+                          or abs(e2) > dead_zone * sigmas[1])
+                # a tip angle that has not changed since the reset says nothing yet about its
+                # sensor's resolution (a quantised angle sits on one level until the arm has
+                # moved a step): no update on that record, for at most UNSEEN_WAIT ticks after
+                # the other angle changed (past that, it is held still: its resolution counts 0)
+                first = self._first_change
+                unseen = (self.noise_settings["resolution"] is None
+                          and math.isinf(max(self._step))
+                          and (first is None or self._counter - first < UNSEEN_WAIT))
+                adapt = not unseen and opened
+                _set_adapt(self._kernel, adapt)
+            if adapt and 0.0 < bound < math.inf:
+                # Huber: an error beyond bound * sigma counts as one of that size
+                weights = tuple(  # type: ignore[assignment]
+                    bound * sig / abs(e) if 0.0 < bound * sig < abs(e) else 1.0
+                    for e, sig in zip((e1, e2), sigmas)
+                )
         if adapt:
+            if weights != self._weights:
+                self._kernel.update_weights = weights
+                self._weights = weights
             self.updates += 1
         else:
             self.skipped += 1
+
+    def _band_sigmas(self) -> tuple[float, float]:
+        """Per output ``i``, the standard deviation of its a-priori error band (rad): the square
+        root of the larger of ``sum_j G_ij sigma_j^2 + sum_j G'_ij step_j^2 / 12`` and the
+        model's floor (on Python floats: this runs every model step)."""
+        gains, quant_gains, floor = self._band_terms
+        if self.noise_settings["noise_std"] is not None:
+            s1, s2 = self.noise_settings["noise_std"]
+        else:
+            s1, s2 = math.sqrt(self._noise_ms[0] / 6.0), math.sqrt(self._noise_ms[1] / 6.0)
+        if self.noise_settings["resolution"] is not None:
+            r1, r2 = self.noise_settings["resolution"]
+        else:
+            r1, r2 = (0.0 if math.isinf(v) else v for v in self._step)
+        n1, n2, q1, q2 = s1 * s1, s2 * s2, r1 * r1 / 12.0, r2 * r2 / 12.0
+        out = []
+        for i in range(2):
+            (g1, g2), (h1, h2) = gains[i], quant_gains[i]
+            out.append(math.sqrt(max(g1 * n1 + g2 * n2 + (h1 * q1 + h2 * q2), floor[i])))
+        return out[0], out[1]
 
     # ------------------------------------------------------------------ inspection
     @property

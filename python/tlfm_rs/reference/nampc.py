@@ -19,6 +19,7 @@ one iteration and no active constraint this is the paper's closed form (eqs. 36-
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Sequence
 from typing import Union
 
@@ -440,6 +441,7 @@ class NampcKernel:
         self._system = system
         self._nampc = nampc
         self._adapt = bool(adapt)
+        self._update_weights = np.ones(system.n_outputs)
         self._rows = max(system.max_lag, 1)
         self._last: NampcSolution | None = None
         self.reset(np.zeros(system.n_outputs))
@@ -454,6 +456,21 @@ class NampcKernel:
     def covariances(self) -> list[np.ndarray]:
         """Current RLS covariances, one matrix per output."""
         return [r.covariance for r in self._rls]
+
+    @property
+    def update_weights(self) -> np.ndarray:
+        """Per model: the sample weight of its RLS updates (a copy; 1 is plain RLS)."""
+        return self._update_weights.copy()
+
+    @update_weights.setter
+    def update_weights(self, weights: np.ndarray) -> None:
+        w = as_vector(weights, "update_weights", self._system.n_outputs)
+        for i, v in enumerate(w):
+            if not math.isfinite(v):
+                raise NonFiniteError(f"update_weights[{i}]: weight is {v}, expected a finite value > 0")
+            if v <= 0.0:
+                raise SettingError(f"update_weights[{i}]: weight is {v}, expected a finite value > 0")
+        self._update_weights = np.array(w, dtype=float)
 
     @property
     def last_solution(self) -> NampcSolution | None:
@@ -569,7 +586,8 @@ class NampcKernel:
             phi = s._phi(self._y, self._u, self._e)  # histories end at k-1
             target = y[i] - self._y[-1, i] if s.target == "increment" else y[i]
             if self._adapt:
-                errors[i] = rls.update(phi, target)  # raises, state untouched, if rejected
+                # raises, state untouched, if rejected
+                errors[i] = rls.update(phi, target, weight=float(self._update_weights[i]))
             else:
                 errors[i] = target - rls.predict(phi)
                 if not np.isfinite(errors[i]):

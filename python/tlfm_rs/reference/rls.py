@@ -189,7 +189,7 @@ class Rls:
         phi = as_vector(phi, "phi", self._n)
         return float(phi @ self._theta)
 
-    def update(self, phi: np.ndarray, y: float) -> float:
+    def update(self, phi: np.ndarray, y: float, *, weight: float = 1.0) -> float:
         """Process one sample and return the a-priori error ``eps = y - phi^T theta``.
 
         Parameters
@@ -198,6 +198,9 @@ class Rls:
             Regressor.
         y : float
             Measured target (same unit as ``phi^T theta``).
+        weight : float
+            Sample weight (finite, > 0): the update of weighted least squares, with the
+            measurement variance ``forgetting / weight``; 1 is the plain update.
 
         Returns
         -------
@@ -206,20 +209,28 @@ class Rls:
 
         Raises
         ------
+        SettingError
+            On a weight that is not > 0, or so small that ``forgetting / weight`` overflows
+            (nothing changes); a non-finite weight is a NonFiniteError.
         ShapeError, NonFiniteError
             On a wrong-length or non-finite ``phi`` / ``y``, or a non-finite result; in every case
             ``theta`` and ``P`` are left exactly as they were.
         """
         phi = as_vector(phi, "phi", self._n)
         y = as_scalar(y, "y")
+        weight = as_scalar(weight, "weight")
         lam, n = self._lam, self._n
+        # (a non-finite weight is a NonFiniteError of as_scalar above)
+        variance = lam / weight if weight > 0.0 else math.inf
+        if not math.isfinite(variance):
+            raise SettingError(f"weight is {weight}, expected a finite value > 0")
         u, d = self._u.copy(), self._d.copy()
         with np.errstate(all="ignore"):
             eps = y - phi @ self._theta
             f = u.T @ phi
             v = d * f
             b = np.zeros(n)
-            alpha, inv_alpha = lam, 1.0 / lam
+            alpha, inv_alpha = variance, 1.0 / variance
             for j in range(n):
                 alpha_new = alpha + v[j] * f[j]
                 inv_new = 1.0 / alpha_new
