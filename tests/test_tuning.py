@@ -90,7 +90,14 @@ def test_tiny_real_tuning_resumes_and_never_sees_a_report_scenario(tmp_path, mon
     log = io.StringIO()
     entry = tuning.tune("pd", trials=2, storage=study, out=out, duration=SHORT, progress=log)
     assert "trial 1/2" in log.getvalue() and "trial 2/2" in log.getvalue()
-    assert len(seen) == 2 * 3 or len(seen) == 3  # the second trial may fail the design check
+    # per trial: the noise scenario once per noise seed, the other two once (the second trial
+    # may fail the design check and run nothing)
+    runs = len(tuning.TUNING_SCENARIOS) - 1 + len(tuning.NOISE_SEEDS)
+    assert len(seen) in (runs, 2 * runs)
+    noisy = [kw["sensors"] for kw in seen[:runs] if kw.get("sensors") is not None
+             and not kw["sensors"].is_ideal]  # fmt: skip
+    assert [s.seed for s in noisy] == list(tuning.NOISE_SEEDS)
+    assert {s.noise for s in noisy} == {tuning.TUNING_SCENARIOS["noise_0.25"]["sensors"].noise}
     for kw in seen:
         assert any(_same_scenario(kw, t) for t in tuning.TUNING_SCENARIOS.values())
         assert not any(_same_scenario(kw, rep) for rep in _report_scenarios())
@@ -223,3 +230,34 @@ def test_a_presets_file_replaces_the_package_presets(tmp_path, capsys, monkeypat
     monkeypatch.setattr(report, "run_jobs", no_simulation)
     assert main(["compare", "--controllers", "pd,nac", "--presets", str(path)]) == 2
     assert "has no preset for 'nac'" in capsys.readouterr().err
+
+
+def test_a_new_study_starts_from_the_defaults_and_the_current_preset(tmp_path):
+    seen: list[dict] = []
+
+    def fake_evaluate(name, options, *, duration, scenarios):
+        seen.append(dict(options))
+        return float(options["kp"][0]), {k: 0.0 for k in scenarios}
+
+    space = tuning.search_space("pd")
+    out = tmp_path / "t.json"
+    mine = {"kp": [2.5, 0.5], "kd": [0.05, 0.01], "rate_filter_s": 0.02}
+    out.write_text(json.dumps({"pd": {"options": mine, "objective_mm": 0.5}}))
+    entry = tuning.tune("pd", trials=2, storage=tmp_path / "a.journal", out=out, duration=2.0,
+                        progress=io.StringIO(), evaluate_fn=fake_evaluate)
+    defaults = tuning.options_from_params({k: v[4] for k, v in space.items()})
+    assert seen == [defaults, {**mine, "kp": (2.5, 0.5), "kd": (0.05, 0.01)}]
+    assert entry["options"]["kp"] == (2.5, 0.5)  # the lower J of the two
+    assert "then the preset of t.json (J 0.5 mm" in entry["provenance"]["first_trial"]
+    # without the warm start, or with a preset outside the space: the defaults only first
+    seen.clear()
+    tuning.tune("pd", trials=1, storage=tmp_path / "b.journal", out=out, duration=2.0,
+                progress=io.StringIO(), evaluate_fn=fake_evaluate, warm_start=False)
+    assert seen == [defaults]
+    low = space["kp[0]"][1]
+    out.write_text(json.dumps({"pd": {"options": {**mine, "kp": [low / 10, 0.5]}}}))
+    seen.clear()
+    entry = tuning.tune("pd", trials=2, storage=tmp_path / "c.journal", out=out, duration=2.0,
+                        progress=io.StringIO(), evaluate_fn=fake_evaluate)
+    assert seen[0] == defaults and seen[1] != {**mine, "kp": (low / 10, 0.5)}
+    assert "outside the space" in entry["provenance"]["first_trial"]

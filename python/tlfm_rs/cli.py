@@ -156,6 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="length of each tuning run, s, at least 1.5 (the payload switch of "
                      "the tuning scenarios; default 6: the 3 s move and 3 s at rest)")
     tun.add_argument("--note", type=str, default="", help="text stored with the provenance")
+    tun.add_argument("--no-warm-start", dest="warm_start", action="store_false",
+                     help="start a new study from the class defaults only, not also from the "
+                     "controller's current preset (--out's entry, else the shipped one)")
 
     pap = sub.add_parser("paper", help="the paper study: report, figures and data")
     pap.add_argument("--out", type=str, default="out/paper", metavar="DIR",
@@ -509,7 +512,7 @@ def _tune(args: argparse.Namespace) -> int:
 
     search_space(args.controller)  # SettingError (exit 2) for a controller without one
     entry = tune(args.controller, trials=args.trials, storage=args.study, out=args.out,
-                 duration=args.duration, note=args.note)
+                 duration=args.duration, note=args.note, warm_start=args.warm_start)
     print(f"{args.controller}: best J = {entry['objective_mm']:.4g} mm "
           f"({entry['provenance']['completed_trials']} trials); options "
           f"{json.dumps(entry['options'])}")

@@ -8,7 +8,8 @@ controller, on the three :data:`TUNING_SCENARIOS`, none of which is a scenario o
 
 - ``payload_0.25``: 0.25 kg, target (0.6, 0.3) rad, move of 3 s;
 - ``noise_0.25``: the same with 1e-4 rad white noise on the measured tip angles
-  (``Sensors(noise=1e-4, seed=0)``; the model is identified through the same sensors);
+  (``Sensors(noise=1e-4)``; the model is identified through the same sensors), judged by the
+  mean over the noise realisations of :data:`NOISE_SEEDS` (one run per seed);
 - ``switch_0.25_to_0.35``: the same move, the payload switched 0.25 → 0.35 kg at 1.5 s
   (mid-move, unannounced).
 
@@ -22,9 +23,9 @@ with ``rms_torque_nm = sqrt(mean(τ1² + τ2²))`` of the applied torque and ``s
 of :meth:`tlfm_rs.scenario.ScenarioResult.metrics`; a run that raises a library error counts
 as ``FAILED_PENALTY``.  A controller may add a design check (``design_check``: PD and PD+FF
 require a stable closed loop linearised about the target at 0 and 1.0 kg); a trial failing it
-scores ``UNSTABLE_PENALTY`` per scenario without running.  The first trial of every study is
-the controller's shipped default, so a tuned preset is never worse than the default on the
-tuning objective.
+scores ``UNSTABLE_PENALTY`` per scenario without running.  The first trials of every study are
+the controller's class defaults and its current preset (``warm_start``), so a tuned preset is
+never worse than either on the tuning objective.
 
 The study lives in a file (Optuna journal storage), so an interrupted ``tlfm-rs tune`` resumes
 where it stopped.  The best settings go to a presets file (the package's ``tuned.json`` by
@@ -55,6 +56,7 @@ __all__ = [
     "DEFAULT_TRIALS",
     "EFFORT_WEIGHT",
     "FAILED_PENALTY",
+    "NOISE_SEEDS",
     "PRESETS_PATH",
     "SEARCH_SPACES",
     "TUNING_SCENARIOS",
@@ -90,6 +92,10 @@ TUNING_SCENARIOS: dict[str, dict[str, Any]] = {
     "noise_0.25": {"payload": 0.25, **_MOVE, "sensors": Sensors(noise=(1e-4, 1e-4), seed=0)},
     "switch_0.25_to_0.35": {"payload": 0.25, **_MOVE, "payload_switch": (1.5, 0.35)},
 }
+
+#: Noise realisations of a tuning scenario with non-ideal sensors: its objective is the mean of
+#: one run per seed (the sensors' seed replaced), so a trial is not judged on one draw.
+NOISE_SEEDS = (0, 1, 2)
 
 #: Length of a tuning run, s (the move of 3 s and 3 s at rest, where a growing oscillation
 #: shows; see the growth test of ``ScenarioResult.metrics``).
@@ -214,13 +220,14 @@ def evaluate(
 ) -> tuple[float, dict[str, float]]:
     """Objective of controller ``name`` at factory ``options`` on the tuning scenarios.
 
+    A scenario with non-ideal sensors runs once per seed of :data:`NOISE_SEEDS` (its model
+    identified through those sensors each time); its objective is the mean of those runs.
+
     Returns
     -------
     (float, dict)
         The mean objective (mm) and the per-scenario values.
     """
-    from tlfm_rs.report.jobs import Job, _model_spec, _run_job
-
     kw_all = scenarios if scenarios is not None else _scenario_kwargs(duration)
     check_path = _CHECKS.get(name)
     if check_path is not None and not _load(check_path)(dict(options)):
@@ -228,14 +235,27 @@ def evaluate(
         return float(np.mean(list(rejected.values()))), rejected
     per: dict[str, float] = {}
     for key, kw in kw_all.items():
-        job = Job(key, name, dict(kw), options={"preset": False, **options})
-        try:
-            _, res, _ = _run_job({"job": job}, _scenario_model(_model_spec(job)))
-        except (TlfmError, np.linalg.LinAlgError, FloatingPointError, OverflowError):
-            per[key] = FAILED_PENALTY
-            continue
-        per[key] = objective_value(res.metrics(), _rms_torque(res.torque))
+        sensors = kw.get("sensors")
+        if isinstance(sensors, Sensors) and not sensors.is_ideal:
+            draws = [dataclasses.replace(sensors, seed=seed) for seed in NOISE_SEEDS]
+            per[key] = float(np.mean([_run_objective(key, name, {**kw, "sensors": d}, options)
+                                      for d in draws]))
+        else:
+            per[key] = _run_objective(key, name, kw, options)
     return float(np.mean(list(per.values()))), per
+
+
+def _run_objective(key: str, name: str, kw: Mapping[str, Any],
+                   options: Mapping[str, Any]) -> float:
+    """One tuning run's objective (mm)."""
+    from tlfm_rs.report.jobs import Job, _model_spec, _run_job
+
+    job = Job(key, name, dict(kw), options={"preset": False, **options})
+    try:
+        _, res, _ = _run_job({"job": job}, _scenario_model(_model_spec(job)))
+    except (TlfmError, np.linalg.LinAlgError, FloatingPointError, OverflowError):
+        return FAILED_PENALTY
+    return objective_value(res.metrics(), _rms_torque(res.torque))
 
 
 def tune(
@@ -249,8 +269,13 @@ def tune(
     note: str = "",
     evaluate_fn: Callable[..., tuple[float, dict[str, float]]] | None = None,
     scenarios: Mapping[str, Mapping[str, Any]] | None = None,
+    warm_start: bool = True,
 ) -> dict[str, Any]:
     """Tune controller ``name`` on the tuning scenarios and store the best settings.
+
+    A new study's first trials are the class defaults and (``warm_start``) the controller's
+    current preset, so a re-tune never returns settings its objective ranks below the ones it
+    replaces (after a change of the method, say).
 
     Parameters
     ----------
@@ -279,6 +304,9 @@ def tune(
         :func:`tlfm_rs.run_scenario` without ``duration`` (set by ``duration``).  They are
         stored in the provenance; comparing presets tuned on different sets is not comparing
         controllers by one procedure.
+    warm_start : bool
+        Also start from the current preset: ``out``'s entry for the controller if it has one,
+        else the package's (skipped when the preset has a setting outside the search space).
 
     Returns
     -------
@@ -315,8 +343,15 @@ def tune(
     study = optuna.create_study(study_name=f"tlfm-rs-{key}", storage=store, sampler=sampler,
                                 direction="minimize", load_if_exists=True)
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    out_path = Path(out) if out is not None else Path("tuned.json")
+    first = "the shipped default settings"
     if not study.trials:
         study.enqueue_trial({k: spec[4] for k, spec in space.items()})
+        if warm_start:
+            params, source = _current_preset_params(key, space, out_path)
+            if params is not None:
+                study.enqueue_trial(params)
+            first += f", then {source}"
     evaluate_impl = evaluate if evaluate_fn is None else evaluate_fn
     start = time.perf_counter()
     todo = trials - len(done)
@@ -352,10 +387,11 @@ def tune(
             "scenarios": {k: json.loads(json.dumps(v, default=_jsonable))
                           for k, v in runs.items()},
             "budget_trials": int(trials),
+            "noise_seeds": list(NOISE_SEEDS),
             "completed_trials": int(completed),
             "best_trial": int(best.number),
             "sampler": f"optuna TPESampler(seed={SAMPLER_SEED}), optuna {optuna.__version__}",
-            "first_trial": "the shipped default settings",
+            "first_trial": first,
             "objective": ("mean over the scenarios of rms_cartesian_error_mm + "
                           f"{EFFORT_WEIGHT} * rms_torque_nm + {UNSTABLE_PENALTY} if not stable "
                           f"({FAILED_PENALTY} if the run fails)"),
@@ -365,8 +401,40 @@ def tune(
             "note": note,
         },
     }
-    _write_preset(Path(out) if out is not None else Path("tuned.json"), key, entry)
+    _write_preset(out_path, key, entry)
     return entry
+
+
+def _current_preset_params(key: str, space: Mapping[str, tuple[Any, ...]],
+                           out: Path) -> tuple[dict[str, Any] | None, str]:
+    """The controller's current preset as trial parameters of ``space`` (``None`` when it has
+    none or a setting outside the space), and a description of where it came from."""
+    entry, where = None, ""
+    if out.exists():
+        try:
+            entry, where = json.loads(out.read_text(encoding="utf-8")).get(key), out.name
+        except (OSError, ValueError, AttributeError):
+            entry = None
+    if not isinstance(entry, dict):
+        entry, where = tuned_presets().get(key), "the shipped presets"
+    if not isinstance(entry, dict) or not isinstance(entry.get("options"), dict):
+        return None, "no current preset"
+    options = entry["options"]
+    params: dict[str, Any] = {}
+    for k, (kind, low, high, _scale, _default) in space.items():
+        base, bracket, rest = k.partition("[")
+        value = options.get(base)
+        if bracket:
+            index = int(rest.rstrip("]"))
+            value = value[index] if isinstance(value, (list, tuple)) and len(value) > index \
+                else None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not low <= value <= high or (kind == "int" and value != int(value)):
+            return None, f"not the preset of {where} ({k} = {value!r} is outside the space)"
+        params[k] = int(value) if kind == "int" else float(value)
+    objective = entry.get("objective_mm")
+    told = f" (J {objective:.4g} mm when it was tuned)" if isinstance(objective, float) else ""
+    return params, f"the preset of {where}{told}"
 
 
 def _checked_scenarios(scenarios: Any) -> dict[str, dict[str, Any]]:
