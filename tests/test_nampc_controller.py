@@ -357,14 +357,13 @@ class _WeightSpy(NampcController):
 
 def test_huber_weights_bound_each_errors_influence(model: IdentifiedModel) -> None:
     """On an arm far heavier than the model's, the adapting model steps carry the Huber weight
-    min(1, c sigma_i / |eps_i|) per model, c the dead zone's multiple by default; huber=inf
-    leaves every weight at 1."""
+    min(1, c sigma_i / |eps_i|) per model; huber=inf (the default) leaves every weight at 1."""
     runs = {}
-    for huber in (None, 2.0, float("inf")):
+    for huber in (4.0, 2.0, float("inf")):
         loop = _WeightSpy(model, dead_zone=4.0, huber=huber)
         run_scenario(loop, payload=1.0, duration=1.5)
         runs[huber] = loop
-        c = 4.0 if huber is None else huber
+        c = huber
         assert loop.seen, "the mismatched arm must open the dead zone"
         for errors, sigmas, weights in loop.seen:
             want = [min(1.0, c * s / abs(e)) if c * s < abs(e) else 1.0
@@ -372,7 +371,8 @@ def test_huber_weights_bound_each_errors_influence(model: IdentifiedModel) -> No
             if c == float("inf"):
                 want = [1.0, 1.0]
             np.testing.assert_allclose(weights, want, rtol=1e-12)
-    assert min(min(w) for _, _, w in runs[None].seen) < 0.5
+    assert min(min(w) for _, _, w in runs[4.0].seen) < 0.5
+    assert NampcController(model).noise_settings["huber"] == float("inf")
     assert all(w == [1.0, 1.0] for _, _, w in runs[float("inf")].seen)
     # the bounded updates move the estimate less than the plain ones
     first = [np.asarray(t) for t in model.thetas]

@@ -79,7 +79,7 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "trace_max": None,
     "adapt": True,
     "dead_zone": 6.0,
-    "huber": None,
+    "huber": math.inf,
     "noise_std": None,
     "resolution": None,
 }
@@ -153,15 +153,15 @@ class NampcController:
         linear noise gain; noise-free the held-out error sets the band, and updates run when
         the arm departs from the identified model (a payload change), not on the residual
         the model always leaves.  ``0`` updates on every sample.
-    huber : float, optional
+    huber : float
         Bound on one sample's influence on the RLS update, in the same standard deviations
-        of each model's band (``> 0``; ``inf``: none): an update whose a-priori error
-        ``|eps_i|`` exceeds ``huber · sigma_eps_i`` enters with the Huber weight
+        of each model's band (``> 0``; default ``inf``: no bound, plain RLS): an update whose
+        a-priori error ``|eps_i|`` exceeds ``huber · sigma_eps_i`` enters with the Huber weight
         ``huber · sigma_eps_i / |eps_i|`` (weighted least squares: the step and the covariance
         reduction both shrink), so a large error, such as a heavy payload change in the middle
         of a fast move, moves the estimate at a bounded rate instead of in proportion to the
-        error.  Default None: the dead zone's multiple (an error counts in full up to the
-        band's edge); with ``dead_zone = 0`` and no ``huber`` every update has weight 1.
+        error.  ``huber = dead_zone`` counts an error in full up to the band's edge
+        (docs/nampc.md, "Known limits", measures it).
     noise_std : float or (2,) sequence, optional
         Standard deviation of the tip-angle measurement noise (rad, ``≥ 0``; a number is both
         links').  Default None: estimated
@@ -208,7 +208,7 @@ class NampcController:
         trace_max: float | None = DEFAULT_SETTINGS["trace_max"],
         adapt: bool = DEFAULT_SETTINGS["adapt"],
         dead_zone: float = DEFAULT_SETTINGS["dead_zone"],
-        huber: float | None = DEFAULT_SETTINGS["huber"],
+        huber: float = DEFAULT_SETTINGS["huber"],
         noise_std: Weights | None = DEFAULT_SETTINGS["noise_std"],
         resolution: Weights | None = DEFAULT_SETTINGS["resolution"],
         filter: str | None = None,
@@ -233,10 +233,9 @@ class NampcController:
             )
         self.filter = filter
         dead_zone = non_negative(dead_zone, "dead_zone")
-        if huber is not None:
-            huber = real(huber, "huber", finite=False)
-            if math.isnan(huber) or huber <= 0.0:
-                raise SettingError(f"huber must be > 0 (inf: no bound), got {huber!r}")
+        huber = real(huber, "huber", finite=False)
+        if math.isnan(huber) or huber <= 0.0:
+            raise SettingError(f"huber must be > 0 (inf: no bound), got {huber!r}")
         if noise_std is not None:
             noise_std = _two(noise_std, "noise_std", sensor=True)
         if resolution is not None:
@@ -453,11 +452,10 @@ class NampcController:
         since the first did); each model's update then has the weight
         ``min(1, huber · sigma_eps_i / |eps_i|)``."""
         dead_zone = self.noise_settings["dead_zone"]
-        huber = self.noise_settings["huber"]
-        bound = dead_zone if huber is None else huber
+        bound = self.noise_settings["huber"]
         adapt = True
         weights = (1.0, 1.0)
-        if dead_zone > 0.0 or 0.0 < bound < math.inf:
+        if dead_zone > 0.0 or bound < math.inf:
             sigmas = self._band_sigmas()
             e1, e2 = errors.tolist()
             if dead_zone > 0.0:
@@ -473,7 +471,7 @@ class NampcController:
                           and (first is None or self._counter - first < UNSEEN_WAIT))
                 adapt = not unseen and opened
                 _set_adapt(self._kernel, adapt)
-            if adapt and 0.0 < bound < math.inf:
+            if adapt and bound < math.inf:
                 # Huber: an error beyond bound * sigma counts as one of that size
                 weights = tuple(  # type: ignore[assignment]
                     bound * sig / abs(e) if 0.0 < bound * sig < abs(e) else 1.0
