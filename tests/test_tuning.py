@@ -261,3 +261,15 @@ def test_a_new_study_starts_from_the_defaults_and_the_current_preset(tmp_path):
                         progress=io.StringIO(), evaluate_fn=fake_evaluate)
     assert seen[0] == defaults and seen[1] != {**mine, "kp": (low / 10, 0.5)}
     assert "outside the space" in entry["provenance"]["first_trial"]
+
+
+def test_cli_tune_no_warm_start_starts_from_the_defaults_only(tmp_path, capsys):
+    from tlfm_rs.cli import main
+
+    out, study = tmp_path / "t.json", tmp_path / "s.journal"
+    assert main(["tune", "pd", "--trials", "1", "--out", str(out), "--study", str(study),
+                 "--duration", "2", "--no-warm-start"]) == 0  # fmt: skip
+    prov = json.loads(out.read_text())["pd"]["provenance"]
+    assert prov["first_trial"] == "the shipped default settings"
+    assert prov["noise_seeds"] == list(tuning.NOISE_SEEDS)
+    assert "pd: best J" in capsys.readouterr().out
