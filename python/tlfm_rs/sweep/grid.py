@@ -42,8 +42,8 @@ def _number(text: Any, axis: str) -> float:
 
 
 #: Most jobs a grid may hold: a larger grid is refused rather than started; split it into
-#: several sweeps into the same directory.  At the README's sweep (300 runs of 8 s, 249 s of
-#: CPU with their identifications) it is about 23 h of CPU.
+#: several sweeps into the same directory.  At the README's sweep (300 runs of 8 s, 153-156 s
+#: of CPU with their identifications) it is about 14 h of CPU.
 MAX_JOBS = 100_000
 
 
