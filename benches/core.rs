@@ -4,8 +4,12 @@
 //! (`benches/common/rls_nalgebra.rs`) in one group, the prediction + Jacobian (horizon 30, 3 moves), the control tick at horizon 30
 //! with 3 and 5 moves, the same with the input-nonlinear models, the decimation-1 tick at
 //! horizon 300 with 3 blocked moves, and the plain-Rust floor (`benches/common/floor.rs`) in
-//! the same group as the ticks. `cargo bench --bench floor` prints the tick and floor medians
-//! of one interleaved run.
+//! the same group as the ticks; and in the group `product_tick` the control tick of the
+//! product's NAMPC (the model `make_controller("nampc")` runs on: 20 ms period, averaged
+//! samples; the tuned preset: horizon 24 from step 6, 4 moves) replaying what its kernel got
+//! in the product's closed loop, with the dead zone's RLS switches of that loop and with the
+//! RLS on at every step. `cargo bench --bench floor` prints the tick and floor medians of one
+//! interleaved run of the study cases.
 
 mod common;
 
@@ -156,6 +160,39 @@ fn ticks(c: &mut Criterion) {
     g.finish();
 }
 
+/// The product's control tick: `product_tick/control_tick_product_np24_nc4` replays the record
+/// as the product ran it (the dead zone's RLS switch of each model step; in the nominal loop
+/// recorded it never opens), `..._rls_on` the same samples with the RLS update on every step
+/// (what a model step costs once the dead zone opens, as after a payload change).
+fn product_tick(c: &mut Criterion) {
+    let fx = Fixture::load();
+    let name = "product_np24_nc4";
+    let mut r = Replay::new(fx.product_case(name));
+    // the replay is the product's loop: the kernel returns the torques the product's did
+    let want = r.case.u.clone().unwrap();
+    for (k, (got, want)) in r.inputs().iter().zip(&want).enumerate() {
+        for i in 0..2 {
+            assert!(
+                (got[i] - want[i]).abs() <= 1e-6,
+                "model step {k}: torque {i} {} N m, the product's {} N m",
+                got[i],
+                want[i]
+            );
+        }
+    }
+    let mut rls_on = fx.product_case(name);
+    rls_on.adapt = None;
+    let mut rls_on = Replay::new(rls_on);
+    let mut g = c.benchmark_group("product_tick");
+    g.bench_function(format!("control_tick_{name}"), |b| {
+        b.iter_custom(|iters| (0..iters).map(|_| r.tick_timed()).sum())
+    });
+    g.bench_function(format!("control_tick_{name}_rls_on"), |b| {
+        b.iter_custom(|iters| (0..iters).map(|_| rls_on.tick_timed()).sum())
+    });
+    g.finish();
+}
+
 fn config() -> Criterion {
     Criterion::default()
         .sample_size(30)
@@ -166,6 +203,6 @@ fn config() -> Criterion {
 criterion_group! {
     name = benches;
     config = config();
-    targets = rls_update, predict_jacobian, ticks
+    targets = rls_update, predict_jacobian, ticks, product_tick
 }
 criterion_main!(benches);

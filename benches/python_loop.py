@@ -11,6 +11,15 @@ ticks, the control ticks and the hold ticks.  A case whose record comes from ano
 recorded 1 ms tip angles.  With ``--reference-ticks N`` the numpy twin
 (:mod:`tlfm_rs.reference`) runs the first N ticks of the same closed loop for the speedup.
 
+``--case product_np24_nc4`` (the fixture's ``product_cases``) runs the product's NAMPC instead:
+the kernel with the product's settings (``product_controller``: the tuned preset, decimation 20)
+on the product's model (20 ms period, averaged samples), fed as
+:class:`tlfm_rs.controllers.nampc.NampcController` feeds it: on a model step the mean of the
+last 20 measurements and the reference averaged over the same windows, on a hold tick the raw
+measurement and the last model step's reference, with the RLS switched as the product's dead
+zone switched it in the recorded loop (the same 8 s episode).  The controller's Python work
+around the kernel (the mean, the noise estimate, the gate) is not timed.
+
 Usage::
 
     python benches/python_loop.py [--case np30_nc3] [--ticks 100000] [--json out.json]
@@ -70,6 +79,55 @@ def closed_loop(module: Any, fixture: dict, case: str, ticks: int) -> dict[str, 
     return {"times_ns": times, "solve": solve, "final_u": np.asarray(u)}
 
 
+def product_loop(module: Any, fixture: dict, case: str, ticks: int) -> dict[str, Any]:
+    """The product's 1 ms loop on the arm (see the module doc); as :func:`closed_loop`."""
+    c = fixture["product_cases"][case]
+    settings = fixture["product_controller"]
+    model = fixture["models"][c["model"]]
+    m, horizon = int(settings["decimation"]), int(settings["horizon"])
+    assert m == int(model["decimation"]) and model["tick"] == TICK
+    adapt = c["adapt"]
+    arm = FlexibleArm(PlantParams.quanser_2dsfl(payload=model["payload"]))
+    ctrl = module.NampcKernel(
+        fx.structures(module, model), [np.asarray(t, dtype=float) for t in model["thetas"]],
+        **settings,
+    )
+    per_episode = round(EPISODE / TICK)
+    assert per_episode // m <= len(adapt)
+    ref = paper_reference(np.arange(per_episode + (horizon + 1) * m + 1) * TICK)
+    times = np.empty(ticks, dtype=np.int64)
+    solve = np.zeros(ticks, dtype=bool)
+    clock = time.perf_counter_ns
+    u = np.zeros(2)
+    window = np.zeros((m, 2))
+    r_model = np.zeros((horizon, 2))
+    for k in range(ticks):
+        i = k % per_episode
+        if i == 0:
+            arm.reset()
+            y0 = arm.tip_angles()
+            ctrl.reset(y0)
+            window[:] = y0
+        y = arm.tip_angles()
+        window[i % m] = y
+        sample = y
+        if i % m == 0:
+            sample = window.mean(axis=0)
+            # r(t_{i + 1 + n}), n = 0 .. horizon * m - 1, averaged over each model period
+            r_model = ref[i + 1 : i + 1 + horizon * m].reshape(horizon, m, 2).mean(axis=1)
+            # the product's dead zone (the numpy twin keeps the switch in _adapt)
+            if hasattr(type(ctrl), "adapt"):
+                ctrl.adapt = adapt[i // m]
+            else:
+                ctrl._adapt = adapt[i // m]
+            solve[k] = True
+        t0 = clock()
+        u = ctrl.tick(sample, r_model)
+        times[k] = clock() - t0
+        arm.step(u, TICK)
+    return {"times_ns": times, "solve": solve, "final_u": np.asarray(u)}
+
+
 def replayed(module: Any, fixture: dict, case: str, ticks: int) -> dict[str, Any]:
     """Every call solves, fed the case's recorded measurements (restart at the record's end)."""
     ys = np.asarray(fixture["cases"][case]["y"], dtype=float)
@@ -115,16 +173,21 @@ def machine() -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--case", default="np30_nc3", help="fixture case (default np30_nc3)")
+    parser.add_argument("--case", default="np30_nc3",
+                        help="fixture case or product case (default np30_nc3)")
     parser.add_argument("--ticks", type=int, default=100_000, help="1 ms ticks timed")
     parser.add_argument("--reference-ticks", type=int, default=0,
                         help="also run the numpy twin for this many ticks (speedup)")
     parser.add_argument("--json", type=Path, help="write the results to this JSON file")
     args = parser.parse_args(argv)
     fixture = fx.load()
-    if args.case not in fixture["cases"]:
-        parser.error(f"--case must be one of {sorted(fixture['cases'])}")
-    run = replayed if "measured_in" in fixture["cases"][args.case] else closed_loop
+    products = fixture.get("product_cases", {})
+    if args.case in products:
+        run = product_loop
+    elif args.case in fixture["cases"]:
+        run = replayed if "measured_in" in fixture["cases"][args.case] else closed_loop
+    else:
+        parser.error(f"--case must be one of {sorted(fixture['cases']) + sorted(products)}")
     runs = {"rust": run(_core, fixture, args.case, args.ticks)}
     if args.reference_ticks > 0:
         runs["reference"] = run(reference, fixture, args.case, args.reference_ticks)

@@ -1,6 +1,7 @@
 //! The study-model fixture (`benches/study_models.json`, written by `benches/make_fixture.py`):
 //! the identified models, the study's NAMPC settings and the recorded measurements of each
-//! benchmark case, turned into core objects.
+//! benchmark case, and the product's NAMPC settings (`product_controller`) with the record of
+//! its closed loop (`product_cases`), turned into core objects.
 
 use std::path::Path;
 
@@ -13,7 +14,12 @@ pub struct Model {
     pub names: Vec<Vec<String>>,
     pub targets: Vec<Target>,
     pub thetas: Vec<Vec<f64>>,
+    /// Model period, s.
     pub dt: f64,
+    /// Loop ticks per model period.
+    pub decimation: usize,
+    /// Loop tick, s.
+    pub tick: f64,
 }
 
 impl Model {
@@ -39,6 +45,11 @@ pub struct Case {
     pub y: Vec<[f64; 2]>,
     /// Reference previews, one `horizon x 2` row-major block per control tick.
     pub previews: Vec<Vec<f64>>,
+    /// Per control tick, the RLS switch to set before it (the product's dead zone); `None`:
+    /// the RLS runs on every tick.
+    pub adapt: Option<Vec<bool>>,
+    /// The torques the recorded kernel returned on these ticks (product cases), N m.
+    pub u: Option<Vec<[f64; 2]>>,
     settings: ControllerSettings,
 }
 
@@ -68,6 +79,52 @@ fn floats(v: &Value) -> Vec<f64> {
 
 fn pair(v: &Value) -> Vec<f64> {
     floats(v)
+}
+
+/// Rows of two values.
+fn rows(v: &Value) -> Vec<[f64; 2]> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let v = floats(r);
+            [v[0], v[1]]
+        })
+        .collect()
+}
+
+/// The NAMPC kernel settings of a fixture settings entry (`controller` or `product_controller`)
+/// at the given horizon and blocks, decimation 1 (every call a control tick).
+fn settings(s: &Value, horizon: usize, blocks: &[usize]) -> ControllerSettings {
+    let mut nampc = NampcSettings::defaults(2, 2);
+    nampc.horizon = horizon;
+    nampc.horizon_start = s["horizon_start"].as_u64().unwrap_or(1) as usize;
+    nampc.blocks = blocks.to_vec();
+    nampc.q = pair(&s["q"]);
+    nampc.r_u = pair(&s["r_u"]);
+    nampc.r_du = pair(&s["r_du"]);
+    nampc.u_min = pair(&s["u_min"]);
+    nampc.u_max = pair(&s["u_max"]);
+    nampc.gn_iterations = s["gn_iterations"].as_u64().unwrap() as usize;
+    ControllerSettings {
+        nampc,
+        decimation: 1,
+        forgetting: s["forgetting"].as_f64().unwrap(),
+        p0: vec![InitialCovariance::Scalar(s["p0"].as_f64().unwrap()); 2],
+        trace_max: vec![None; 2],
+        adapt: true,
+    }
+}
+
+fn horizon_and_blocks(c: &Value) -> (usize, Vec<usize>) {
+    let horizon = c["horizon"].as_u64().unwrap() as usize;
+    let blocks = c["blocks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b.as_u64().unwrap() as usize)
+        .collect();
+    (horizon, blocks)
 }
 
 /// The paper's quintic reference (eq. 62): (pi/4, pi/6) reached at 4 s from rest at 0.
@@ -120,52 +177,26 @@ impl Fixture {
             .map(|t| Target::parse(t.as_str().unwrap()).unwrap())
             .collect();
         let thetas = m["thetas"].as_array().unwrap().iter().map(floats).collect();
+        let dt = m["dt"].as_f64().unwrap();
+        let decimation = m["decimation"].as_u64().unwrap() as usize;
         Model {
             names,
             targets,
             thetas,
-            dt: m["dt"].as_f64().unwrap(),
+            dt,
+            decimation,
+            tick: m["tick"].as_f64().unwrap_or(dt / decimation as f64),
         }
     }
 
     /// The study's NAMPC kernel settings with the case's horizon and blocks, decimation 1.
     pub fn case(&self, name: &str) -> Case {
         let c = &self.root["cases"][name];
-        let s = &self.root["controller"];
+        assert!(c.is_object(), "no case {name:?} in the fixture");
         let model = self.model(c["model"].as_str().unwrap());
-        let horizon = c["horizon"].as_u64().unwrap() as usize;
-        let blocks: Vec<usize> = c["blocks"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|b| b.as_u64().unwrap() as usize)
-            .collect();
-        let mut nampc = NampcSettings::defaults(2, 2);
-        nampc.horizon = horizon;
-        nampc.blocks = blocks.clone();
-        nampc.q = pair(&s["q"]);
-        nampc.r_u = pair(&s["r_u"]);
-        nampc.r_du = pair(&s["r_du"]);
-        nampc.u_min = pair(&s["u_min"]);
-        nampc.u_max = pair(&s["u_max"]);
-        nampc.gn_iterations = s["gn_iterations"].as_u64().unwrap() as usize;
-        let settings = ControllerSettings {
-            nampc,
-            decimation: 1,
-            forgetting: s["forgetting"].as_f64().unwrap(),
-            p0: vec![InitialCovariance::Scalar(s["p0"].as_f64().unwrap()); 2],
-            trace_max: vec![None; 2],
-            adapt: true,
-        };
-        let y: Vec<[f64; 2]> = c["y"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|r| {
-                let v = floats(r);
-                [v[0], v[1]]
-            })
-            .collect();
+        let (horizon, blocks) = horizon_and_blocks(c);
+        let settings = settings(&self.root["controller"], horizon, &blocks);
+        let y = rows(&c["y"]);
         let dt = model.dt;
         let previews = (0..y.len())
             .map(|k| {
@@ -180,6 +211,60 @@ impl Fixture {
             blocks,
             y,
             previews,
+            adapt: None,
+            u: None,
+            settings,
+        }
+    }
+
+    /// A product case (`product_cases`): the product's NAMPC kernel settings (the entry the case
+    /// names, `product_controller`) at decimation 1, replaying the averaged measurements its
+    /// kernel got at each model step, with the dead zone's RLS switch of that step and the
+    /// averaged reference: row `j` of model step `s` is the mean of the quintic at
+    /// `(s m + 1 + j m + i) tick`, `i = 0 .. m - 1` (`m` = the model's decimation).
+    pub fn product_case(&self, name: &str) -> Case {
+        let c = &self.root["product_cases"][name];
+        assert!(c.is_object(), "no product case {name:?} in the fixture");
+        let s = &self.root[c["controller"].as_str().unwrap()];
+        let model = self.model(c["model"].as_str().unwrap());
+        let (horizon, blocks) = horizon_and_blocks(c);
+        assert_eq!(s["horizon"].as_u64(), Some(horizon as u64));
+        assert_eq!(s["moves"].as_u64(), Some(blocks.len() as u64));
+        assert_eq!(s["decimation"].as_u64(), Some(model.decimation as u64));
+        let settings = settings(s, horizon, &blocks);
+        let y = rows(&c["y"]);
+        let adapt: Vec<bool> = c["adapt"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a.as_bool().unwrap())
+            .collect();
+        let u = rows(&c["u"]);
+        assert_eq!((adapt.len(), u.len()), (y.len(), y.len()));
+        let (m, tick) = (model.decimation, model.tick);
+        let previews = (0..y.len())
+            .map(|step| {
+                (0..horizon)
+                    .flat_map(|j| {
+                        let mut sum = [0.0; 2];
+                        for i in 0..m {
+                            let r = quintic((step * m + 1 + j * m + i) as f64 * tick);
+                            sum[0] += r[0];
+                            sum[1] += r[1];
+                        }
+                        [sum[0] / m as f64, sum[1] / m as f64]
+                    })
+                    .collect()
+            })
+            .collect();
+        Case {
+            model,
+            horizon,
+            blocks,
+            y,
+            previews,
+            adapt: Some(adapt),
+            u: Some(u),
             settings,
         }
     }

@@ -13,8 +13,9 @@ use _core::Controller;
 
 pub use fixture::{Case, Fixture};
 
-/// The controller of a case fed the case's recorded measurements one control tick per call;
-/// at the end of the record it restarts from a fresh controller (outside the timed part).
+/// The controller of a case fed the case's recorded measurements one control tick per call
+/// (with the case's RLS switch of that tick, if it has them, set before the timed part); at the
+/// end of the record it restarts from a fresh controller (outside the timed part).
 pub struct Replay {
     pub case: Case,
     fresh: Controller,
@@ -40,6 +41,9 @@ impl Replay {
             self.ctl = self.fresh.clone();
             self.k = 0;
         }
+        if let Some(adapt) = &self.case.adapt {
+            self.ctl.set_adapt(adapt[self.k]);
+        }
         let (y, r) = (&self.case.y[self.k], &self.case.previews[self.k]);
         let t0 = Instant::now();
         black_box(self.ctl.tick(black_box(y), black_box(r)).unwrap()[0]);
@@ -51,12 +55,12 @@ impl Replay {
     /// Run the whole record once; the held inputs (one per tick).
     pub fn inputs(&self) -> Vec<[f64; 2]> {
         let mut c = self.fresh.clone();
-        self.case
-            .y
-            .iter()
-            .zip(&self.case.previews)
-            .map(|(y, r)| {
-                let u = c.tick(y, r).unwrap();
+        (0..self.case.y.len())
+            .map(|k| {
+                if let Some(adapt) = &self.case.adapt {
+                    c.set_adapt(adapt[k]);
+                }
+                let u = c.tick(&self.case.y[k], &self.case.previews[k]).unwrap();
                 [u[0], u[1]]
             })
             .collect()
