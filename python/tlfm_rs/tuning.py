@@ -412,11 +412,12 @@ def _current_preset_params(key: str, space: Mapping[str, tuple[Any, ...]],
     entry, where = None, ""
     if out.exists():
         try:
-            entry, where = json.loads(out.read_text(encoding="utf-8")).get(key), out.name
+            entry = json.loads(out.read_text(encoding="utf-8")).get(key)
+            where = f"the preset of {out.name}"
         except (OSError, ValueError, AttributeError):
             entry = None
     if not isinstance(entry, dict):
-        entry, where = tuned_presets().get(key), "the shipped presets"
+        entry, where = tuned_presets().get(key), "the shipped preset"
     if not isinstance(entry, dict) or not isinstance(entry.get("options"), dict):
         return None, "no current preset"
     options = entry["options"]
@@ -430,11 +431,11 @@ def _current_preset_params(key: str, space: Mapping[str, tuple[Any, ...]],
                 else None
         if isinstance(value, bool) or not isinstance(value, (int, float)) \
                 or not low <= value <= high or (kind == "int" and value != int(value)):
-            return None, f"not the preset of {where} ({k} = {value!r} is outside the space)"
+            return None, f"not {where} ({k} = {value!r} is outside the space)"
         params[k] = int(value) if kind == "int" else float(value)
     objective = entry.get("objective_mm")
     told = f" (J {objective:.4g} mm when it was tuned)" if isinstance(objective, float) else ""
-    return params, f"the preset of {where}{told}"
+    return params, f"{where}{told}"
 
 
 def _checked_scenarios(scenarios: Any) -> dict[str, dict[str, Any]]:
