@@ -379,3 +379,27 @@ def test_huber_weights_bound_each_errors_influence(model: IdentifiedModel) -> No
     step = {k: sum(np.linalg.norm(np.asarray(a) - b) for a, b in zip(v.thetas, first))
             for k, v in runs.items()}
     assert step[2.0] < step[float("inf")]
+
+
+@pytest.mark.slow
+def test_huber_weights_settle_the_heavy_mid_move_switch() -> None:
+    """docs/nampc.md, "Known limits": the preset leaves a ripple after the unannounced switch
+    to 1.0 kg at 2 s (late link-2 deflection above the 0.05 mm bound); with the Huber bound at
+    the preset's dead zone the same run settles below it."""
+    from tlfm_rs.provider import identify
+    from tlfm_rs.report import Job
+    from tlfm_rs.report.checks import LATE_DEFLECTION_MM, check_scenarios, measure
+    from tlfm_rs.report.jobs import _model_spec
+    from tlfm_rs.tuning import tuned_options
+
+    kw = check_scenarios((0,))["switch 0.157 -> 1.0 kg at 2 s"].kwargs
+    model = identify(**_model_spec(Job("switch", "nampc", dict(kw))))
+    late = {}
+    for huber in (float("inf"), tuned_options("nampc")["dead_zone"]):
+        loop = make_controller("nampc", model=model, payload_hint=0.157, huber=huber)
+        result = run_scenario(loop, duration=8.0, **kw)
+        assert result.metrics()["stable"]
+        late[huber] = measure(result)["late_deflection_mm"]
+    assert late[float("inf")] > LATE_DEFLECTION_MM
+    assert max(late.values()) == late[float("inf")]
+    assert min(late.values()) < LATE_DEFLECTION_MM / 10
