@@ -170,28 +170,15 @@ class _Recording:
     """A ``NampcKernel`` stand-in recording what the controller passes on its model steps."""
 
     def __init__(self, kernel: Any, rows: list) -> None:
-        self._kernel = kernel
-        self._rows = rows
+        object.__setattr__(self, "_kernel", kernel)
+        object.__setattr__(self, "_rows", rows)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._kernel, name)
 
-    # the controller sets these two on the kernel (not on this stand-in)
-    @property
-    def adapt(self) -> bool:
-        return self._kernel.adapt
-
-    @adapt.setter
-    def adapt(self, value: bool) -> None:
-        self._kernel.adapt = value
-
-    @property
-    def update_weights(self) -> Any:
-        return self._kernel.update_weights
-
-    @update_weights.setter
-    def update_weights(self, value: Any) -> None:
-        self._kernel.update_weights = value
+    def __setattr__(self, name: str, value: Any) -> None:
+        # what the controller sets (adapt, update_weights) goes to the kernel
+        setattr(self._kernel, name, value)
 
     def tick(self, y: np.ndarray, reference: np.ndarray) -> Any:
         k = self._kernel

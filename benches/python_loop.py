@@ -115,11 +115,7 @@ def product_loop(module: Any, fixture: dict, case: str, ticks: int) -> dict[str,
             sample = window.mean(axis=0)
             # r(t_{i + 1 + n}), n = 0 .. horizon * m - 1, averaged over each model period
             r_model = ref[i + 1 : i + 1 + horizon * m].reshape(horizon, m, 2).mean(axis=1)
-            # the product's dead zone (the numpy twin keeps the switch in _adapt)
-            if hasattr(type(ctrl), "adapt"):
-                ctrl.adapt = adapt[i // m]
-            else:
-                ctrl._adapt = adapt[i // m]
+            ctrl.adapt = adapt[i // m]  # the product's dead zone
             solve[k] = True
         t0 = clock()
         u = ctrl.tick(sample, r_model)

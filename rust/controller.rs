@@ -241,12 +241,17 @@ impl Controller {
     /// Set the sample weights of the next RLS updates, one per model (each finite, > 0);
     /// they stay until set again (a reset keeps them). On error nothing changes.
     pub fn set_update_weights(&mut self, weights: &[f64]) -> Result<()> {
+        self.check_update_weights(weights)?;
+        self.update_weights.copy_from_slice(weights);
+        Ok(())
+    }
+    /// One weight per model, each finite and > 0 (the error names the entry).
+    fn check_update_weights(&self, weights: &[f64]) -> Result<()> {
         check_len("update_weights", weights.len(), self.update_weights.len())?;
         for (i, &w) in weights.iter().enumerate() {
             crate::rls::check_weight(w)
                 .map_err(|e| prefix(e, &format!("update_weights[{i}]: ")))?;
         }
-        self.update_weights.copy_from_slice(weights);
         Ok(())
     }
     pub fn last_solution(&self) -> Option<&Solution> {

@@ -874,6 +874,22 @@ def test_controller_rejects_bad_ticks_without_state_change(lib):
     assert ctrl.counter == state[0]
 
 
+def test_controller_adapt_switch_is_settable_and_strict(lib):
+    ctrl, _, thetas = _controller(lib, decimation=1)
+    ctrl.adapt = False
+    assert ctrl.adapt is False
+    for bad in ("no", 1, None):
+        with pytest.raises(SettingError, match="adapt"):
+            ctrl.adapt = bad
+    assert ctrl.adapt is False
+    ctrl.tick(np.array([0.05, -0.02]), np.full((10, 2), 0.2))
+    for a, b in zip(ctrl.thetas, thetas):
+        np.testing.assert_array_equal(a, b)
+    ctrl.adapt = True
+    ctrl.tick(np.array([0.09, -0.05]), np.full((10, 2), 0.2))
+    assert any(not np.array_equal(a, b) for a, b in zip(ctrl.thetas, thetas))
+
+
 def test_controller_without_adaptation_keeps_thetas(lib):
     ctrl, _, thetas = _controller(lib, adapt=False, decimation=1)
     ref = np.full((10, 2), 0.2)

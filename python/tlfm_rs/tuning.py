@@ -409,13 +409,10 @@ def _current_preset_params(key: str, space: Mapping[str, tuple[Any, ...]],
                            out: Path) -> tuple[dict[str, Any] | None, str]:
     """The controller's current preset as trial parameters of ``space`` (``None`` when it has
     none or a setting outside the space), and a description of where it came from."""
-    entry, where = None, ""
-    if out.exists():
-        try:
-            entry = json.loads(out.read_text(encoding="utf-8")).get(key)
-            where = f"the preset of {out.name}"
-        except (OSError, ValueError, AttributeError):
-            entry = None
+    try:
+        entry, where = tuned_presets(out).get(key), f"the preset of {out.name}"
+    except (OSError, ValueError, AttributeError):  # unreadable: tune writes a fresh one
+        entry = None
     if not isinstance(entry, dict):
         entry, where = tuned_presets().get(key), "the shipped preset"
     if not isinstance(entry, dict) or not isinstance(entry.get("options"), dict):

@@ -3,7 +3,7 @@
 //! solution, the estimators). Workspaces are not state: every tick overwrites them.
 
 use super::{Controller, Ring};
-use crate::error::{check_finite, check_len, CoreError, Result};
+use crate::error::{check_finite, CoreError, Result};
 use crate::nampc::{Solution, Status};
 use crate::rls::Rls;
 
@@ -110,20 +110,7 @@ impl Controller {
         self.nampc
             .check_u_prev(&s.held)
             .map_err(|e| CoreError::Setting(format!("held input: {}", e.message())))?;
-        check_len(
-            "update_weights",
-            s.update_weights.len(),
-            self.update_weights.len(),
-        )?;
-        for (i, &w) in s.update_weights.iter().enumerate() {
-            crate::rls::check_weight(w).map_err(|e| match e {
-                CoreError::Setting(m) => CoreError::Setting(format!("update_weights[{i}]: {m}")),
-                CoreError::NonFinite(m) => {
-                    CoreError::NonFinite(format!("update_weights[{i}]: {m}"))
-                }
-                other => other,
-            })?;
-        }
+        self.check_update_weights(&s.update_weights)?;
         self.y_ring.check("y history", &s.y_ring)?;
         self.u_ring.check("u history", &s.u_ring)?;
         self.e_ring.check("e history", &s.e_ring)?;

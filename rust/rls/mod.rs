@@ -294,13 +294,7 @@ impl Rls {
 
     /// One RLS update; returns the a-priori error. On any error the state is unchanged.
     pub fn update(&mut self, phi: &[f64], y: f64) -> Result<f64> {
-        let mut cand = std::mem::take(&mut self.scratch);
-        let res = self.prepare(phi, y, &mut cand);
-        if res.is_ok() {
-            self.commit(&mut cand);
-        }
-        self.scratch = cand;
-        res
+        self.update_weighted(phi, y, 1.0)
     }
 
     /// One weighted RLS update (see [`Rls::prepare_weighted`]); returns the a-priori error.

@@ -354,19 +354,33 @@ fn weighted_updates_equal_weighted_ridge_least_squares() {
 }
 
 #[test]
-fn unit_weight_is_the_plain_update_and_bad_weights_change_nothing() {
-    let mut a = Rls::new(3, 0.97, InitialCovariance::Scalar(10.0), None, None).unwrap();
-    let mut b = a.clone();
-    let mut rng = Lcg(5);
-    for _ in 0..40 {
-        let phi: Vec<f64> = (0..3).map(|_| rng.next()).collect();
-        let y = rng.next();
-        assert_eq!(
-            a.update(&phi, y).unwrap(),
-            b.update_weighted(&phi, y, 1.0).unwrap()
-        );
+fn unit_weight_is_the_textbook_update_and_bad_weights_change_nothing() {
+    // weight 1 from P0 = p0 I: the textbook update g = P phi / (lam + phi^T P phi),
+    // P <- (P - g phi^T P) / lam
+    let (lam, p0) = (0.97, 10.0);
+    let mut b = Rls::new(
+        3,
+        lam,
+        InitialCovariance::Scalar(p0),
+        Some(f64::INFINITY),
+        None,
+    )
+    .unwrap();
+    let (phi, y) = ([0.3, -1.2, 0.7], 0.4);
+    b.update_weighted(&phi, y, 1.0).unwrap();
+    let r = p0 * phi.iter().map(|v| v * v).sum::<f64>();
+    for i in 0..3 {
+        assert!((b.theta()[i] - p0 * phi[i] * y / (lam + r)).abs() < 1e-14);
+        for j in 0..3 {
+            let want =
+                (if i == j { p0 } else { 0.0 } - p0 * p0 * phi[i] * phi[j] / (lam + r)) / lam;
+            assert!(
+                (b.covariance()[i * 3 + j] - want).abs() < 1e-12,
+                "P[{i}, {j}]"
+            );
+        }
     }
-    assert_eq!(a, b);
+    let a = b.clone();
     for w in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e-320] {
         let before = b.clone();
         match b.update_weighted(&[1.0, 2.0, 3.0], 1.0, w) {

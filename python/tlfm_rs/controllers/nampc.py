@@ -470,13 +470,12 @@ class NampcController:
                           and math.isinf(max(self._step))
                           and (first is None or self._counter - first < UNSEEN_WAIT))
                 adapt = not unseen and opened
-                _set_adapt(self._kernel, adapt)
+                self._kernel.adapt = adapt
             if adapt and bound < math.inf:
                 # Huber: an error beyond bound * sigma counts as one of that size
-                weights = tuple(  # type: ignore[assignment]
-                    bound * sig / abs(e) if 0.0 < bound * sig < abs(e) else 1.0
-                    for e, sig in zip((e1, e2), sigmas)
-                )
+                c1, c2 = bound * sigmas[0], bound * sigmas[1]
+                weights = (c1 / abs(e1) if 0.0 < c1 < abs(e1) else 1.0,
+                           c2 / abs(e2) if 0.0 < c2 < abs(e2) else 1.0)
         if adapt:
             if weights != self._weights:
                 self._kernel.update_weights = weights
@@ -576,18 +575,6 @@ def make_nampc(
     _check_model(model)
     return NampcController(model, **options)
 
-
-
-def _set_adapt(kernel: Any, adapt: bool) -> None:
-    """Switch the kernel's RLS on or off for its next model step.
-
-    The Rust ``NampcKernel`` has an ``adapt`` setter; the numpy twin keeps the same flag
-    in ``_adapt`` without a setter, so it is set there.
-    """
-    if hasattr(type(kernel), "adapt"):
-        kernel.adapt = adapt
-    else:
-        kernel._adapt = adapt
 
 
 def _noise_gains(model: Any) -> np.ndarray:

@@ -19,18 +19,17 @@ one iteration and no active constraint this is the paper's closed form (eqs. 36-
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Sequence
 from typing import Union
 
 import numpy as np
 
-from tlfm_rs._validate import as_matrix, as_vector, integer, per_channel
+from tlfm_rs._validate import as_matrix, as_vector, flag, integer, per_channel
 from tlfm_rs.errors import NonFiniteError, SettingError
 from tlfm_rs.reference.moves import check_moves, input_trajectory, move_sensitivity
 from tlfm_rs.reference.narmax import NarmaxStructure, NarmaxSystem
 from tlfm_rs.reference.qp import QpFailure, solve_qp
-from tlfm_rs.reference.rls import Rls
+from tlfm_rs.reference.rls import Rls, check_weight
 
 __all__ = ["Nampc", "NampcKernel", "NampcSolution"]
 
@@ -458,6 +457,15 @@ class NampcKernel:
         return [r.covariance for r in self._rls]
 
     @property
+    def adapt(self) -> bool:
+        """Whether the models are updated online (settable, a bool)."""
+        return self._adapt
+
+    @adapt.setter
+    def adapt(self, value: bool) -> None:
+        self._adapt = flag(value, "adapt")
+
+    @property
     def update_weights(self) -> np.ndarray:
         """Per model: the sample weight of its RLS updates (a copy; 1 is plain RLS)."""
         return self._update_weights.copy()
@@ -465,12 +473,8 @@ class NampcKernel:
     @update_weights.setter
     def update_weights(self, weights: np.ndarray) -> None:
         w = as_vector(weights, "update_weights", self._system.n_outputs)
-        for i, v in enumerate(w):
-            if not math.isfinite(v):
-                raise NonFiniteError(f"update_weights[{i}]: weight is {v}, expected a finite value > 0")
-            if v <= 0.0:
-                raise SettingError(f"update_weights[{i}]: weight is {v}, expected a finite value > 0")
-        self._update_weights = np.array(w, dtype=float)
+        self._update_weights = np.array([check_weight(v, f"update_weights[{i}]")
+                                         for i, v in enumerate(w)])
 
     @property
     def last_solution(self) -> NampcSolution | None:

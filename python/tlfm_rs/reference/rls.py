@@ -218,12 +218,11 @@ class Rls:
         """
         phi = as_vector(phi, "phi", self._n)
         y = as_scalar(y, "y")
-        weight = as_scalar(weight, "weight")
+        weight = check_weight(weight)
         lam, n = self._lam, self._n
-        # (a non-finite weight is a NonFiniteError of as_scalar above)
-        variance = lam / weight if weight > 0.0 else math.inf
+        variance = lam / weight
         if not math.isfinite(variance):
-            raise SettingError(f"weight is {weight}, expected a finite value > 0")
+            raise SettingError(f"weight is {weight}, too small for forgetting {lam}")
         u, d = self._u.copy(), self._d.copy()
         with np.errstate(all="ignore"):
             eps = y - phi @ self._theta
@@ -260,6 +259,14 @@ class Rls:
         self._d = np.maximum(d, np.finfo(float).tiny)
         self._n_updates += 1
         return float(eps)
+
+
+def check_weight(weight: float, name: str = "weight") -> float:
+    """A sample weight as a float: NonFiniteError unless finite, SettingError unless > 0."""
+    w = as_scalar(weight, name)
+    if w <= 0.0:
+        raise SettingError(f"{name}: weight is {w}, expected a finite value > 0")
+    return w
 
 
 def _check_forgetting(forgetting: float) -> float:
