@@ -3,9 +3,12 @@
 Runs the grid once (NAMPC and every baseline at its tuned preset, every model identified through
 the scenario's sensors) and prints the table of ``docs/nampc.md``: one row per line with its
 verdict and numbers; ``--runs`` adds one row per (scenario, controller) with every number the
-lines judge, ``--json FILE`` writes the verdicts and the measurements.
+lines judge, ``--json FILE`` writes the verdicts and the measurements.  ``--model-set
+CONTROLLER.KEY=VALUE`` (JSON value, repeatable) identifies a controller's model with a setting
+of :func:`tlfm_rs.identification.identify_model` over its own, e.g. a longer record:
 
     PYTHONPATH=python python scripts/nampc_checks.py --seeds 0,1,2 --jobs 2
+    PYTHONPATH=python python scripts/nampc_checks.py --model-set nampc.duration=80
 """
 
 from __future__ import annotations
@@ -14,9 +17,22 @@ import argparse
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 from tlfm_rs.report import json_ready
 from tlfm_rs.report.checks import BASELINES, CHALLENGER, check_lines, checks_markdown, run_checks
+
+
+def _model_setting(text: str) -> tuple[str, str, Any]:
+    """``controller.key=value`` (JSON value) -> (controller, key, value)."""
+    target, sep, value = text.partition("=")
+    name, dot, key = target.partition(".")
+    if not sep or not dot or not name.strip() or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected CONTROLLER.KEY=VALUE, got {text!r}")
+    try:
+        return name.strip().lower(), key.strip(), json.loads(value)
+    except json.JSONDecodeError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value is not JSON") from None
 
 
 def main() -> None:
@@ -30,12 +46,20 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None, help="write verdicts and numbers")
     parser.add_argument("--presets", type=Path, default=None,
                         help="presets file (tlfm-rs tune --out) instead of the package's")
+    parser.add_argument("--model-set", dest="model_settings", action="append",
+                        type=_model_setting, default=[],
+                        help="CONTROLLER.KEY=VALUE: an identification setting of that "
+                             "controller's model (JSON value; repeat)")
     args = parser.parse_args()
+    model_options: dict[str, dict[str, Any]] = {}
+    for name, key, value in args.model_settings:
+        model_options.setdefault(name, {})[key] = value
     seeds = [int(s) for s in args.seeds.split(",")]
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     keys = [line.key for line in check_lines(seeds) if args.only in line.key]
     report = run_checks(seeds=seeds, controllers=names, lines=keys, workers=args.jobs,
-                        progress=True, presets=args.presets)
+                        progress=True, presets=args.presets,
+                        model_options=model_options)
     print("\n".join(checks_markdown(report)))
     if args.runs:
         print("| scenario | controller | stable | link-2 max error (mm) | link-2 RMS error "

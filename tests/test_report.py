@@ -402,3 +402,34 @@ def test_checks_section_from_real_runs(tmp_path):
     assert "| pass |" in row
     m = checks.measurements["noise-free 0.157 kg"]
     assert f"NAMPC {m['nampc']['link2_max_mm']:.3g} mm vs STC {m['stc']['link2_max_mm']:.3g}" in row
+
+
+def test_model_options_reach_the_identification_of_their_controller_only(monkeypatch):
+    from tlfm_rs.report import Job, with_model_options
+    from tlfm_rs.report import checks as checks_module
+    from tlfm_rs.report.jobs import _model_spec
+
+    jobs = with_model_options([Job("s", "nampc", {"payload": 0.3}), Job("s", "stc")],
+                              {"nampc": {"duration": 80.0, "ny": 10}})
+    nampc, stc = (_model_spec(j) for j in jobs)
+    # over the controller's own settings (its 20 ms averaged model), the scenario's untouched
+    assert (nampc["duration"], nampc["ny"], nampc["decimation"]) == (80.0, 10, 20)
+    assert nampc["payload_hint"] == 0.3
+    assert "duration" not in stc and "ny" not in stc
+    assert with_model_options(jobs, None) == jobs
+    with pytest.raises(SettingError, match="model options for 'nac', which runs in no job"):
+        with_model_options(jobs, {"nac": {"duration": 80.0}})
+    with pytest.raises(SettingError, match="model option 'record' of 'stc' is not an "
+                                           "identification setting"):
+        with_model_options(jobs, {"stc": {"record": 80.0}})
+    # the scenario decides the payload, seed, tick and sensors of the experiment
+    with pytest.raises(SettingError, match="model option 'sensors'"):
+        with_model_options(jobs, {"stc": {"sensors": None}})
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("a simulation started before the model options were checked")
+
+    monkeypatch.setattr(checks_module, "run_jobs", no_simulation)
+    with pytest.raises(SettingError, match="model option 'record'"):
+        checks_module.run_checks(controllers=("nampc", "pdff"), lines=["td 1 s"],
+                                 model_options={"nampc": {"record": 1.0}})

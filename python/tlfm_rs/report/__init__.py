@@ -40,6 +40,7 @@ from tlfm_rs.report.jobs import (
     _variants,
     run_jobs,
     study_jobs,
+    with_model_options,
     with_presets,
 )
 from tlfm_rs.report.markdown import (
@@ -83,6 +84,7 @@ __all__ = [
     "run_jobs",
     "run_paper",
     "study_jobs",
+    "with_model_options",
     "with_presets",
     "write_report",
 ]

@@ -44,13 +44,13 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, TextIO
 
 import numpy as np
 
-from tlfm_rs.report.jobs import Job, Progress, run_jobs, with_presets
+from tlfm_rs.report.jobs import Job, Progress, run_jobs, with_model_options, with_presets
 from tlfm_rs.scenario import (
     ScenarioResult,
 )
@@ -525,6 +525,7 @@ def run_checks(
     stream: TextIO | None = None,
     keep_results: bool = False,
     presets: str | os.PathLike[str] | None = None,
+    model_options: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> CheckReport:
     """Run the grid through :func:`tlfm_rs.report.run_jobs` and judge every line.
 
@@ -549,6 +550,9 @@ def run_checks(
         Keep every :class:`ScenarioResult` in :attr:`CheckReport.results`.
     presets : str or path, optional
         A presets file (``tlfm-rs tune --out``) for every controller instead of the package's.
+    model_options : mapping, optional
+        Identification keywords by controller over its own
+        (:func:`tlfm_rs.report.jobs.with_model_options`), e.g. ``{"nampc": {"duration": 80.0}}``.
 
     Returns
     -------
@@ -557,7 +561,8 @@ def run_checks(
     Raises
     ------
     SettingError
-        On an empty seed list, a controller list with no baseline, or an unknown line key.
+        On an empty seed list, a controller list with no baseline, an unknown line key, or
+        model options for a controller not in the run or with an unknown keyword.
     """
     from tlfm_rs.controllers import available
     from tlfm_rs.errors import SettingError
@@ -581,7 +586,8 @@ def run_checks(
         every = [line for line in every if line.key in set(lines)]
     needed = {k for line in every for k in line.scenarios}
     scenarios = [s for k, s in check_scenarios(seeds).items() if k in needed]
-    jobs = with_presets(check_jobs(scenarios, names), presets)
+    jobs = with_model_options(with_presets(check_jobs(scenarios, names), presets),
+                              model_options)
     bar = Progress(len(jobs), stream=stream, enabled=progress)
     start = time.perf_counter()
     runs = run_jobs(jobs, workers=workers, scheduler=scheduler, progress=bar)

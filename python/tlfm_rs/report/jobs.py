@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from tlfm_rs.errors import SettingError
 from tlfm_rs.report.paper import PAPER_DURATION, PAPER_SCENARIOS
 from tlfm_rs.scenario import ScenarioResult, run_scenario
 from tlfm_rs.sensors import Sensors, resolve
@@ -139,6 +141,9 @@ class Job:
     label : str
         Row label of the result (default: ``controller``); lets one scenario hold several
         settings of the same controller.
+    model_options : dict
+        Identification keywords over the controller's own
+        (:func:`tlfm_rs.controllers.model_options`), e.g. ``{"duration": 80.0}``.
     """
 
     scenario: str
@@ -147,6 +152,7 @@ class Job:
     options: dict[str, Any] = field(default_factory=dict)  # controller factory options
     model_payload: float | None = None
     label: str = ""
+    model_options: dict[str, Any] = field(default_factory=dict)
 
     @property
     def row(self) -> str:
@@ -159,7 +165,8 @@ def _model_spec(job: Job) -> dict[str, Any]:
 
     The experiment measures through the job's sensors (``kwargs["sensors"]`` or the
     ``noise``/``seed`` shorthand), as the scenario does; the controller's identification
-    settings (:func:`tlfm_rs.controllers.model_options`) are part of the spec.
+    settings (:func:`tlfm_rs.controllers.model_options`, with the job's ``model_options`` over
+    them) are part of the spec.
     """
     from tlfm_rs.controllers import model_options
 
@@ -170,7 +177,7 @@ def _model_spec(job: Job) -> dict[str, Any]:
     meter = None if sensors.is_ideal else sensors
     return {"payload_hint": model_payload, "seed": sensors.seed,
             "dt": float(job.kwargs.get("dt", 1e-3)), "sensors": meter,
-            **model_options(job.controller)}
+            **model_options(job.controller), **job.model_options}
 
 
 def _run_job(spec: dict[str, Any], model: Any) -> tuple[Job, ScenarioResult, float]:
@@ -322,6 +329,37 @@ def with_presets(jobs: Iterable[Job], presets: str | os.PathLike[str] | None) ->
     path = os.fspath(presets)
     return [j if "preset" in j.options else dataclasses.replace(
         j, options={"preset": path, **j.options}) for j in jobs]
+
+
+def with_model_options(jobs: Iterable[Job],
+                       model_options: Mapping[str, Mapping[str, Any]] | None) -> list[Job]:
+    """``jobs`` with identification keywords over their controllers' own, by controller name
+    (``{"nampc": {"duration": 80.0}}``); a controller not named keeps its model.
+
+    Raises
+    ------
+    SettingError
+        On a name that is no job's controller or a keyword :func:`identify_model` does not take.
+    """
+    jobs = list(jobs)
+    if not model_options:
+        return jobs
+    from tlfm_rs.identification import identify_model
+
+    accepted = set(inspect.signature(identify_model).parameters) - {"payload_hint", "seed", "dt",
+                                                                    "sensors", "noise"}
+    names = {j.controller for j in jobs}
+    for name, opts in model_options.items():
+        if name not in names:
+            raise SettingError(f"model options for {name!r}, which runs in no job "
+                               f"(controllers: {', '.join(sorted(names))})")
+        unknown = sorted(set(opts) - accepted)
+        if unknown:
+            raise SettingError(f"model option {unknown[0]!r} of {name!r} is not an "
+                               f"identification setting (settings: {', '.join(sorted(accepted))})")
+    return [dataclasses.replace(j, model_options={**j.model_options,
+                                                  **model_options.get(j.controller, {})})
+            for j in jobs]
 
 
 def study_jobs(
