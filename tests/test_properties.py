@@ -530,16 +530,22 @@ def assert_same_state(a, b, what):
 @given(case=controller_cases(), seed=seeds)
 def test_controller_prediction_errors_match(case, seed):
     """``prediction_errors(y)``: Rust == numpy twin on random controllers and histories, no
-    state change in either, and in the twin exactly the errors its next model step records."""
+    state change in either, and in the twin exactly the errors its next model step records.
+
+    The histories hold the kernels' own inputs, so an ill-conditioned solve carries its
+    rounding into them: the errors agree up to what twins on data scaled by
+    ``1 +- PERTURBATION`` show the problem does not determine (as in ``check_controller``)."""
     specs, kw, ticks = case
     rng = np.random.default_rng(seed)
     thetas = small_thetas(rng, specs, scale=0.5)
     rs = rust("NampcKernel")([build(core, s) for s in specs], thetas, **kw)
     py = ref.NampcKernel([build(ref, s) for s in specs], thetas, **kw)
+    signs = (1, -1)
+    pert = [ref.NampcKernel([build(ref, s) for s in specs], scaled(thetas, g), **kw) for g in signs]
     y0 = rng.uniform(-0.5, 0.5, N_OUT)
     u0 = _previous_input(rng, kw)
-    rs.reset(y0, u0)
-    py.reset(y0, u0)
+    for kernel in [rs, py, *pert]:
+        kernel.reset(y0, u0)
     y = y0.copy()
     for k in range(ticks):
         if recursion_diverged(py):
@@ -551,11 +557,15 @@ def test_controller_prediction_errors_match(case, seed):
         e_rs = rs.prediction_errors(y)
         e_py = py.prediction_errors(y)
         assert e_rs.shape == e_py.shape == (N_OUT,)
-        assert_close(e_rs, e_py, f"prediction errors at tick {k}", scale=1.0 + np.max(np.abs(y)))
+        slack = slack_of([p.prediction_errors(y) for p in pert], e_py)
+        assert_close(e_rs, e_py, f"prediction errors at tick {k}", scale=1.0 + np.max(np.abs(y)),
+                     slack=slack)
         assert_same_state(_state(rs), before_rs, f"rust state at tick {k}")
         assert_same_state(_state(py), before_py, f"reference state at tick {k}")
         model_step = py.counter % py.decimation == 0
         py.tick(y, reference)
+        for p, g in zip(pert, signs):
+            p.tick(y, reference * (1.0 + g * PERTURBATION))
         rs.tick(y, reference)
         if model_step:
             np.testing.assert_array_equal(py._e[-1], e_py)
