@@ -12,7 +12,7 @@ really uses, without identifying them again:
   1 ms-rate NAMPC with a 300-step horizon) and ``"product"`` (the model the product's NAMPC
   runs on: ``identify_model(payload_hint=DEFAULT_PAYLOAD,
   **tlfm_rs.controllers.model_options("nampc"))``, a 20 ms model period fed 20-tick averages,
-  from a 40 s experiment; the same structure, 28 parameters);
+  from an 80 s experiment; the same structure, 28 parameters);
 - ``controller``: the kernel settings of the study's NAMPC (the defaults of
   :class:`tlfm_rs.controllers.nampc.NampcController`), on which the study cases are built;
 - ``cases``: per case, the tip angles measured in a closed loop of the compiled kernel (one

@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--payload", type=float, default=0.157, help="payload, kg")
     parser.add_argument("--duration", type=float, default=8.0, help="loop length, s")
-    parser.add_argument("--record", type=float, default=40.0, help="identification record, s")
+    parser.add_argument("--record", type=float, default=80.0,
+                        help="identification record, s (the comparisons' length)")
     parser.add_argument("--short", action="store_true",
                         help="a 1 s loop on a 10 s record (replaces --duration and --record): "
                         "a check, not a result")

@@ -225,3 +225,26 @@ def test_default_pd_loops_are_their_stable_tuned_presets(name, payload):
         np.testing.assert_allclose(c.kd, opts["kd"])
     poles = closed_loop_poles(c.kp, c.kd, rate_filter_s=c.rate_filter_s, payload=payload)
     assert np.max(poles.real) < 0.0
+
+
+def test_the_design_check_covers_the_payload_range_not_only_its_ends():
+    """Gains a PD study returned when only 0 and 1.0 kg were checked: stable linearised at both
+    ends, unstable at 0.1 kg; the design check rejects them, and accepts the class defaults."""
+    from tlfm_rs.controllers.pd import (
+        STABILITY_CHECK_PAYLOADS,
+        STABILITY_CHECK_TARGET,
+        design_check,
+    )
+
+    gains = {"kp": (37.68, 3.835), "kd": (0.1095, 0.1229), "rate_filter_s": 0.04077}
+
+    def worst_pole(kg: float) -> float:
+        poles = closed_loop_poles(gains["kp"], gains["kd"], rate_filter_s=gains["rate_filter_s"],
+                                  payload=kg, target=STABILITY_CHECK_TARGET)
+        return float(np.max(poles.real))
+
+    assert worst_pole(0.0) < 0.0 and worst_pole(1.0) < 0.0
+    assert worst_pole(0.1) > 0.0
+    assert 0.1 in STABILITY_CHECK_PAYLOADS
+    assert not design_check(gains)
+    assert design_check({})

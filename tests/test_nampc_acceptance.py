@@ -42,19 +42,10 @@ LINES = check_lines(SEEDS)
 #: --seeds 0,1,2; docs/nampc.md, "Acceptance checks").  A line that comes to hold
 #: fails its strict expected failure: remove it here and update the table there.
 SHORTFALLS: dict[str, str] = {
-    "noise-free 0.457 kg": (
-        "link-2 max and RMS error above NAC's (0.1118 vs 0.1106 mm, 0.214 vs 0.207 mrad); "
-        "stable, final error < 1e-6 mrad"),
-    "noise 0.0002 rad, 0.157 kg": (
-        "link-2 max error above PD+FF's at seed 2 (0.174 vs 0.172 mm); below every baseline "
-        "at seeds 0 and 1; stable, peak torque 0.049 N m"),
-    "noise 0.0003 rad, 0.457 kg": (
-        "link-2 max error above PD+FF's at seed 2 (0.281 vs 0.257 mm); below every baseline "
-        "at seeds 0 and 1; stable, peak torque 0.069 N m"),
     "switch 0.157 -> 1.0 kg at 2 s": (
-        "late link-2 deflection 0.139 mm > 0.05 mm (NAC 0.0132); stable, decaying"),
+        "late link-2 deflection 0.112 mm > 0.05 mm (NAC 0.0159); stable, decaying"),
     "switch 0.157 -> 1.0 kg at 2.5 s": (
-        "late link-2 deflection 0.186 mm > 0.05 mm (NAC 5.8e-4); stable, decaying"),
+        "late link-2 deflection 0.193 mm > 0.05 mm (NAC 4.4e-4); stable, decaying"),
 }
 
 

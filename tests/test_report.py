@@ -53,7 +53,7 @@ def fake_provider(monkeypatch):
     """A fast model provider recording the payloads it is asked to identify at."""
     calls: list[float] = []
 
-    def provider(*, payload_hint, seed, dt):
+    def provider(*, payload_hint, seed, dt, **model_options):
         calls.append(payload_hint)
         return _Model(payload_hint)
 
@@ -415,7 +415,7 @@ def test_model_options_reach_the_identification_of_their_controller_only(monkeyp
     # over the controller's own settings (its 20 ms averaged model), the scenario's untouched
     assert (nampc["duration"], nampc["ny"], nampc["decimation"]) == (80.0, 10, 20)
     assert nampc["payload_hint"] == 0.3
-    assert "duration" not in stc and "ny" not in stc
+    assert stc["duration"] == controllers.IDENTIFICATION_RECORD_S and "ny" not in stc
     assert with_model_options(jobs, None) == jobs
     with pytest.raises(SettingError, match="model options for 'nac', which runs in no job"):
         with_model_options(jobs, {"nac": {"duration": 80.0}})

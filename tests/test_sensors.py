@@ -162,7 +162,9 @@ def test_registry_model_options_match_nampc() -> None:
     from tlfm_rs.controllers import nampc
 
     assert controllers.model_options("NAMPC") == nampc.MODEL_OPTIONS
-    assert controllers.model_options("stc") == {}
+    record = {"duration": controllers.IDENTIFICATION_RECORD_S}
+    for name in ("stc", "nac", "pd", "pdff"):  # one shared spec: one identification
+        assert controllers.model_options(name) == record
 
 
 def _measure_on_arrays(sensors, y_true, rng):

@@ -533,7 +533,7 @@ def test_paper_runs_its_jobs_through_the_engine(monkeypatch):
         def __init__(self, payload: float) -> None:
             self.payload = payload
 
-    def provider(*, payload_hint, seed, dt):
+    def provider(*, payload_hint, seed, dt, **model_options):
         return _Model(payload_hint)
 
     monkeypatch.setattr(provider_module, "_model_provider", [provider])

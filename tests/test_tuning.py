@@ -11,7 +11,7 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
-from tlfm_rs import tuning
+from tlfm_rs import controllers, tuning
 from tlfm_rs.controllers import available, make_controller
 from tlfm_rs.errors import SettingError
 from tlfm_rs.report import EXTRA_SCENARIOS, PAPER_SCENARIOS
@@ -41,6 +41,9 @@ def test_tuning_scenarios_are_disjoint_from_the_report():
             assert not _same_scenario(kw, rep)
         assert kw["target"] == (0.6, 0.3) and kw["td"] == 3.0 and kw["payload"] == 0.25
     assert tuning.TUNING_SCENARIOS["switch_0.25_to_0.35"]["payload_switch"] == (1.5, 0.35)
+    # the same payload change at rest: after the move, in the first part of the rest
+    at_rest, _ = tuning.TUNING_SCENARIOS["rest_switch_0.25_to_0.35"]["payload_switch"]
+    assert 3.0 < at_rest <= 3.5 < tuning.TUNING_DURATION - 2.0
     assert tuning.TUNING_SCENARIOS["noise_0.25"]["sensors"].noise == (1e-4, 1e-4)
 
 
@@ -134,6 +137,8 @@ def test_shipped_presets_carry_their_provenance():
         assert name in available()
         prov = entry["provenance"]
         assert set(prov["scenarios"]) == set(tuning.TUNING_SCENARIOS)
+        # tuned on the models the comparisons identify for it (the record length among them)
+        assert prov["model_options"] == controllers.model_options(name)
         assert prov["budget_trials"] == tuning.DEFAULT_TRIALS
         assert prov["completed_trials"] >= prov["budget_trials"]
         space = tuning.search_space(name)
@@ -179,7 +184,7 @@ def test_tune_on_caller_scenarios_runs_only_those_and_records_them(tmp_path):
     # the default set when none is given
     seen.clear()
     tuning.tune("pd", trials=1, storage=tmp_path / "d.journal", out=tmp_path / "t.json",
-                duration=2.0, progress=io.StringIO(), evaluate_fn=fake_evaluate)
+                duration=3.5, progress=io.StringIO(), evaluate_fn=fake_evaluate)
     assert set(seen[0]["scenarios"]) == set(tuning.TUNING_SCENARIOS)
 
 
@@ -243,7 +248,7 @@ def test_a_new_study_starts_from_the_defaults_and_the_current_preset(tmp_path):
     out = tmp_path / "t.json"
     mine = {"kp": [2.5, 0.5], "kd": [0.05, 0.01], "rate_filter_s": 0.02}
     out.write_text(json.dumps({"pd": {"options": mine, "objective_mm": 0.5}}))
-    entry = tuning.tune("pd", trials=2, storage=tmp_path / "a.journal", out=out, duration=2.0,
+    entry = tuning.tune("pd", trials=2, storage=tmp_path / "a.journal", out=out, duration=3.5,
                         progress=io.StringIO(), evaluate_fn=fake_evaluate)
     defaults = tuning.options_from_params({k: v[4] for k, v in space.items()})
     assert seen == [defaults, {**mine, "kp": (2.5, 0.5), "kd": (0.05, 0.01)}]
@@ -251,13 +256,13 @@ def test_a_new_study_starts_from_the_defaults_and_the_current_preset(tmp_path):
     assert "then the preset of t.json (J 0.5 mm" in entry["provenance"]["first_trial"]
     # without the warm start, or with a preset outside the space: the defaults only first
     seen.clear()
-    tuning.tune("pd", trials=1, storage=tmp_path / "b.journal", out=out, duration=2.0,
+    tuning.tune("pd", trials=1, storage=tmp_path / "b.journal", out=out, duration=3.5,
                 progress=io.StringIO(), evaluate_fn=fake_evaluate, warm_start=False)
     assert seen == [defaults]
     low = space["kp[0]"][1]
     out.write_text(json.dumps({"pd": {"options": {**mine, "kp": [low / 10, 0.5]}}}))
     seen.clear()
-    entry = tuning.tune("pd", trials=2, storage=tmp_path / "c.journal", out=out, duration=2.0,
+    entry = tuning.tune("pd", trials=2, storage=tmp_path / "c.journal", out=out, duration=3.5,
                         progress=io.StringIO(), evaluate_fn=fake_evaluate)
     assert seen[0] == defaults and seen[1] != {**mine, "kp": (low / 10, 0.5)}
     assert "outside the space" in entry["provenance"]["first_trial"]
@@ -268,8 +273,27 @@ def test_cli_tune_no_warm_start_starts_from_the_defaults_only(tmp_path, capsys):
 
     out, study = tmp_path / "t.json", tmp_path / "s.journal"
     assert main(["tune", "pd", "--trials", "1", "--out", str(out), "--study", str(study),
-                 "--duration", "2", "--no-warm-start"]) == 0  # fmt: skip
+                 "--duration", "3.5", "--no-warm-start"]) == 0  # fmt: skip
     prov = json.loads(out.read_text())["pd"]["provenance"]
     assert prov["first_trial"] == "the shipped default settings"
     assert prov["noise_seeds"] == list(tuning.NOISE_SEEDS)
     assert "pd: best J" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_the_at_rest_switch_rejects_a_preset_the_other_scenarios_rank_best():
+    """The NAMPC preset a three-scenario study returned on 80 s records
+    (docs/experiments/presets-80s-records.json) grows an oscillation after a payload change at
+    rest; the at-rest tuning scenario sees it within the 6 s run, a switch at 4 s would not."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "experiments" / "presets-80s-records.json"
+    fragile = json.loads(path.read_text())["nampc"]["options"]
+    rest = {"rest": {**tuning.TUNING_SCENARIOS["rest_switch_0.25_to_0.35"],
+                     "duration": tuning.TUNING_DURATION}}
+    late = {"rest": {**rest["rest"], "payload_switch": (4.0, 0.35)}}
+    j_fragile, _ = tuning.evaluate("nampc", fragile, scenarios=rest)
+    j_late, _ = tuning.evaluate("nampc", fragile, scenarios=late)
+    j_shipped, _ = tuning.evaluate("nampc", tuning.tuned_options("nampc"), scenarios=rest)
+    assert j_fragile > tuning.UNSTABLE_PENALTY
+    assert j_late < 1.0 and j_shipped < 1.0

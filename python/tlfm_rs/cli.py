@@ -153,8 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="study journal, for interrupting and resuming (default "
                      "tune-CONTROLLER.journal)")
     tun.add_argument("--duration", type=values.positive, default=6.0, metavar="S",
-                     help="length of each tuning run, s, at least 1.5 (the payload switch of "
-                     "the tuning scenarios; default 6: the 3 s move and 3 s at rest)")
+                     help="length of each tuning run, s, at least 3.2 (the last payload switch "
+                     "of the tuning scenarios; default 6: the 3 s move and 3 s at rest)")
     tun.add_argument("--note", type=str, default="", help="text stored with the provenance")
     tun.add_argument("--no-warm-start", dest="warm_start", action="store_false",
                      help="start a new study from the class defaults only, not also from the "

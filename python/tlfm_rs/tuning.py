@@ -3,7 +3,7 @@
 Every registered controller that can be tuned exposes its settings and their ranges as data
 (``SEARCH_SPACE`` in its module, collected in :data:`SEARCH_SPACES`).  :func:`tune` searches
 that space with Optuna's TPE sampler (seeded) for the same budget of trials whatever the
-controller, on the three :data:`TUNING_SCENARIOS`, none of which is a scenario of the report
+controller, on the four :data:`TUNING_SCENARIOS`, none of which is a scenario of the report
 (``tlfm-rs paper``):
 
 - ``payload_0.25``: 0.25 kg, target (0.6, 0.3) rad, move of 3 s;
@@ -11,7 +11,9 @@ controller, on the three :data:`TUNING_SCENARIOS`, none of which is a scenario o
   (``Sensors(noise=1e-4)``; the model is identified through the same sensors), judged by the
   mean over the noise realisations of :data:`NOISE_SEEDS` (one run per seed);
 - ``switch_0.25_to_0.35``: the same move, the payload switched 0.25 → 0.35 kg at 1.5 s
-  (mid-move, unannounced).
+  (mid-move, unannounced);
+- ``rest_switch_0.25_to_0.35``: the same switch at 3.2 s, just after the move (at rest, as the
+  paper's), early enough in the 6 s run for the growth test to see an oscillation it starts.
 
 Each scenario's model is identified once (it does not depend on the controller's settings) and
 every trial gets a fresh copy.  The objective of a trial (:func:`objective_value`) is the mean
@@ -22,8 +24,8 @@ over the scenarios of
 with ``rms_torque_nm = sqrt(mean(τ1² + τ2²))`` of the applied torque and ``stable`` the verdict
 of :meth:`tlfm_rs.scenario.ScenarioResult.metrics`; a run that raises a library error counts
 as ``FAILED_PENALTY``.  A controller may add a design check (``design_check``: PD and PD+FF
-require a stable closed loop linearised about the target at 0 and 1.0 kg); a trial failing it
-scores ``UNSTABLE_PENALTY`` per scenario without running.  The first trials of every study are
+require a stable closed loop linearised about the target at 0-1 kg in steps of 0.1 kg); a
+trial failing it scores ``UNSTABLE_PENALTY`` per scenario without running.  The first trials of every study are
 the controller's class defaults and its current preset (``warm_start``), so a tuned preset is
 never worse than either on the tuning objective.
 
@@ -91,6 +93,8 @@ TUNING_SCENARIOS: dict[str, dict[str, Any]] = {
     "payload_0.25": {"payload": 0.25, **_MOVE},
     "noise_0.25": {"payload": 0.25, **_MOVE, "sensors": Sensors(noise=(1e-4, 1e-4), seed=0)},
     "switch_0.25_to_0.35": {"payload": 0.25, **_MOVE, "payload_switch": (1.5, 0.35)},
+    # at rest; a switch later than ~3.5 s leaves the growth test too little of a 6 s run
+    "rest_switch_0.25_to_0.35": {"payload": 0.25, **_MOVE, "payload_switch": (3.2, 0.35)},
 }
 
 #: Noise realisations of a tuning scenario with non-ideal sensors: its objective is the mean of
@@ -321,6 +325,7 @@ def tune(
     except ImportError:  # pragma: no cover - the optional extra is missing
         raise SettingError("tuning needs Optuna: pip install 'tlfm-rs[tune]'") from None
     from tlfm_rs import __version__
+    from tlfm_rs.controllers import model_options
 
     key = str(name).strip().lower()
     space = search_space(key)
@@ -388,6 +393,8 @@ def tune(
                           for k, v in runs.items()},
             "budget_trials": int(trials),
             "noise_seeds": list(NOISE_SEEDS),
+            # what the controller's model is identified with (the record length among it)
+            "model_options": model_options(key),
             "completed_trials": int(completed),
             "best_trial": int(best.number),
             "sampler": f"optuna TPESampler(seed={SAMPLER_SEED}), optuna {optuna.__version__}",

@@ -39,6 +39,7 @@ from tlfm_rs.errors import SettingError, SettingTypeError
 
 __all__ = [
     "CONTROLLERS",
+    "IDENTIFICATION_RECORD_S",
     "MODEL_OPTIONS",
     "ControllerFactory",
     "PdController",
@@ -127,13 +128,21 @@ CONTROLLERS["nampc"] = lazy("tlfm_rs.controllers.nampc:make_nampc")
 CONTROLLERS["stc"] = lazy("tlfm_rs.controllers.stc:make_stc")
 CONTROLLERS["nac"] = lazy("tlfm_rs.controllers.nac:make_nac")
 
+#: Length of the identification experiment of every model-based controller in a comparison, s:
+#: the noise in a shorter record limits NAMPC's loop more than the noise in the loop does
+#: (docs/nampc.md, "Identification"); the baselines get the same experiment time.
+IDENTIFICATION_RECORD_S = 80.0
+
 #: Identification settings a controller's model needs beyond the provider's defaults
 #: (keyword arguments of :func:`tlfm_rs.identification.identify_model`), by controller name.
 #: A comparison identifies one model per distinct setting, from the same kind of experiment and
 #: through the scenario's sensors; a controller absent here takes the default model.
 MODEL_OPTIONS: dict[str, dict[str, Any]] = {
     # NAMPC: 20 ms model period on 20-tick averages (tlfm_rs.controllers.nampc.MODEL_OPTIONS)
-    "nampc": {"decimation": 20, "sampling": "mean", "duration": 40.0},
+    "nampc": {"decimation": 20, "sampling": "mean", "duration": IDENTIFICATION_RECORD_S},
+    # the baselines on the default 10 ms point model; PD and PD + FF use none, but sharing the
+    # baselines' spec keeps one identification per scenario for all four
+    **{name: {"duration": IDENTIFICATION_RECORD_S} for name in ("stc", "nac", "pd", "pdff")},
 }
 
 

@@ -51,9 +51,11 @@ Weights = Union[float, Sequence[float]]
 #: :func:`tlfm_rs.identification.identify_model`, registered in
 #: :data:`tlfm_rs.controllers.MODEL_OPTIONS`): a 20 ms model period fed with 20-tick averages of
 #: the 1 ms measurements (anti-alias boxcar: white noise / sqrt(20) per sample, quantisation
-#: steps averaged into finer levels) and a 40 s experiment (twice the default record); the
-#: linear increment structure fitted by least squares (docs/nampc.md, "Structure").
-MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration": 40.0}
+#: steps averaged into finer levels) and the comparisons' 80 s experiment
+#: (:data:`tlfm_rs.controllers.IDENTIFICATION_RECORD_S`: 4000 samples; under sensor noise the
+#: model is what limits the loop, docs/nampc.md, "Identification"); the linear increment
+#: structure fitted by least squares (docs/nampc.md, "Structure").
+MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration": 80.0}
 
 #: :class:`NampcController` constructor defaults: one setting for every scenario (noise-free, noisy,
 #: quantised, payload changes), on the :data:`MODEL_OPTIONS` model.  ``horizon = None``

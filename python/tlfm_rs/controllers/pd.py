@@ -348,9 +348,10 @@ PDFF_SEARCH_SPACE: dict[str, tuple] = {
     "feedforward_gain": ("float", 0.5, 1.5, "linear", 1.0),
 }
 
-#: Payloads (kg) at which :func:`design_check` requires a stable linearised loop: the arm
-#: empty and heavily loaded (neither is a scenario of the report).
-STABILITY_CHECK_PAYLOADS = (0.0, 1.0)
+#: Payloads (kg) at which :func:`design_check` requires a stable linearised loop: the range the
+#: arm is built for, empty to 1 kg, in steps of 0.1 kg (none is a payload of the report).  The
+#: ends alone do not cover it: a gain set stable at 0 and 1 kg can be unstable at 0.1-0.2 kg.
+STABILITY_CHECK_PAYLOADS = tuple(round(0.1 * i, 1) for i in range(11))
 
 
 #: Resting point (rad) of :func:`design_check`: the tuning scenarios' target.
