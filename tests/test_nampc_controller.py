@@ -40,20 +40,10 @@ SCENARIOS = {
 }
 
 
-_GROWS_AFTER_SWITCH = pytest.mark.xfail(
-    strict=True,
-    reason="after the unannounced switch at 4 s a 9 Hz link-2 oscillation of a few um grows "
-           "(growth 1.39 over the 4 s span of the 8 s run, p = 6e-5), so the growth test judges "
-           "the run unstable",
-)
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "scenario",
-    [pytest.param(k, marks=_GROWS_AFTER_SWITCH) if k == "switch" else k for k in sorted(SCENARIOS)],
-)
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
 def test_acceptance(scenario: str) -> None:
+    """The class defaults (``preset=False``) on the paper's three scenarios."""
     kwargs = SCENARIOS[scenario]
     # the model is identified at the payload the scenario starts with (never told of a switch)
     m = identify_model(payload_hint=kwargs["payload"], **model_options("nampc"))
@@ -66,7 +56,7 @@ def test_acceptance(scenario: str) -> None:
     # mrad on these scenarios, docs/nampc.md)
     assert metrics["max_tracking_error_mrad"][1] < 1.0
     assert max(metrics["max_torque_nm"]) < 1.0
-    assert metrics["stable"]  # last: the switch case's strict xfail is about this line only
+    assert metrics["stable"]
 
 
 def _late_ripple_mm(result: ScenarioResult) -> float:

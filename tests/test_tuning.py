@@ -16,7 +16,7 @@ from tlfm_rs.controllers import available, make_controller
 from tlfm_rs.errors import SettingError
 from tlfm_rs.report import EXTRA_SCENARIOS, PAPER_SCENARIOS
 
-SHORT = 1.6  # s: covers the switch at 1.5 s; enough to exercise the machinery
+SHORT = 3.3  # s: covers the last switch, at 3.2 s; enough to exercise the machinery
 
 
 def _report_scenarios() -> list[dict]:
@@ -93,7 +93,7 @@ def test_tiny_real_tuning_resumes_and_never_sees_a_report_scenario(tmp_path, mon
     log = io.StringIO()
     entry = tuning.tune("pd", trials=2, storage=study, out=out, duration=SHORT, progress=log)
     assert "trial 1/2" in log.getvalue() and "trial 2/2" in log.getvalue()
-    # per trial: the noise scenario once per noise seed, the other two once (the second trial
+    # per trial: the noise scenario once per noise seed, the others once (the second trial
     # may fail the design check and run nothing)
     runs = len(tuning.TUNING_SCENARIOS) - 1 + len(tuning.NOISE_SEEDS)
     assert len(seen) in (runs, 2 * runs)
