@@ -137,8 +137,10 @@ def test_shipped_presets_carry_their_provenance():
         assert name in available()
         prov = entry["provenance"]
         assert set(prov["scenarios"]) == set(tuning.TUNING_SCENARIOS)
-        # tuned on the models the comparisons identify for it (the record length among them)
-        assert prov["model_options"] == controllers.model_options(name)
+        # a model-based controller is tuned on the models the comparisons identify for it
+        # (the record length among them); PD and PD + FF take none
+        if name in ("nampc", "stc", "nac"):
+            assert prov["model_options"] == controllers.model_options(name)
         assert prov["budget_trials"] == tuning.DEFAULT_TRIALS
         assert prov["completed_trials"] >= prov["budget_trials"]
         space = tuning.search_space(name)
