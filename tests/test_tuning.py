@@ -299,3 +299,41 @@ def test_the_at_rest_switch_rejects_a_preset_the_other_scenarios_rank_best():
     j_shipped, _ = tuning.evaluate("nampc", tuning.tuned_options("nampc"), scenarios=rest)
     assert j_fragile > tuning.UNSTABLE_PENALTY
     assert j_late < 1.0 and j_shipped < 1.0
+
+
+def test_tune_on_other_models_passes_them_on_and_records_them(tmp_path, capsys):
+    from tlfm_rs.cli import main
+
+    seen: list[dict] = []
+
+    def fake_evaluate(name, options, *, duration, scenarios, model_options):
+        seen.append(dict(model_options))
+        return 1.0, {k: 1.0 for k in scenarios}
+
+    entry = tuning.tune("nac", trials=1, storage=tmp_path / "m.journal", out=tmp_path / "t.json",
+                        progress=io.StringIO(), evaluate_fn=fake_evaluate,
+                        model_options={"duration": 40.0, "ny": 6})
+    assert seen == [{"duration": 40.0, "ny": 6}]
+    # over the controller's own (its record length replaced, nothing else of it lost)
+    assert entry["provenance"]["model_options"] == {**controllers.model_options("nac"),
+                                                    "duration": 40.0, "ny": 6}
+    # a keyword identify_model does not take, or one the scenario decides, stops before a trial
+    for bad in ({"record": 40.0}, {"seed": 3}):
+        with pytest.raises(SettingError, match="is not an identification setting"):
+            tuning.tune("nac", trials=1, storage=tmp_path / "x.journal",
+                        out=tmp_path / "x.json", progress=io.StringIO(),
+                        evaluate_fn=fake_evaluate, model_options=bad)
+    assert len(seen) == 1 and not (tmp_path / "x.json").exists()
+    # the real objective identifies the models so: a shorter record changes J
+    short = tuning.evaluate("nac", tuning.tuned_options("nac"), duration=3.5,
+                            scenarios={"p": {**tuning.TUNING_SCENARIOS["payload_0.25"],
+                                             "duration": 3.5}},
+                            model_options={"duration": 10.0})
+    full = tuning.evaluate("nac", tuning.tuned_options("nac"), duration=3.5,
+                           scenarios={"p": {**tuning.TUNING_SCENARIOS["payload_0.25"],
+                                            "duration": 3.5}})
+    assert short[0] != full[0]
+    # the command line: KEY=VALUE, JSON values
+    assert main(["tune", "nac", "--trials", "1", "--model-set", "record=1", "--out",
+                 str(tmp_path / "y.json"), "--study", str(tmp_path / "y.journal")]) == 2
+    assert "is not an identification setting" in capsys.readouterr().err

@@ -118,6 +118,18 @@ def setting(text: str) -> tuple[str, str, Any]:
     return name.strip().lower(), setting.strip(), value
 
 
+def key_value(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` (a JSON value; a bare word is taken as a string)."""
+    key, sep, value_text = text.partition("=")
+    if not sep or not key.strip() or not value_text.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. duration=40), got {text!r}")
+    try:
+        value = json.loads(value_text)
+    except json.JSONDecodeError:
+        value = value_text.strip()  # e.g. sampling=mean
+    return key.strip(), value
+
+
 def names(text: str) -> list[str]:
     names = [n.strip().lower() for n in text.split(",")]
     if not any(names):

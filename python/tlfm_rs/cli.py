@@ -159,6 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--no-warm-start", dest="warm_start", action="store_false",
                      help="start a new study from the class defaults only, not also from the "
                      "controller's current preset (--out's entry, else the shipped one)")
+    tun.add_argument("--model-set", dest="model_settings", action="append",
+                     type=values.key_value, default=[], metavar="KEY=VALUE",
+                     help="an identification setting of the scenarios' models over the "
+                     "controller's own (a keyword of identify_model, JSON value; repeat), e.g. "
+                     "duration=40")
 
     pap = sub.add_parser("paper", help="the paper study: report, figures and data")
     pap.add_argument("--out", type=str, default="out/paper", metavar="DIR",
@@ -512,7 +517,8 @@ def _tune(args: argparse.Namespace) -> int:
 
     search_space(args.controller)  # SettingError (exit 2) for a controller without one
     entry = tune(args.controller, trials=args.trials, storage=args.study, out=args.out,
-                 duration=args.duration, note=args.note, warm_start=args.warm_start)
+                 duration=args.duration, note=args.note, warm_start=args.warm_start,
+                 model_options=dict(args.model_settings))
     print(f"{args.controller}: best J = {entry['objective_mm']:.4g} mm "
           f"({entry['provenance']['completed_trials']} trials); options "
           f"{json.dumps(entry['options'])}")

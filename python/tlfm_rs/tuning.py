@@ -221,11 +221,14 @@ def _scenario_kwargs(duration: float) -> dict[str, dict[str, Any]]:
 def evaluate(
     name: str, options: Mapping[str, Any], *, duration: float = TUNING_DURATION,
     scenarios: Mapping[str, Mapping[str, Any]] | None = None,
+    model_options: Mapping[str, Any] | None = None,
 ) -> tuple[float, dict[str, float]]:
     """Objective of controller ``name`` at factory ``options`` on the tuning scenarios.
 
     A scenario with non-ideal sensors runs once per seed of :data:`NOISE_SEEDS` (its model
     identified through those sensors each time); its objective is the mean of those runs.
+    ``model_options``: identification keywords over the controller's own
+    (:func:`tlfm_rs.controllers.model_options`), e.g. ``{"duration": 40.0}``.
 
     Returns
     -------
@@ -242,19 +245,33 @@ def evaluate(
         sensors = kw.get("sensors")
         if isinstance(sensors, Sensors) and not sensors.is_ideal:
             draws = [dataclasses.replace(sensors, seed=seed) for seed in NOISE_SEEDS]
-            per[key] = float(np.mean([_run_objective(key, name, {**kw, "sensors": d}, options)
-                                      for d in draws]))
+            per[key] = float(np.mean([_run_objective(key, name, {**kw, "sensors": d}, options,
+                                                     model_options) for d in draws]))
         else:
-            per[key] = _run_objective(key, name, kw, options)
+            per[key] = _run_objective(key, name, kw, options, model_options)
     return float(np.mean(list(per.values()))), per
 
 
-def _run_objective(key: str, name: str, kw: Mapping[str, Any],
-                   options: Mapping[str, Any]) -> float:
+def _checked_model_options(name: str, model_options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``model_options`` as a dict, its keywords checked as the comparisons check them."""
+    if not model_options:
+        return {}
+    if not isinstance(model_options, Mapping):
+        raise SettingError(f"model_options must be a mapping of identify_model keywords, "
+                           f"got {model_options!r}")
+    from tlfm_rs.report.jobs import Job, with_model_options
+
+    with_model_options([Job("tuning", name)], {name: model_options})  # raises on a bad key
+    return dict(model_options)
+
+
+def _run_objective(key: str, name: str, kw: Mapping[str, Any], options: Mapping[str, Any],
+                   model_options: Mapping[str, Any] | None = None) -> float:
     """One tuning run's objective (mm)."""
     from tlfm_rs.report.jobs import Job, _model_spec, _run_job
 
-    job = Job(key, name, dict(kw), options={"preset": False, **options})
+    job = Job(key, name, dict(kw), options={"preset": False, **options},
+              model_options=dict(model_options or {}))
     try:
         _, res, _ = _run_job({"job": job}, _scenario_model(_model_spec(job)))
     except (TlfmError, np.linalg.LinAlgError, FloatingPointError, OverflowError):
@@ -274,6 +291,7 @@ def tune(
     evaluate_fn: Callable[..., tuple[float, dict[str, float]]] | None = None,
     scenarios: Mapping[str, Mapping[str, Any]] | None = None,
     warm_start: bool = True,
+    model_options: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Tune controller ``name`` on the tuning scenarios and store the best settings.
 
@@ -311,6 +329,11 @@ def tune(
     warm_start : bool
         Also start from the current preset: ``out``'s entry for the controller if it has one,
         else the package's (skipped when the preset has a setting outside the search space).
+    model_options : mapping, optional
+        Identification keywords over the controller's own
+        (:func:`tlfm_rs.controllers.model_options`), e.g. ``{"duration": 40.0}``: the
+        scenarios' models are identified so (checked before any trial; recorded in the
+        provenance).  Compare the result only with presets tuned on the same models.
 
     Returns
     -------
@@ -325,7 +348,7 @@ def tune(
     except ImportError:  # pragma: no cover - the optional extra is missing
         raise SettingError("tuning needs Optuna: pip install 'tlfm-rs[tune]'") from None
     from tlfm_rs import __version__
-    from tlfm_rs.controllers import model_options
+    from tlfm_rs.controllers import model_options as own_model_options
 
     key = str(name).strip().lower()
     space = search_space(key)
@@ -339,6 +362,7 @@ def tune(
         raise SettingError(f"duration must be positive and cover the last payload switch "
                            f"(at {last_switch:g} s), got {duration!r}")
     runs = {k: {**v, "duration": float(duration)} for k, v in chosen.items()}
+    extra_model = _checked_model_options(key, model_options)
     stream = sys.stderr if progress is None else progress
     path = Path(storage) if storage is not None else Path(f"tune-{key}.journal")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -368,8 +392,10 @@ def tune(
                 params[k] = trial.suggest_int(k, int(low), int(high), log=scale == "log")
             else:
                 params[k] = trial.suggest_float(k, float(low), float(high), log=scale == "log")
+        # passed only when given, so stand-ins without the keyword keep working
+        more = {"model_options": extra_model} if extra_model else {}
         value, per = evaluate_impl(key, options_from_params(params), duration=duration,
-                                   scenarios=runs)
+                                   scenarios=runs, **more)
         trial.set_user_attr("per_scenario_mm", per)
         return value
 
@@ -394,7 +420,7 @@ def tune(
             "budget_trials": int(trials),
             "noise_seeds": list(NOISE_SEEDS),
             # what the controller's model is identified with (the record length among it)
-            "model_options": model_options(key),
+            "model_options": {**own_model_options(key), **extra_model},
             "completed_trials": int(completed),
             "best_trial": int(best.number),
             "sampler": f"optuna TPESampler(seed={SAMPLER_SEED}), optuna {optuna.__version__}",
