@@ -19,20 +19,9 @@ import os
 from pathlib import Path
 from typing import Any
 
+from tlfm_rs._cli_values import setting
 from tlfm_rs.report import json_ready
 from tlfm_rs.report.checks import BASELINES, CHALLENGER, check_lines, checks_markdown, run_checks
-
-
-def _model_setting(text: str) -> tuple[str, str, Any]:
-    """``controller.key=value`` (JSON value) -> (controller, key, value)."""
-    target, sep, value = text.partition("=")
-    name, dot, key = target.partition(".")
-    if not sep or not dot or not name.strip() or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected CONTROLLER.KEY=VALUE, got {text!r}")
-    try:
-        return name.strip().lower(), key.strip(), json.loads(value)
-    except json.JSONDecodeError:
-        raise argparse.ArgumentTypeError(f"{text!r}: the value is not JSON") from None
 
 
 def main() -> None:
@@ -47,7 +36,7 @@ def main() -> None:
     parser.add_argument("--presets", type=Path, default=None,
                         help="presets file (tlfm-rs tune --out) instead of the package's")
     parser.add_argument("--model-set", dest="model_settings", action="append",
-                        type=_model_setting, default=[],
+                        type=setting, default=[],
                         help="CONTROLLER.KEY=VALUE: an identification setting of that "
                              "controller's model (JSON value; repeat)")
     args = parser.parse_args()

@@ -165,7 +165,7 @@ def test_cli_tune_rejects_unknown_controller(capsys):
 def test_tune_on_caller_scenarios_runs_only_those_and_records_them(tmp_path):
     seen: list[dict] = []
 
-    def fake_evaluate(name, options, *, duration, scenarios):
+    def fake_evaluate(name, options, *, duration, scenarios, model_options):
         seen.append({"name": name, "duration": duration, "scenarios": scenarios})
         per = {k: float(kw["payload"]) for k, kw in scenarios.items()}
         return float(np.mean(list(per.values()))), per
@@ -242,7 +242,7 @@ def test_a_presets_file_replaces_the_package_presets(tmp_path, capsys, monkeypat
 def test_a_new_study_starts_from_the_defaults_and_the_current_preset(tmp_path):
     seen: list[dict] = []
 
-    def fake_evaluate(name, options, *, duration, scenarios):
+    def fake_evaluate(name, options, *, duration, scenarios, model_options):
         seen.append(dict(options))
         return float(options["kp"][0]), {k: 0.0 for k in scenarios}
 

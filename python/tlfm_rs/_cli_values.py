@@ -104,6 +104,14 @@ def seeds(text: str) -> list[int]:
     return list(dict.fromkeys(count(p) for p in parts))
 
 
+def _json_or_word(text: str) -> Any:
+    """A JSON value, or the stripped text when it is not one (a bare word: a string)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text.strip()  # e.g. backend=reference, sampling=mean
+
+
 def setting(text: str) -> tuple[str, str, Any]:
     """``NAME.SETTING=VALUE`` (a JSON value; a bare word is taken as a string)."""
     lhs, sep, value_text = text.partition("=")
@@ -111,11 +119,7 @@ def setting(text: str) -> tuple[str, str, Any]:
     if not sep or not dot or not name.strip() or not setting.strip() or not value_text.strip():
         raise argparse.ArgumentTypeError(
             f"expected CONTROLLER.SETTING=VALUE (e.g. nampc.horizon_start=1), got {text!r}")
-    try:
-        value = json.loads(value_text)
-    except json.JSONDecodeError:
-        value = value_text.strip()  # e.g. backend=reference
-    return name.strip().lower(), setting.strip(), value
+    return name.strip().lower(), setting.strip(), _json_or_word(value_text)
 
 
 def key_value(text: str) -> tuple[str, Any]:
@@ -123,11 +127,7 @@ def key_value(text: str) -> tuple[str, Any]:
     key, sep, value_text = text.partition("=")
     if not sep or not key.strip() or not value_text.strip():
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. duration=40), got {text!r}")
-    try:
-        value = json.loads(value_text)
-    except json.JSONDecodeError:
-        value = value_text.strip()  # e.g. sampling=mean
-    return key.strip(), value
+    return key.strip(), _json_or_word(value_text)
 
 
 def names(text: str) -> list[str]:

@@ -252,19 +252,6 @@ def evaluate(
     return float(np.mean(list(per.values()))), per
 
 
-def _checked_model_options(name: str, model_options: Mapping[str, Any] | None) -> dict[str, Any]:
-    """``model_options`` as a dict, its keywords checked as the comparisons check them."""
-    if not model_options:
-        return {}
-    if not isinstance(model_options, Mapping):
-        raise SettingError(f"model_options must be a mapping of identify_model keywords, "
-                           f"got {model_options!r}")
-    from tlfm_rs.report.jobs import Job, with_model_options
-
-    with_model_options([Job("tuning", name)], {name: model_options})  # raises on a bad key
-    return dict(model_options)
-
-
 def _run_objective(key: str, name: str, kw: Mapping[str, Any], options: Mapping[str, Any],
                    model_options: Mapping[str, Any] | None = None) -> float:
     """One tuning run's objective (mm)."""
@@ -362,7 +349,9 @@ def tune(
         raise SettingError(f"duration must be positive and cover the last payload switch "
                            f"(at {last_switch:g} s), got {duration!r}")
     runs = {k: {**v, "duration": float(duration)} for k, v in chosen.items()}
-    extra_model = _checked_model_options(key, model_options)
+    from tlfm_rs.report.jobs import check_model_options
+
+    extra_model = check_model_options(key, model_options) if model_options else {}
     stream = sys.stderr if progress is None else progress
     path = Path(storage) if storage is not None else Path(f"tune-{key}.journal")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -392,10 +381,8 @@ def tune(
                 params[k] = trial.suggest_int(k, int(low), int(high), log=scale == "log")
             else:
                 params[k] = trial.suggest_float(k, float(low), float(high), log=scale == "log")
-        # passed only when given, so stand-ins without the keyword keep working
-        more = {"model_options": extra_model} if extra_model else {}
         value, per = evaluate_impl(key, options_from_params(params), duration=duration,
-                                   scenarios=runs, **more)
+                                   scenarios=runs, model_options=extra_model)
         trial.set_user_attr("per_scenario_mm", per)
         return value
 

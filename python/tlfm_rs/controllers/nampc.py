@@ -35,6 +35,7 @@ import numpy as np
 
 from tlfm_rs._validate import flag, integer, non_negative, per_channel, real, reset_arguments
 from tlfm_rs.backend import kernels
+from tlfm_rs.controllers import IDENTIFICATION_RECORD_S
 from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 from tlfm_rs.terms import parse_term
 
@@ -55,7 +56,8 @@ Weights = Union[float, Sequence[float]]
 #: (:data:`tlfm_rs.controllers.IDENTIFICATION_RECORD_S`: 4000 samples; under sensor noise the
 #: model is what limits the loop, docs/nampc.md, "Identification"); the linear increment
 #: structure fitted by least squares (docs/nampc.md, "Structure").
-MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean", "duration": 80.0}
+MODEL_OPTIONS: dict[str, Any] = {"decimation": 20, "sampling": "mean",
+                                 "duration": IDENTIFICATION_RECORD_S}
 
 #: :class:`NampcController` constructor defaults: one setting for every scenario (noise-free, noisy,
 #: quantised, payload changes), on the :data:`MODEL_OPTIONS` model.  ``horizon = None``

@@ -331,6 +331,29 @@ def with_presets(jobs: Iterable[Job], presets: str | os.PathLike[str] | None) ->
         j, options={"preset": path, **j.options}) for j in jobs]
 
 
+def check_model_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    """``options`` (identification keywords for controller ``name``'s model) as a dict.
+
+    Raises
+    ------
+    SettingError
+        On a non-mapping, or a keyword :func:`identify_model` does not take or the scenario
+        decides (payload, seed, tick, sensors).
+    """
+    if not isinstance(options, Mapping):
+        raise SettingError(f"model options of {name!r} must be a mapping of identify_model "
+                           f"keywords, got {options!r}")
+    from tlfm_rs.identification import identify_model
+
+    accepted = set(inspect.signature(identify_model).parameters) - {"payload_hint", "seed", "dt",
+                                                                    "sensors", "noise"}
+    unknown = sorted(set(options) - accepted)
+    if unknown:
+        raise SettingError(f"model option {unknown[0]!r} of {name!r} is not an "
+                           f"identification setting (settings: {', '.join(sorted(accepted))})")
+    return dict(options)
+
+
 def with_model_options(jobs: Iterable[Job],
                        model_options: Mapping[str, Mapping[str, Any]] | None) -> list[Job]:
     """``jobs`` with identification keywords over their controllers' own, by controller name
@@ -344,19 +367,12 @@ def with_model_options(jobs: Iterable[Job],
     jobs = list(jobs)
     if not model_options:
         return jobs
-    from tlfm_rs.identification import identify_model
-
-    accepted = set(inspect.signature(identify_model).parameters) - {"payload_hint", "seed", "dt",
-                                                                    "sensors", "noise"}
     names = {j.controller for j in jobs}
     for name, opts in model_options.items():
         if name not in names:
             raise SettingError(f"model options for {name!r}, which runs in no job "
                                f"(controllers: {', '.join(sorted(names))})")
-        unknown = sorted(set(opts) - accepted)
-        if unknown:
-            raise SettingError(f"model option {unknown[0]!r} of {name!r} is not an "
-                               f"identification setting (settings: {', '.join(sorted(accepted))})")
+        check_model_options(name, opts)
     return [dataclasses.replace(j, model_options={**j.model_options,
                                                   **model_options.get(j.controller, {})})
             for j in jobs]
