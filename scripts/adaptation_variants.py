@@ -1,0 +1,181 @@
+"""Prototype changes of NAMPC's online adaptation, on the 1.0 kg switch lines and the tuning
+objective (docs/nampc.md, "Known limits").
+
+Each prototype is a subclass of :class:`tlfm_rs.controllers.nampc.NampcController` at the
+shipped preset, kept here and not in the package (none is the default):
+
+- ``window=W``: no RLS update more than ``W`` s after the reference last moved (closed-loop
+  data at rest carries no excitation but the loop's own);
+- ``leak=S``: after every model step the estimates move back towards the identified ones,
+  ``theta <- theta0 + (1 - S) (theta - theta0)`` (leakage, sigma-modification);
+- ``record[=K]``: the RLS starts from the information of the identification record,
+  ``P0 = K (Phi' Phi)^-1`` of the model's own training rows (``K = 1``, the default: it
+  continues the batch least squares exactly; ``K > 1`` trusts the record as ``1/K`` of its
+  samples) instead of from ``p0 I``.
+
+For each it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
+0.05 mm; link-2 max error; stability) and the tuning objective ``J`` of
+:mod:`tlfm_rs.tuning` (the four tuning scenarios, the noise one over its three seeds).
+
+    PYTHONPATH=python python scripts/adaptation_variants.py window=0.3 leak=0.1 record record=100
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+from typing import Any
+
+import numpy as np
+from tlfm_rs.backend import kernels
+from tlfm_rs.controllers.nampc import NampcController
+from tlfm_rs.provider import identify
+from tlfm_rs.report import Job
+from tlfm_rs.report.checks import check_lines, check_scenarios, measure
+from tlfm_rs.report.jobs import _model_spec
+from tlfm_rs.scenario import run_scenario
+from tlfm_rs.sensors import Sensors
+from tlfm_rs.tuning import (
+    NOISE_SEEDS,
+    TUNING_DURATION,
+    TUNING_SCENARIOS,
+    _rms_torque,
+    objective_value,
+    tuned_options,
+)
+
+
+class ExcitationWindow(NampcController):
+    """No RLS update more than ``window`` s after the (averaged) reference last moved."""
+
+    def __init__(self, model: Any, *, window: float, **options: Any) -> None:
+        self.window = float(window)
+        super().__init__(model, **options)
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        self._last_r: tuple[float, ...] | None = None
+        self._moved_at = 0
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        m = self.decimation
+        if self._counter % m == 0:
+            r = np.asarray(reference, dtype=float)[:m].mean(axis=0)
+            r_now = tuple(r.tolist())
+            if r_now != self._last_r:
+                self._last_r, self._moved_at = r_now, self._counter
+        return super().step(k, y, reference)
+
+    def _gate(self, errors: np.ndarray) -> None:
+        if (self._counter - self._moved_at) * self._dt > self.window:
+            self._kernel.adapt = False
+            self.skipped += 1
+            return
+        super()._gate(errors)
+
+
+class Leakage(NampcController):
+    """Estimates pulled back towards the identified ones by ``leak`` per model step."""
+
+    def __init__(self, model: Any, *, leak: float, **options: Any) -> None:
+        self.leak = float(leak)
+        super().__init__(model, **options)
+        self._theta0 = [np.asarray(t, dtype=float).copy() for t in self.model.thetas]
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        model_step = self._counter % self.decimation == 0
+        u = super().step(k, y, reference)
+        if model_step:
+            keep = 1.0 - self.leak
+            self._kernel.set_thetas([t0 + keep * (np.asarray(t) - t0)
+                                     for t, t0 in zip(self._kernel.thetas, self._theta0)])
+        return u
+
+
+class RecordPrior(NampcController):
+    """RLS started from the identification record's information, ``P0 = scale (Phi' Phi)^-1``."""
+
+    def __init__(self, model: Any, *, scale: float = 1.0, **options: Any) -> None:
+        n = int(model.diagnostics["n_train"])
+        self._p0_record = []
+        for s in model._structures(kernels("core")):
+            phi = np.asarray(s.regressor_matrix(model.y_data[:n], model.u_data[:n])[0])
+            info = phi.T @ phi
+            # the fit's own ridge (relative to the regressor scale) keeps it invertible
+            info += float(model.diagnostics.get("ridge", 0.0)) * np.trace(info) / len(info) \
+                * np.eye(len(info))
+            p = float(scale) * np.linalg.inv(info)
+            self._p0_record.append(0.5 * (p + p.T))
+        super().__init__(model, **options)
+
+    def _build(self) -> Any:
+        kernel = super()._build()
+        kernel.set_thetas([np.asarray(t, dtype=float) for t in self.model.thetas],
+                          p0=self._p0_record)
+        return kernel
+
+
+def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
+    name, _, value = text.partition("=")
+    if name == "window":
+        return text, ExcitationWindow, {"window": float(value)}
+    if name == "leak":
+        return text, Leakage, {"leak": float(value)}
+    if name == "record":
+        return text, RecordPrior, {"scale": float(value)} if value else {}
+    raise argparse.ArgumentTypeError(f"expected window=S, leak=S or record[=K], got {text!r}")
+
+
+def _tuning_objective(cls: type[NampcController], options: dict[str, Any]) -> float:
+    """``J`` of :mod:`tlfm_rs.tuning` (mm) for the prototype ``cls`` at ``options``."""
+    values = []
+    for key, kw in TUNING_SCENARIOS.items():
+        kw = {**kw, "duration": TUNING_DURATION}
+        sensors = kw.get("sensors")
+        draws = ([dataclasses.replace(sensors, seed=s) for s in NOISE_SEEDS]
+                 if isinstance(sensors, Sensors) and not sensors.is_ideal else [sensors])
+        per = []
+        for draw in draws:
+            run_kw = kw if draw is None else {**kw, "sensors": draw}
+            spec = _model_spec(Job(key, "nampc", run_kw))
+            result = run_scenario(cls(identify(**spec), **options), **run_kw)
+            per.append(objective_value(result.metrics(), _rms_torque(result.torque)))
+        values.append(float(np.mean(per)))
+    return float(np.mean(values))
+
+
+def _number(value: Any) -> str:
+    return "n/a" if value is None else f"{value:.3g}"
+
+
+def main() -> None:
+    """Run the preset and every prototype; print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("variants", nargs="*", type=_variant,
+                        help="window=S, leak=S or record[=K] (repeat)")
+    args = parser.parse_args()
+    preset = tuned_options("nampc")
+    variants: list[tuple[str, type[NampcController], dict[str, Any]]] = [
+        ("preset", NampcController, {}), *args.variants]
+    scenarios = check_scenarios((0,))
+    keys = [key for line in check_lines((0,)) if "-> 1.0 kg" in line.key
+            for key in line.scenarios]
+    print("| variant | tuning J (mm) | " + " | ".join(keys) + " |")
+    print("|---|---|" + "---|" * len(keys))
+    for label, cls, extra in variants:
+        options = {**preset, **extra}
+        cells = []
+        for key in keys:
+            s = scenarios[key]
+            spec = _model_spec(Job(key, "nampc", dict(s.kwargs), model_payload=s.model_payload))
+            model = copy.deepcopy(identify(**spec))
+            m = measure(run_scenario(cls(model, **options), **s.kwargs))
+            cells.append(f"{m['late_deflection_mm']:.3g} mm late, {m['link2_max_mm']:.3g} mm max"
+                         + ("" if m["stable"] else f", UNSTABLE (growth {_number(m['growth_ratio'])})"))
+        print(f"| {label} | {_tuning_objective(cls, options):.4f} | " + " | ".join(cells) + " |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
