@@ -72,6 +72,11 @@ def _ripple(result: ScenarioResult, late_from: float) -> tuple[float, float]:
     return float(freq[1:][spectrum[1:].argmax()]), float(last / before) if before else float("nan")
 
 
+def _number(value: Any) -> str:
+    """A growth ratio for the table (``n/a`` where the run gave none, e.g. a diverged run)."""
+    return "n/a" if value is None else f"{value:.3g}"
+
+
 def main() -> None:
     """Run the variants and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -104,7 +109,7 @@ def main() -> None:
             updates = (f"{inner.updates} of {inner.updates + inner.skipped} ({after})"
                        if inner.rls_settings["adapt"] else "off")
             print(f"| {key} | {label} | {'yes' if m['stable'] else 'NO'} "
-                  f"({m['growth_ratio']:.3g}) | {m['link2_max_mm']:.4g} "
+                  f"({_number(m['growth_ratio'])}) | {m['link2_max_mm']:.4g} "
                   f"| {m['link2_rms_mrad']:.3g} | {m['late_deflection_mm']:.3g} | {hz:.2g} "
                   f"| {decay:.2f} | {updates} |")
     load = " / ".join(f"{v:.2f}" for v in os.getloadavg())
