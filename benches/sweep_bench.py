@@ -12,7 +12,7 @@ from the job list to the last row:
 * ``1 worker`` / ``2 workers``: :func:`tlfm_rs.sweep.run_sweep` on an already started
   :func:`tlfm_rs.engine.local_cluster` of that many single-threaded worker processes
   (identification tasks, batched job tasks, stored rows, compaction; ``--batch`` sets the
-  jobs per Dask task, default the engine's automatic size: 8 on 1 worker, 5 on 2).  The
+  jobs per Dask task, default the engine's automatic size: 6 on 1 worker, 3 on 2).  The
   cluster's start-up is timed separately, and so is the workers' first import of the sweep
   and the controller modules (the bench's own process has imported them before its loop:
   expanding the grid resolves every controller's factory), so that both sides start alike.

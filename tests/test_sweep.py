@@ -352,7 +352,7 @@ def test_batches_deliver_every_task_once_with_its_own_result(client):
 def test_automatic_batches_keep_every_worker_busy():
     from tlfm_rs.engine import BATCHES_PER_THREAD, MAX_BATCH, Task, _batches, auto_batch
 
-    assert auto_batch(40, 2) == 5 and auto_batch(40, 1) == MAX_BATCH == 8
+    assert auto_batch(40, 2) == 3 and auto_batch(40, 1) == 6 and MAX_BATCH == 8
     assert auto_batch(8, 2) == 1 and auto_batch(0, 2) == 1 and auto_batch(10_000, 4) == 8
     for n, threads in ((40, 2), (41, 2), (9, 1), (300, 2)):
         assert n // auto_batch(n, threads) >= min(n, BATCHES_PER_THREAD * threads)

@@ -227,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                      help="address of an existing Dask scheduler (e.g. tcp://host:8786)")
     swp.add_argument("--batch", type=values.positive_count, default=None, metavar="N",
-                     help="jobs per Dask task (default: at most 8, at least 4 batches per "
+                     help="jobs per Dask task (default: at most 8, at least 6 batches per "
                      "worker; 1: one task per job); rows are stored as each batch finishes")
     swp.add_argument("--out", type=str, default="out/sweep", metavar="DIR",
                      help="sweep directory (default out/sweep)")

@@ -185,7 +185,7 @@ def _call_batch(fn: Callable[..., Any], items: Any, model: Any) -> list[Any]:
 #: Most tasks one Dask task runs (see :func:`auto_batch`).
 MAX_BATCH = 8
 #: Fewest batches per worker thread the automatic batch size leaves (see :func:`auto_batch`).
-BATCHES_PER_THREAD = 4
+BATCHES_PER_THREAD = 6
 
 
 def auto_batch(n_tasks: int, threads: int) -> int:
@@ -193,7 +193,7 @@ def auto_batch(n_tasks: int, threads: int) -> int:
 
     The largest size up to :data:`MAX_BATCH` that still leaves at least
     :data:`BATCHES_PER_THREAD` batches per worker thread (at least 1): 40 tasks on 2 threads
-    run in batches of 5, on 1 thread in batches of 8; 8 tasks on 2 threads one by one.
+    run in batches of 3, on 1 thread in batches of 6; 8 tasks on 2 threads one by one.
 
     Parameters
     ----------

@@ -160,7 +160,7 @@ def run_sweep(
         resumes).
     batch : int, optional
         Jobs per Dask task (default: :func:`tlfm_rs.engine.auto_batch`, at most 8 and at
-        least 4 batches per worker thread; ``1``: one Dask task per job).  Rows are stored as
+        least 6 batches per worker thread; ``1``: one Dask task per job).  Rows are stored as
         their batch finishes.
 
     Returns
