@@ -204,27 +204,17 @@ impl LinearPlan {
         let (no, ni, lm, uw) = (sys.n_outputs, sys.n_inputs, self.lm, self.uw);
         self.lcoef.fill(0.0);
         self.ucum.fill(0.0);
-        for (s, (st, theta)) in sys.structures.iter().zip(thetas).enumerate() {
+        for (s, theta) in thetas.iter().enumerate().take(sys.structures.len()) {
             let lc = &mut self.lcoef[s * lm * no..(s + 1) * lm * no];
-            // window row of lag L: lm - L
-            let mut add = |ch: usize, lag: usize, v: f64| lc[(lm - lag) * no + ch] += v;
-            if st.target == Target::Increment {
-                add(s, 1, 1.0);
-            }
             let uc = &mut self.ucum[s * ni * uw..(s + 1) * ni * uw];
-            for (t, &th) in st.terms.iter().zip(theta.as_ref()) {
-                let f = &t.factors[0];
-                match f.kind {
-                    SignalKind::Output => add(f.channel, f.lag, th),
-                    SignalKind::OutputIncrement => {
-                        add(f.channel, f.lag, th);
-                        add(f.channel, f.lag + 1, -th);
-                    }
-                    // the coefficient of lag L, summed below
-                    SignalKind::Input => uc[f.channel * uw + f.lag] += th,
-                    SignalKind::Error => {}
-                }
-            }
+            sys.linear_coefficients(
+                s,
+                theta.as_ref(),
+                // window row of lag L: lm - L
+                |ch, lag, v| lc[(lm - lag) * no + ch] += v,
+                // the coefficient of lag L, summed below
+                |ch, lag, v| uc[ch * uw + lag] += v,
+            );
             for cum in uc.chunks_exact_mut(uw) {
                 for n in 1..uw {
                     cum[n] += cum[n - 1];

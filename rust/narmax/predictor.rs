@@ -3,7 +3,7 @@
 
 use super::linear::{Buffers, JacobianOut, LinearPlan};
 use super::structure::Target;
-use super::system::{BlockSignal, System, TermOp};
+use super::system::{BlockSignal, System};
 use super::term_eval::{dot4, general_term, lag_product};
 use crate::error::{CoreError, Result};
 use crate::limits::{self, MAX_DECISIONS, MAX_HORIZON, MAX_MOVES};
@@ -515,23 +515,15 @@ impl Predictor {
         self.yjac_ranges.clear();
         self.ujac.clear();
         self.ujac_ranges.clear();
-        for (s, (&(t0, t1), theta)) in sys.struct_terms.iter().zip(thetas).enumerate() {
+        for (s, theta) in thetas.iter().enumerate().take(sys.struct_terms.len()) {
             self.dense.fill(0.0);
             let (dy, du) = self.dense.split_at_mut(no * w);
-            if sys.structures[s].target == Target::Increment {
-                dy[s * w + 1] += 1.0;
-            }
-            for (&op, &th) in sys.ops[t0..t1].iter().zip(theta.as_ref()) {
-                match op {
-                    TermOp::Output { ch, lag, .. } => dy[ch * w + lag] += th,
-                    TermOp::OutputIncrement { ch, lag, .. } => {
-                        dy[ch * w + lag] += th;
-                        dy[ch * w + lag + 1] -= th;
-                    }
-                    TermOp::Input { ch, lag, .. } => du[ch * w + lag] += th,
-                    TermOp::General { .. } => {}
-                }
-            }
+            sys.linear_coefficients(
+                s,
+                theta.as_ref(),
+                |ch, lag, v| dy[ch * w + lag] += v,
+                |ch, lag, v| du[ch * w + lag] += v,
+            );
             let (lm, np) = (self.lm, self.np);
             let a0 = self.yjac.len();
             for ch in 0..no {

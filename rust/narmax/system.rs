@@ -1,7 +1,7 @@
 //! Several structures as one model, compiled for the prediction loop.
 
 use super::predictor::Predictor;
-use super::structure::{check_history, check_overflow, History, Structure};
+use super::structure::{check_history, check_overflow, History, Structure, Target};
 use super::term::{Factor, SignalKind, Term};
 use crate::error::{check_finite, check_len, CoreError, Result};
 use crate::limits::{self, MAX_CHANNELS};
@@ -234,6 +234,36 @@ impl System {
     /// 1): then the predictions are affine in the future inputs.
     pub fn is_linear(&self) -> bool {
         self.plans.iter().all(|p| p.general.is_empty())
+    }
+
+    /// The coefficients of structure `s`'s linear terms at `theta` on the signal levels:
+    /// `output(ch, lag, c)` for each coefficient on `y_ch(t - lag)` (an increment term
+    /// `dy_ch(t - lag)` gives `+c` at `lag` and `-c` at `lag + 1`, and an increment target its
+    /// base `y_s(t - 1)` with 1, first), `input(ch, lag, c)` for each on `u_ch(t - lag)`, in
+    /// term order; product, power, error and constant terms give none. The derivative
+    /// coefficients of both prediction paths are built from it.
+    pub(super) fn linear_coefficients(
+        &self,
+        s: usize,
+        theta: &[f64],
+        mut output: impl FnMut(usize, usize, f64),
+        mut input: impl FnMut(usize, usize, f64),
+    ) {
+        if self.structures[s].target == Target::Increment {
+            output(s, 1, 1.0);
+        }
+        let (t0, t1) = self.struct_terms[s];
+        for (&op, &th) in self.ops[t0..t1].iter().zip(theta) {
+            match op {
+                TermOp::Output { ch, lag } => output(ch, lag, th),
+                TermOp::OutputIncrement { ch, lag } => {
+                    output(ch, lag, th);
+                    output(ch, lag + 1, -th);
+                }
+                TermOp::Input { ch, lag } => input(ch, lag, th),
+                TermOp::General { .. } => {}
+            }
+        }
     }
 
     pub fn structures(&self) -> &[Structure] {
