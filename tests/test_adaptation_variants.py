@@ -1,0 +1,111 @@
+"""scripts/adaptation_variants.py: the prototypes measured in docs/nampc.md, "Known limits"."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from tlfm_rs.backend import kernels
+from tlfm_rs.controllers import model_options
+from tlfm_rs.controllers.nampc import NampcController
+from tlfm_rs.identification import identify_model
+from tlfm_rs.scenario import run_scenario
+from tlfm_rs.tuning import tuned_options
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: A short mid-move switch: the RLS updates during and after the move.
+RUN = {"payload": 0.157, "td": 3.0, "duration": 4.0, "payload_switch": (1.5, 0.457)}
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location(
+        "adaptation_variants", ROOT / "scripts" / "adaptation_variants.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def model():
+    return identify_model(payload_hint=0.157, **model_options("nampc"))
+
+
+def _run(ctrl):
+    result = run_scenario(ctrl, **RUN)
+    assert result.stopped_at is None
+    return np.asarray(result.torque), ctrl
+
+
+def test_neutral_prototypes_are_the_preset(model):
+    script = _script()
+    preset = tuned_options("nampc")
+    plain, ctrl = _run(NampcController(model, **preset))
+    assert ctrl.updates > 0  # the comparison covers adapting model steps
+    torque, _ = _run(script.ExcitationWindow(model, window=math.inf, **preset))
+    assert np.array_equal(torque, plain)
+    # no leakage: the estimates are written back unchanged (to rounding: theta0 + (theta -
+    # theta0)); the covariance and the histories are untouched
+    torque, _ = _run(script.Leakage(model, leak=0.0, **preset))
+    np.testing.assert_allclose(torque, plain, rtol=0, atol=1e-9)
+
+
+def _updates_by_tick(ctrl):
+    """Run ``ctrl`` and return its RLS update count at every tick."""
+    counted = []
+    step = ctrl.step
+
+    def counting_step(k, y, reference):
+        counted.append((k, ctrl.updates))
+        return step(k, y, reference)
+
+    ctrl.step = counting_step
+    _run(ctrl)
+    return counted
+
+
+def test_excitation_window_stops_the_updates_once_the_reference_rests(model):
+    script = _script()
+    preset = tuned_options("nampc")
+    window = 0.1
+    ctrl = script.ExcitationWindow(model, window=window, **preset)
+    dt = float(model.tick)
+    # the averaged reference sample of a model step covers the next model period
+    rest_from = RUN["td"] + window + 2 * ctrl.decimation * dt
+    at_rest = [u for k, u in _updates_by_tick(ctrl) if k * dt >= rest_from]
+    assert at_rest and at_rest[0] == at_rest[-1]  # no update after the window
+    plain = [u for k, u in _updates_by_tick(NampcController(model, **preset))
+             if k * dt >= rest_from]
+    assert plain[-1] > plain[0]  # where the plain loop does update
+
+
+def test_leakage_pulls_the_estimates_back_to_the_identified_ones(model):
+    script = _script()
+    preset = tuned_options("nampc")
+    ctrl = script.Leakage(model, leak=1.0, **preset)
+    _run(ctrl)
+    # full leakage: after every model step the estimates are the identified ones again
+    for theta, theta0 in zip(ctrl.thetas, model.thetas):
+        np.testing.assert_allclose(theta, theta0, rtol=0, atol=1e-14)
+
+
+def test_record_prior_is_the_fits_own_information(model):
+    script = _script()
+    ctrl = script.RecordPrior(model, **tuned_options("nampc"))
+    n = int(model.diagnostics["n_train"])
+    ridge = float(model.diagnostics["ridge"])
+    for s, cov in zip(model._structures(kernels("core")), ctrl.kernel.covariances):
+        phi = np.asarray(s.regressor_matrix(model.y_data[:n], model.u_data[:n])[0])
+        info = phi.T @ phi
+        info += ridge * np.trace(info) / len(info) * np.eye(len(info))
+        # P0 = (Phi'Phi + ridge)^-1: the RLS starts with the batch fit's information (to the
+        # rounding of its UD factors, relative to the largest entry)
+        p0 = np.linalg.inv(info)
+        assert np.abs(np.asarray(cov) - p0).max() <= 1e-7 * np.abs(p0).max()
+    scaled = script.RecordPrior(model, scale=100.0, **tuned_options("nampc"))
+    np.testing.assert_allclose(np.asarray(scaled.kernel.covariances[0]),
+                               100.0 * np.asarray(ctrl.kernel.covariances[0]), rtol=1e-9)
