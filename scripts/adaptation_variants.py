@@ -13,11 +13,17 @@ shipped preset, kept here and not in the package (none is the default):
   continues the batch least squares exactly; ``K > 1`` trusts the record as ``1/K`` of its
   samples) instead of from ``p0 I``.
 
+``--modes`` prints instead the lightly damped modes (damping ratio below 0.3) of the models'
+linear part: identified at 0.157 kg, as the preset's RLS has adapted it by the end of the move
+(4 s) and of the run (8 s) of each 1.0 kg switch line, and identified at 1.0 kg (a diagnostic
+no rig has before the switch).
+
 For each it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
 0.05 mm; link-2 max error; stability) and the tuning objective ``J`` of
 :mod:`tlfm_rs.tuning` (the four tuning scenarios, the noise one over its three seeds).
 
     PYTHONPATH=python python scripts/adaptation_variants.py window=0.3 leak=0.1 record record=100
+    PYTHONPATH=python python scripts/adaptation_variants.py --modes
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from tlfm_rs.report.checks import check_lines, check_scenarios, measure
 from tlfm_rs.report.jobs import _model_spec
 from tlfm_rs.scenario import run_scenario
 from tlfm_rs.sensors import Sensors
+from tlfm_rs.terms import parse_term
 from tlfm_rs.tuning import (
     NOISE_SEEDS,
     TUNING_DURATION,
@@ -145,6 +152,57 @@ def _tuning_objective(cls: type[NampcController], options: dict[str, Any]) -> fl
     return float(np.mean(values))
 
 
+def _modes(model: Any, thetas: Any) -> str:
+    """Lightly damped modes of the increment models' linear autoregression at ``thetas``:
+    ``dy(k) = sum_l A_l dy(k - l) + ...`` over both outputs, as "f Hz (zeta)"."""
+    n_out = int(model.n_outputs)
+    parts = [[(parse_term(name, n_out, int(model.n_inputs))[0], float(v))
+              for name, v in zip(names, theta)]
+             for names, theta in zip(model.structures, thetas)]
+    lags = max((f.lag for p in parts for f, _ in p if f.kind == "dy"), default=1)
+    companion = np.zeros((n_out * lags, n_out * lags))
+    for i, p in enumerate(parts):
+        for f, v in p:
+            if f.kind == "dy" and f.power == 1:
+                companion[i, (f.lag - 1) * n_out + f.channel] += v
+    companion[n_out:, :-n_out] = np.eye(n_out * (lags - 1))
+    s = np.log(np.linalg.eigvals(companion).astype(complex)) / float(model.model_period)
+    modes = sorted((abs(x.imag) / (2 * np.pi), -x.real / abs(x)) for x in s if x.imag > 1e-9)
+    # below 0.1 Hz: real poles near z = 1 split by rounding, not oscillations
+    return ", ".join(f"{f:.2f} Hz ({z:.3f})" for f, z in modes if z < 0.3 and f > 0.1)
+
+
+def _print_modes() -> None:
+    preset = tuned_options("nampc")
+    scenarios = check_scenarios((0,))
+    keys = [key for line in check_lines((0,)) if "-> 1.0 kg" in line.key
+            for key in line.scenarios]
+    first = scenarios[keys[0]]
+    spec = _model_spec(Job(keys[0], "nampc", dict(first.kwargs)))
+    model = identify(**spec)
+    print("| model | lightly damped modes: frequency (damping ratio) |")
+    print("|---|---|")
+    print(f"| identified at 0.157 kg | {_modes(model, model.thetas)} |")
+    for key in keys:
+        ctrl = NampcController(copy.deepcopy(model), **preset)
+        taken: dict[int, list[np.ndarray]] = {}
+        step = ctrl.step
+
+        def taking_step(k: int, y: np.ndarray, reference: np.ndarray,
+                        ctrl: NampcController = ctrl, taken: dict = taken,
+                        step: Any = step) -> np.ndarray:
+            if k in (3999, 7999):
+                taken[k] = ctrl.thetas
+            return step(k, y, reference)
+
+        ctrl.step = taking_step  # type: ignore[method-assign]
+        run_scenario(ctrl, **scenarios[key].kwargs)
+        for k, when in ((3999, "4 s (the move's end)"), (7999, "8 s")):
+            print(f"| {key}: adapted by {when} | {_modes(model, taken[k])} |")
+    heavy = identify(**{**spec, "payload_hint": 1.0})
+    print(f"| identified at 1.0 kg (diagnostic) | {_modes(heavy, heavy.thetas)} |")
+
+
 def _number(value: Any) -> str:
     return "n/a" if value is None else f"{value:.3g}"
 
@@ -154,7 +212,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="*", type=_variant,
                         help="window=S, leak=S or record[=K] (repeat)")
+    parser.add_argument("--modes", action="store_true",
+                        help="print the models' lightly damped modes instead")
     args = parser.parse_args()
+    if args.modes:
+        _print_modes()
+        return
     preset = tuned_options("nampc")
     variants: list[tuple[str, type[NampcController], dict[str, Any]]] = [
         ("preset", NampcController, {}), *args.variants]
