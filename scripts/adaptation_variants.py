@@ -155,10 +155,14 @@ def _tuning_objective(cls: type[NampcController], options: dict[str, Any]) -> fl
 def _modes(model: Any, thetas: Any) -> str:
     """Lightly damped modes of the increment models' linear autoregression at ``thetas``:
     ``dy(k) = sum_l A_l dy(k - l) + ...`` over both outputs, as "f Hz (zeta)"."""
+    if any(target != "increment" for target in model.targets):
+        raise SystemExit("--modes reads increment models (the default structure) only")
     n_out = int(model.n_outputs)
-    parts = [[(parse_term(name, n_out, int(model.n_inputs))[0], float(v))
+    terms = [[(parse_term(name, n_out, int(model.n_inputs)), float(v))
               for name, v in zip(names, theta)]
              for names, theta in zip(model.structures, thetas)]
+    # the linear dy terms only: products and powers are left out
+    parts = [[(t[0], v) for t, v in p if len(t) == 1] for p in terms]
     lags = max((f.lag for p in parts for f, _ in p if f.kind == "dy"), default=1)
     companion = np.zeros((n_out * lags, n_out * lags))
     for i, p in enumerate(parts):
