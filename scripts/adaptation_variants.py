@@ -8,6 +8,10 @@ shipped preset, kept here and not in the package (none is the default):
   data at rest carries no excitation but the loop's own);
 - ``leak=S``: after every model step the estimates move back towards the identified ones,
   ``theta <- theta0 + (1 - S) (theta - theta0)`` (leakage, sigma-modification);
+- ``fallback=W``: the estimates return to the identified ones (and the covariance to
+  ``p0 I``) when, over the last ``W`` model steps, the adapted models' squared a-priori
+  errors sum to more than the identified models' on the same samples (a falsification test
+  of the adapted model);
 - ``record[=K]``: the RLS starts from the information of the identification record,
   ``P0 = K (Phi' Phi)^-1`` of the model's own training rows (``K = 1``, the default: it
   continues the batch least squares exactly; ``K > 1`` trusts the record as ``1/K`` of its
@@ -100,6 +104,56 @@ class Leakage(NampcController):
         return u
 
 
+class Fallback(NampcController):
+    """Back to the identified estimates when they predicted the last ``window`` model
+    samples better than the adapted ones (one-step a-priori errors, both outputs)."""
+
+    def __init__(self, model: Any, *, window: int, **options: Any) -> None:
+        self.window = int(window)
+        super().__init__(model, **options)
+        self._theta0 = [np.asarray(t, dtype=float) for t in self.model.thetas]
+        self._lag = max(int(s.max_lag) for s in self._structures)
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        rows = max(int(s.max_lag) for s in self._structures) + 1
+        self._ys = [np.asarray(y0, dtype=float)] * rows  # model samples
+        self._us = [np.zeros(2)] * rows  # the torque held after each
+        self._errors: list[tuple[float, float]] = []  # (adapted, identified) squared errors
+        self.error_log: list[tuple[np.ndarray, np.ndarray]] = []  # both errors, every step
+        self.fallbacks = 0
+
+    def _sample(self, y: np.ndarray) -> np.ndarray:
+        window = self._window.copy()
+        window[self._slot] = y
+        return window.mean(axis=0) if self.filter == "mean" else np.asarray(y, dtype=float)
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        model_step = self._counter % self.decimation == 0
+        sample = self._sample(y) if model_step else None
+        if sample is not None and self._counter > 0:
+            adapted = np.asarray(self._kernel.prediction_errors(sample))
+            ys, us = np.asarray(self._ys[-self._lag:]), np.asarray(self._us[-self._lag:])
+            es = np.zeros_like(ys)
+            identified = np.array([
+                sample[i] - ys[-1, i] - float(np.asarray(s.regressor(ys, us, es)) @ theta)
+                for i, (s, theta) in enumerate(zip(self._structures, self._theta0))])
+            self.error_log.append((adapted, identified))
+            self._errors = [*self._errors[-(self.window - 1):],
+                            (float(adapted @ adapted), float(identified @ identified))]
+            moved = any(not np.array_equal(t, t0) for t, t0 in zip(self.thetas, self._theta0))
+            if (moved and len(self._errors) == self.window
+                    and sum(a for a, _ in self._errors) > sum(b for _, b in self._errors)):
+                self._kernel.set_thetas(self._theta0, p0=self.rls_settings["p0"])
+                self.fallbacks += 1
+                self._errors = []
+        u = super().step(k, y, reference)
+        if sample is not None:
+            self._ys = [*self._ys[1:], sample]
+            self._us = [*self._us[1:], np.asarray(u, dtype=float)]
+        return u
+
+
 class RecordPrior(NampcController):
     """RLS started from the identification record's information, ``P0 = scale (Phi' Phi)^-1``."""
 
@@ -129,9 +183,11 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
         return text, ExcitationWindow, {"window": float(value)}
     if name == "leak":
         return text, Leakage, {"leak": float(value)}
+    if name == "fallback":
+        return text, Fallback, {"window": int(value)}
     if name == "record":
         return text, RecordPrior, {"scale": float(value)} if value else {}
-    raise argparse.ArgumentTypeError(f"expected window=S, leak=S or record[=K], got {text!r}")
+    raise argparse.ArgumentTypeError(f"expected window=S, leak=S, fallback=W or record[=K], got {text!r}")
 
 
 def _tuning_objective(cls: type[NampcController], options: dict[str, Any]) -> float:
@@ -215,7 +271,7 @@ def main() -> None:
     """Run the preset and every prototype; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="*", type=_variant,
-                        help="window=S, leak=S or record[=K] (repeat)")
+                        help="window=S, leak=S, fallback=W or record[=K] (repeat)")
     parser.add_argument("--modes", action="store_true",
                         help="print the models' lightly damped modes instead")
     args = parser.parse_args()

@@ -109,3 +109,19 @@ def test_record_prior_is_the_fits_own_information(model):
     scaled = script.RecordPrior(model, scale=100.0, **tuned_options("nampc"))
     np.testing.assert_allclose(np.asarray(scaled.kernel.covariances[0]),
                                100.0 * np.asarray(ctrl.kernel.covariances[0]), rtol=1e-9)
+
+
+
+def test_fallback_predicts_with_the_identified_model_as_the_kernel_does(model):
+    # with the adaptation off the kernel's estimates stay the identified ones, so the
+    # prototype's own one-step errors (from its sample and torque histories) must equal the
+    # kernel's a-priori errors at every model step: its histories are the kernel's
+    script = _script()
+    ctrl = script.Fallback(model, window=10, **{**tuned_options("nampc"), "adapt": False})
+    _run(ctrl)
+    assert len(ctrl.error_log) == RUN["duration"] / (ctrl.decimation * float(model.tick))
+    scale = max(float(np.abs(a).max()) for a, _ in ctrl.error_log)
+    assert scale > 0.0
+    for adapted, identified in ctrl.error_log:
+        np.testing.assert_allclose(identified, adapted, rtol=0, atol=1e-9 * scale)
+    assert ctrl.fallbacks == 0  # nothing to fall back from
