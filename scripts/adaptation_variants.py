@@ -12,6 +12,11 @@ shipped preset, kept here and not in the package (none is the default):
   ``p0 I``) when, over the last ``W`` model steps, the adapted models' squared a-priori
   errors sum to more than the identified models' on the same samples (a falsification test
   of the adapted model);
+- ``probe=A``: for 1 s from the first RLS update, a multisine of amplitude ``A`` rad per
+  component (6, 8 and 10 Hz, around the flexible modes) is added to the link-2 reference the
+  controller tracks, so that its own torques excite the modes the RLS has to learn
+  (excitation through the set point; the torques stay the kernel's own, so its input
+  history is the applied one);
 - ``record[=K]``: the RLS starts from the information of the identification record,
   ``P0 = K (Phi' Phi)^-1`` of the model's own training rows (``K = 1``, the default: it
   continues the batch least squares exactly; ``K > 1`` trusts the record as ``1/K`` of its
@@ -154,6 +159,36 @@ class Fallback(NampcController):
         return u
 
 
+class ReferenceProbe(NampcController):
+    """A multisine on the link-2 reference for ``duration`` s from the first RLS update."""
+
+    FREQUENCIES_HZ = (6.0, 8.0, 10.0)
+
+    def __init__(self, model: Any, *, amplitude: float, duration: float = 1.0,
+                 **options: Any) -> None:
+        self.amplitude, self.duration = float(amplitude), float(duration)
+        super().__init__(model, **options)
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        self._probe_from: int | None = None
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        if self._probe_from is None and self.updates > 0:
+            self._probe_from = self._counter
+        ref = np.asarray(reference, dtype=float)
+        if self._probe_from is not None:
+            # reference[i] is r(t_{k+1+i}); the probe's time runs from its start
+            t = (self._counter + 1 + np.arange(ref.shape[0]) - self._probe_from) * self._dt
+            on = t < self.duration
+            if on.any():
+                probe = sum(np.sin(2 * np.pi * f * t + i)
+                            for i, f in enumerate(self.FREQUENCIES_HZ))
+                ref = ref.copy()
+                ref[:, 1] += self.amplitude * probe * on
+        return super().step(k, y, ref)
+
+
 class RecordPrior(NampcController):
     """RLS started from the identification record's information, ``P0 = scale (Phi' Phi)^-1``."""
 
@@ -185,9 +220,11 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
         return text, Leakage, {"leak": float(value)}
     if name == "fallback":
         return text, Fallback, {"window": int(value)}
+    if name == "probe":
+        return text, ReferenceProbe, {"amplitude": float(value)}
     if name == "record":
         return text, RecordPrior, {"scale": float(value)} if value else {}
-    raise argparse.ArgumentTypeError(f"expected window=S, leak=S, fallback=W or record[=K], got {text!r}")
+    raise argparse.ArgumentTypeError(f"expected window=S, leak=S, fallback=W, probe=A or record[=K], got {text!r}")
 
 
 def _tuning_objective(cls: type[NampcController], options: dict[str, Any]) -> float:
@@ -271,7 +308,7 @@ def main() -> None:
     """Run the preset and every prototype; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="*", type=_variant,
-                        help="window=S, leak=S, fallback=W or record[=K] (repeat)")
+                        help="window=S, leak=S, fallback=W, probe=A or record[=K] (repeat)")
     parser.add_argument("--modes", action="store_true",
                         help="print the models' lightly damped modes instead")
     args = parser.parse_args()

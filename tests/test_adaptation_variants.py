@@ -48,6 +48,8 @@ def test_neutral_prototypes_are_the_preset(model):
     assert ctrl.updates > 0  # the comparison covers adapting model steps
     torque, _ = _run(script.ExcitationWindow(model, window=math.inf, **preset))
     assert np.array_equal(torque, plain)
+    torque, _ = _run(script.ReferenceProbe(model, amplitude=0.0, **preset))
+    assert np.array_equal(torque, plain)
     # no leakage: the estimates are written back unchanged (to rounding: theta0 + (theta -
     # theta0)); the covariance and the histories are untouched
     torque, _ = _run(script.Leakage(model, leak=0.0, **preset))
@@ -125,3 +127,14 @@ def test_fallback_predicts_with_the_identified_model_as_the_kernel_does(model):
     for adapted, identified in ctrl.error_log:
         np.testing.assert_allclose(identified, adapted, rtol=0, atol=1e-9 * scale)
     assert ctrl.fallbacks == 0  # nothing to fall back from
+
+
+def test_reference_probe_starts_at_the_first_update(model):
+    script = _script()
+    preset = tuned_options("nampc")
+    plain, _ = _run(NampcController(model, **preset))
+    first = next(k for k, u in _updates_by_tick(NampcController(model, **preset)) if u > 0)
+    torque, _ = _run(script.ReferenceProbe(model, amplitude=1e-4, **preset))
+    # the same loop up to the first update, a probed one from there
+    assert np.array_equal(torque[:first], plain[:first])
+    assert not np.array_equal(torque[first:], plain[first:])
