@@ -22,14 +22,14 @@ shipped preset, kept here and not in the package (none is the default):
   continues the batch least squares exactly; ``K > 1`` trusts the record as ``1/K`` of its
   samples) instead of from ``p0 I``.
 
+For each it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
+0.05 mm; link-2 max error; stability) and the tuning objective ``J`` of
+:mod:`tlfm_rs.tuning` (the four tuning scenarios, the noise one over its three seeds).
+
 ``--modes`` prints instead the lightly damped modes (damping ratio below 0.3) of the models'
 linear part: identified at 0.157 kg, as the preset's RLS has adapted it by the end of the move
 (4 s) and of the run (8 s) of each 1.0 kg switch line, and identified at 1.0 kg (a diagnostic
 no rig has before the switch).
-
-For each it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
-0.05 mm; link-2 max error; stability) and the tuning objective ``J`` of
-:mod:`tlfm_rs.tuning` (the four tuning scenarios, the noise one over its three seeds).
 
     PYTHONPATH=python python scripts/adaptation_variants.py window=0.3 leak=0.1 record record=100
     PYTHONPATH=python python scripts/adaptation_variants.py --modes
