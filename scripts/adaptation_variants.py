@@ -117,11 +117,11 @@ class Fallback(NampcController):
         self.window = int(window)
         super().__init__(model, **options)
         self._theta0 = [np.asarray(t, dtype=float) for t in self.model.thetas]
-        self._lag = max(int(s.max_lag) for s in self._structures)
 
     def _start(self, y0: np.ndarray) -> None:
         super()._start(y0)
-        rows = max(int(s.max_lag) for s in self._structures) + 1
+        # the regressors' reach: the last max_lag model samples and torques
+        rows = max(int(s.max_lag) for s in self._structures)
         self._ys = [np.asarray(y0, dtype=float)] * rows  # model samples
         self._us = [np.zeros(2)] * rows  # the torque held after each
         self._errors: list[tuple[float, float]] = []  # (adapted, identified) squared errors
@@ -138,7 +138,7 @@ class Fallback(NampcController):
         sample = self._sample(y) if model_step else None
         if sample is not None and self._counter > 0:
             adapted = np.asarray(self._kernel.prediction_errors(sample))
-            ys, us = np.asarray(self._ys[-self._lag:]), np.asarray(self._us[-self._lag:])
+            ys, us = np.asarray(self._ys), np.asarray(self._us)
             es = np.zeros_like(ys)
             identified = np.array([
                 sample[i] - ys[-1, i] - float(np.asarray(s.regressor(ys, us, es)) @ theta)
@@ -228,7 +228,9 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
 
 
 def _tuning_objective(cls: type[NampcController], options: dict[str, Any]) -> float:
-    """``J`` of :mod:`tlfm_rs.tuning` (mm) for the prototype ``cls`` at ``options``."""
+    """``J`` of :mod:`tlfm_rs.tuning` (mm) for the prototype ``cls`` at ``options``: the loop of
+    :func:`tlfm_rs.tuning.evaluate`, which builds its controllers from the registry, with the
+    prototype built here instead."""
     values = []
     for key, kw in TUNING_SCENARIOS.items():
         kw = {**kw, "duration": TUNING_DURATION}

@@ -113,7 +113,6 @@ def test_record_prior_is_the_fits_own_information(model):
                                100.0 * np.asarray(ctrl.kernel.covariances[0]), rtol=1e-9)
 
 
-
 def test_fallback_predicts_with_the_identified_model_as_the_kernel_does(model):
     # with the adaptation off the kernel's estimates stay the identified ones, so the
     # prototype's own one-step errors (from its sample and torque histories) must equal the

@@ -25,9 +25,9 @@ with ``rms_torque_nm = sqrt(mean(τ1² + τ2²))`` of the applied torque and ``s
 of :meth:`tlfm_rs.scenario.ScenarioResult.metrics`; a run that raises a library error counts
 as ``FAILED_PENALTY``.  A controller may add a design check (``design_check``: PD and PD+FF
 require a stable closed loop linearised about the target at 0-1 kg in steps of 0.1 kg); a
-trial failing it scores ``UNSTABLE_PENALTY`` per scenario without running.  The first trials of every study are
-the controller's class defaults and its current preset (``warm_start``), so a tuned preset is
-never worse than either on the tuning objective.
+trial failing it scores ``UNSTABLE_PENALTY`` per scenario without running.  The first trials
+of every study are the controller's class defaults and its current preset (``warm_start``),
+so a tuned preset is never worse than either on the tuning objective.
 
 The study lives in a file (Optuna journal storage), so an interrupted ``tlfm-rs tune`` resumes
 where it stopped.  The best settings go to a presets file (the package's ``tuned.json`` by
@@ -336,6 +336,7 @@ def tune(
         raise SettingError("tuning needs Optuna: pip install 'tlfm-rs[tune]'") from None
     from tlfm_rs import __version__
     from tlfm_rs.controllers import model_options as own_model_options
+    from tlfm_rs.report.jobs import check_model_options
 
     key = str(name).strip().lower()
     space = search_space(key)
@@ -349,8 +350,6 @@ def tune(
         raise SettingError(f"duration must be positive and cover the last payload switch "
                            f"(at {last_switch:g} s), got {duration!r}")
     runs = {k: {**v, "duration": float(duration)} for k, v in chosen.items()}
-    from tlfm_rs.report.jobs import check_model_options
-
     extra_model = check_model_options(key, model_options) if model_options else {}
     stream = sys.stderr if progress is None else progress
     path = Path(storage) if storage is not None else Path(f"tune-{key}.journal")
