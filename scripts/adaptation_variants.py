@@ -1,8 +1,14 @@
 """Prototype changes of NAMPC's online adaptation, on the 1.0 kg switch lines and the tuning
-objective (docs/nampc.md, "Known limits").
+objective (docs/nampc.md, "Adaptation while the reference moves" and "Known limits").
 
 Each prototype is a subclass of :class:`tlfm_rs.controllers.nampc.NampcController` at the
 shipped preset, kept here and not in the package (none is the default):
+
+- ``rest=W``: the updates go on for ``W`` s after the reference comes to rest, then the
+  estimates return to the identified ones (covariance ``p0 I``) and no update runs until the
+  reference moves again (``rest=0``: the RLS adapts only while the reference moves);
+- ``restore=W``: ``W`` s after the reference comes to rest the estimates return to the
+  identified ones once, and the updates go on (the dead zone decides);
 
 - ``window=W``: no RLS update more than ``W`` s after the reference last moved (closed-loop
   data at rest carries no excitation but the loop's own);
@@ -17,21 +23,30 @@ shipped preset, kept here and not in the package (none is the default):
   controller tracks, so that its own torques excite the modes the RLS has to learn
   (excitation through the set point; the torques stay the kernel's own, so its input
   history is the applied one);
+- ``torque=A1,A2``: for 1 s from the first RLS update, a multisine of amplitude ``A1`` /
+  ``A2`` N m per component (6, 7.5, 9 and 10.5 Hz) is added to each joint's torque and to the
+  kernel's input history (written into its state: the RLS regresses on the applied torque);
 - ``record[=K]``: the RLS starts from the information of the identification record,
   ``P0 = K (Phi' Phi)^-1`` of the model's own training rows (``K = 1``, the default: it
   continues the batch least squares exactly; ``K > 1`` trusts the record as ``1/K`` of its
   samples) instead of from ``p0 I``.
 
-For each it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
+For the preset and each prototype it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
 0.05 mm; link-2 max error; stability) and the tuning objective ``J`` of
 :mod:`tlfm_rs.tuning` (the four tuning scenarios, the noise one over its three seeds).
+
+``--survey`` runs the preset and the prototypes instead on :data:`SURVEY`, payload changes
+in the middle of a move beyond the acceptance grid, up and down (late link-2 deflection from
+2 s after the move, link-2 max error, stability), each on a model identified at the payload
+the run starts with, and the baselines NAC, PD+FF and STC at their presets beside them.
 
 ``--modes`` prints instead the lightly damped modes (damping ratio below 0.3) of the models'
 linear part: identified at 0.157 kg, as the preset's RLS has adapted it by the end of the move
 (4 s) and of the run (8 s) of each 1.0 kg switch line, and identified at 1.0 kg (a diagnostic
 no rig has before the switch).
 
-    PYTHONPATH=python python scripts/adaptation_variants.py window=0.3 leak=0.1 record record=100
+    PYTHONPATH=python python scripts/adaptation_variants.py rest=0.5 restore=0.5 leak=0.1 record
+    PYTHONPATH=python python scripts/adaptation_variants.py --survey rest=0
     PYTHONPATH=python python scripts/adaptation_variants.py --modes
 """
 
@@ -40,10 +55,12 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
 from tlfm_rs.backend import kernels
+from tlfm_rs.controllers import make_controller
 from tlfm_rs.controllers.nampc import NampcController
 from tlfm_rs.provider import identify
 from tlfm_rs.report import Job
@@ -60,6 +77,69 @@ from tlfm_rs.tuning import (
     objective_value,
     tuned_options,
 )
+
+_PAPER_MOVE = {"td": 4.0, "duration": 8.0}  # the paper's target, (pi/4, pi/6) rad
+_TUNING_MOVE = {"target": (0.6, 0.3), "td": 3.0, "duration": 7.0}
+
+#: Label -> ``run_scenario`` keywords: mid-move payload changes beyond the acceptance grid
+#: (whose changes are all increases from 0.157 kg), ideal sensors.
+SURVEY: dict[str, dict[str, Any]] = {
+    "0.157 -> 0.8 kg at 3 s": {"payload": 0.157, "payload_switch": (3.0, 0.8), **_PAPER_MOVE},
+    "0.157 -> 1.0 kg at 3.5 s": {"payload": 0.157, "payload_switch": (3.5, 1.0), **_PAPER_MOVE},
+    "0.457 -> 0.157 kg at 2 s": {"payload": 0.457, "payload_switch": (2.0, 0.157),
+                                 **_PAPER_MOVE},
+    "1.0 -> 0.157 kg at 2 s": {"payload": 1.0, "payload_switch": (2.0, 0.157), **_PAPER_MOVE},
+    "0.457 -> 0.05 kg at 1 s": {"payload": 0.457, "payload_switch": (1.0, 0.05), **_PAPER_MOVE},
+    "0.25 -> 0.6 kg at 1 s, tuning move": {"payload": 0.25, "payload_switch": (1.0, 0.6),
+                                           **_TUNING_MOVE},
+    "0.25 -> 0.9 kg at 2.2 s, tuning move": {"payload": 0.25, "payload_switch": (2.2, 0.9),
+                                             **_TUNING_MOVE},
+    "0.3 -> 0.05 kg at 1.5 s, tuning move": {"payload": 0.3, "payload_switch": (1.5, 0.05),
+                                             **_TUNING_MOVE},
+}
+
+
+class RestWindow(NampcController):
+    """Updates for ``window`` s after the reference comes to rest; then the identified
+    estimates (``p0 I``) and no update until the reference moves again (with
+    ``restore_only``: the identified estimates once, and the updates go on)."""
+
+    def __init__(self, model: Any, *, window: float, restore_only: bool = False,
+                 **options: Any) -> None:
+        self.window, self.restore_only = float(window), bool(restore_only)
+        super().__init__(model, **options)
+        self._theta0 = [np.asarray(t, dtype=float).copy() for t in self.model.thetas]
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        self._last_r: tuple[float, ...] | None = None
+        self._moved_at = 0
+        self._resting = True  # past the window since the reference last moved
+        self._updates_at_restore = 0  # `updates` when the estimates were last identified
+        self.restores = 0
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        m = self.decimation
+        if self._counter % m == 0:
+            r = np.asarray(reference, dtype=float)[:m].mean(axis=0)
+            r_now = tuple(r.tolist())
+            if self._last_r is not None and r_now != self._last_r:
+                self._moved_at, self._resting = self._counter, False
+            self._last_r = r_now
+            if not self._resting and (self._counter - self._moved_at) * self._dt > self.window:
+                self._resting = True
+                if self.updates > self._updates_at_restore:
+                    self._kernel.set_thetas(self._theta0, p0=self.rls_settings["p0"])
+                    self._updates_at_restore = self.updates
+                    self.restores += 1
+        return super().step(k, y, reference)
+
+    def _gate(self, errors: np.ndarray) -> None:
+        if self._resting and not self.restore_only:
+            self._kernel.adapt = False
+            self.skipped += 1
+            return
+        super()._gate(errors)
 
 
 class ExcitationWindow(NampcController):
@@ -189,6 +269,48 @@ class ReferenceProbe(NampcController):
         return super().step(k, y, ref)
 
 
+class TorqueProbe(NampcController):
+    """A multisine added to the torques for ``duration`` s from the first RLS update."""
+
+    FREQUENCIES_HZ = (6.0, 7.5, 9.0, 10.5)
+
+    def __init__(self, model: Any, *, amplitude: tuple[float, float], duration: float = 1.0,
+                 **options: Any) -> None:
+        self.amplitude = np.asarray(amplitude, dtype=float)
+        self.duration = float(duration)
+        super().__init__(model, **options)
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        self._probe_from: int | None = None
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        model_step = self._counter % self.decimation == 0
+        u = super().step(k, y, reference)
+        if not model_step:
+            return u
+        if self._probe_from is None and self.updates > 0:
+            self._probe_from = self._counter - 1
+        if self._probe_from is None:
+            return u
+        t = (self._counter - 1 - self._probe_from) * self._dt
+        if t >= self.duration:
+            return u
+        probe = np.array([sum(np.sin(2 * np.pi * f * t + i + 1.3 * j)
+                              for i, f in enumerate(self.FREQUENCIES_HZ)) for j in range(2)])
+        applied = [float(v) for v in np.asarray(u) + self.amplitude * probe]
+        # the kernel holds `applied` until the next model step and regresses on it: both are
+        # in its state (`held`, and the newest row of the input ring)
+        state = self._kernel.__reduce__()[1][0]
+        state["held"] = applied
+        ring = state["u_ring"]
+        width = len(applied)
+        row = (ring["head"] - 1) % (len(ring["data"]) // width)
+        ring["data"] = [*ring["data"][:row * width], *applied, *ring["data"][(row + 1) * width:]]
+        self._kernel = type(self._kernel)._from_state(state)
+        return np.asarray(applied)
+
+
 class RecordPrior(NampcController):
     """RLS started from the identification record's information, ``P0 = scale (Phi' Phi)^-1``."""
 
@@ -214,6 +336,10 @@ class RecordPrior(NampcController):
 
 def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
     name, _, value = text.partition("=")
+    if name == "rest":
+        return text, RestWindow, {"window": float(value)}
+    if name == "restore":
+        return text, RestWindow, {"window": float(value), "restore_only": True}
     if name == "window":
         return text, ExcitationWindow, {"window": float(value)}
     if name == "leak":
@@ -222,9 +348,15 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
         return text, Fallback, {"window": int(value)}
     if name == "probe":
         return text, ReferenceProbe, {"amplitude": float(value)}
+    if name == "torque":
+        a1, a2 = (float(v) for v in value.split(","))
+        return text, TorqueProbe, {"amplitude": (a1, a2)}
     if name == "record":
         return text, RecordPrior, {"scale": float(value)} if value else {}
-    raise argparse.ArgumentTypeError(f"expected window=S, leak=S, fallback=W, probe=A or record[=K], got {text!r}")
+    raise argparse.ArgumentTypeError(
+        "expected rest=S, restore=S, window=S, leak=S, fallback=W, probe=A, torque=A1,A2 or "
+        "record[=K], "
+        f"got {text!r}")
 
 
 def _tuning_objective(cls: type[NampcController], options: dict[str, Any]) -> float:
@@ -302,6 +434,36 @@ def _print_modes() -> None:
     print(f"| identified at 1.0 kg (diagnostic) | {_modes(heavy, heavy.thetas)} |")
 
 
+def _cell(m: dict[str, Any]) -> str:
+    """A run's late deflection / link-2 max error (mm) and, if so, its instability."""
+    late = "n/a" if math.isnan(m["late_deflection_mm"]) else f"{m['late_deflection_mm']:.3g}"
+    return (f"{late} / {m['link2_max_mm']:.3g}"
+            + ("" if m["stable"] else f", UNSTABLE (growth {_number(m['growth_ratio'])})"))
+
+
+def _print_survey(variants: list[tuple[str, type[NampcController], dict[str, Any]]],
+                  presets: str | None = None) -> None:
+    preset = tuned_options("nampc", presets)
+    print("| variant | " + " | ".join(SURVEY) + " |")
+    print("|---|" + "---|" * len(SURVEY))
+    for label, cls, extra in variants:
+        cells = []
+        for key, kw in SURVEY.items():
+            spec = _model_spec(Job(key, "nampc", dict(kw)))
+            model = copy.deepcopy(identify(**spec))
+            cells.append(_cell(measure(run_scenario(cls(model, **{**preset, **extra}), **kw))))
+        print(f"| {label} | " + " | ".join(cells) + " |", flush=True)
+    for name in ("nac", "pdff", "stc"):
+        cells = []
+        for key, kw in SURVEY.items():
+            model = identify(**_model_spec(Job(key, name, dict(kw))))
+            ctrl = make_controller(name, model=model, payload_hint=kw["payload"],
+                                   preset=presets or True)
+            cells.append(_cell(measure(run_scenario(ctrl, **kw))))
+        print(f"| {name.upper().replace('PDFF', 'PD+FF')} (preset) | " + " | ".join(cells) + " |",
+              flush=True)
+
+
 def _number(value: Any) -> str:
     return "n/a" if value is None else f"{value:.3g}"
 
@@ -310,7 +472,13 @@ def main() -> None:
     """Run the preset and every prototype; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="*", type=_variant,
-                        help="window=S, leak=S, fallback=W, probe=A or record[=K] (repeat)")
+                        help="rest=S, restore=S, window=S, leak=S, fallback=W, probe=A, "
+                             "torque=A1,A2 or record[=K] (repeat)")
+    parser.add_argument("--survey", action="store_true",
+                        help="run the payload changes of SURVEY instead (no tuning objective)")
+    parser.add_argument("--presets", metavar="FILE",
+                        help="with --survey: every controller's preset from FILE (a presets "
+                             "file written by tlfm_rs.tuning.tune)")
     parser.add_argument("--modes", action="store_true",
                         help="print the models' lightly damped modes instead")
     args = parser.parse_args()
@@ -320,6 +488,9 @@ def main() -> None:
     preset = tuned_options("nampc")
     variants: list[tuple[str, type[NampcController], dict[str, Any]]] = [
         ("preset", NampcController, {}), *args.variants]
+    if args.survey:
+        _print_survey(variants, args.presets)
+        return
     scenarios = check_scenarios((0,))
     keys = [key for line in check_lines((0,)) if "-> 1.0 kg" in line.key
             for key in line.scenarios]
@@ -335,7 +506,7 @@ def main() -> None:
             m = measure(run_scenario(cls(model, **options), **s.kwargs))
             cells.append(f"{m['late_deflection_mm']:.3g} mm late, {m['link2_max_mm']:.3g} mm max"
                          + ("" if m["stable"] else f", UNSTABLE (growth {_number(m['growth_ratio'])})"))
-        print(f"| {label} | {_tuning_objective(cls, options):.4f} | " + " | ".join(cells) + " |",
+        print(f"| {label} | {_tuning_objective(cls, options):.5f} | " + " | ".join(cells) + " |",
               flush=True)
 
 

@@ -137,3 +137,68 @@ def test_reference_probe_starts_at_the_first_update(model):
     # the same loop up to the first update, a probed one from there
     assert np.array_equal(torque[:first], plain[:first])
     assert not np.array_equal(torque[first:], plain[first:])
+
+
+def test_rest_window_adapts_only_while_the_reference_moves(model):
+    script = _script()
+    preset = tuned_options("nampc")
+    ctrl = script.RestWindow(model, window=0.0, **preset)
+    dt = float(model.tick)
+    rest_from = RUN["td"] + 2 * ctrl.decimation * dt
+    counted = _updates_by_tick(ctrl)
+    during = [u for k, u in counted if k * dt < RUN["td"]]
+    at_rest = [u for k, u in counted if k * dt >= rest_from]
+    assert during[-1] > 0 and at_rest[0] == at_rest[-1] == during[-1]
+    # the move's estimates are dropped once the reference rests: the identified ones, p0 I
+    assert ctrl.restores == 1
+    for theta, theta0, cov in zip(ctrl.thetas, model.thetas, ctrl.kernel.covariances):
+        np.testing.assert_array_equal(theta, theta0)
+        np.testing.assert_array_equal(cov, preset["p0"] * np.eye(len(theta0)))
+    # restore_only: the same restore, and the dead zone goes on deciding (the plain loop's
+    # updates at rest)
+    again = script.RestWindow(model, window=0.0, restore_only=True, **preset)
+    counted = _updates_by_tick(again)
+    at_rest = [u for k, u in counted if k * dt >= rest_from]
+    assert again.restores == 1 and at_rest[-1] > at_rest[0]
+
+
+def test_torque_probe_is_applied_and_regressed_on(model):
+    script = _script()
+    preset = tuned_options("nampc")
+    plain, _ = _run(NampcController(model, **preset))
+    # a zero probe: the kernel rebuilt from its state at every model step changes nothing
+    torque, _ = _run(script.TorqueProbe(model, amplitude=(0.0, 0.0), **preset))
+    assert np.array_equal(torque, plain)
+    ctrl = script.TorqueProbe(model, amplitude=(2e-3, 5e-4), **preset)
+    torque, _ = _run(ctrl)
+    first = ctrl._probe_from
+    assert first is not None
+    assert np.array_equal(torque[:first], plain[:first])
+    m = ctrl.decimation
+    probed = torque[first:first + round(ctrl.duration / float(model.tick))]
+    # held over each model period, and not the plain loop's
+    blocks = probed[: len(probed) // m * m].reshape(-1, m, 2)
+    assert np.all(blocks == blocks[:, :1, :])
+    assert not np.allclose(probed, plain[first:first + len(probed)], rtol=0, atol=1e-4)
+    # at a probed model step the kernel's input history holds the applied torque, not the
+    # one it solved for: the RLS regresses on what the arm got
+    again = script.TorqueProbe(model, amplitude=(2e-3, 5e-4), **preset)
+    seen = []
+    step = again.step
+
+    def spying_step(k, y, reference):
+        u = step(k, y, reference)
+        if again._probe_from is not None and (k - again._probe_from) % m == 0 and len(seen) < 5:
+            state = again.kernel.__reduce__()[1][0]
+            ring = state["u_ring"]
+            row = (ring["head"] - 1) % (len(ring["data"]) // 2)
+            seen.append((np.asarray(u), np.asarray(ring["data"][2 * row:2 * row + 2]),
+                         np.asarray(again.kernel.last_solution.u)))
+        return u
+
+    again.step = spying_step
+    _run(again)
+    assert len(seen) == 5
+    for applied, recorded, solved in seen[1:]:
+        np.testing.assert_array_equal(recorded, applied)
+        assert not np.allclose(applied, solved, rtol=0, atol=1e-6)

@@ -1,16 +1,25 @@
 """Known limits of NAMPC's default beyond the acceptance grid (docs/nampc.md, "Known limits").
 
 Each is a strict expected failure of what a user would want, with the measured shortfall as its
-reason (``scripts/fast_switch_map.py``): a method that comes to hold it turns the test into a
-failure until the limit is taken out of the docs and the README.
+reason (``scripts/fast_switch_map.py``, ``scripts/adaptation_variants.py --survey``): a method
+that comes to hold it turns the test into a failure until the limit is taken out of the docs
+and the README.
 """
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import pytest
 from tlfm_rs.controllers import make_controller, model_options
 from tlfm_rs.identification import identify_model
+from tlfm_rs.provider import identify
+from tlfm_rs.report import Job
+from tlfm_rs.report.jobs import _model_spec
 from tlfm_rs.scenario import run_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
 
 #: (move time s, switch time s, payload after it kg) -> the preset's measured shortfall there
 FAST_SWITCHES = {
@@ -44,3 +53,33 @@ def test_the_class_defaults_hold_the_same_moves(model):
         metrics = run_scenario(ctrl, payload=0.157, td=td, duration=td + 4.0,
                                payload_switch=(at, to)).metrics()
         assert metrics["stable"], (td, at, to, metrics["unstable_because"])
+
+
+#: Payload changes of ``adaptation_variants.SURVEY`` (beyond the grid) where the preset goes
+#: unstable -> its measured shortfall.
+SURVEY_SHORTFALLS = {
+    "0.157 -> 1.0 kg at 3.5 s": "unstable (growth 6.53); NAC, PD+FF stable",
+    "0.457 -> 0.05 kg at 1 s": "diverges (link-2 max error 33 mm); NAC too, PD+FF and STC stable",
+    "0.25 -> 0.9 kg at 2.2 s, tuning move": "unstable (growth 4.45); NAC, PD+FF stable",
+}
+
+
+def _survey():
+    spec = importlib.util.spec_from_file_location(
+        "adaptation_variants", ROOT / "scripts" / "adaptation_variants.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.SURVEY
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", [
+    pytest.param(key, marks=pytest.mark.xfail(strict=True, reason=reason), id=key)
+    for key, reason in SURVEY_SHORTFALLS.items()])
+def test_the_preset_holds_a_payload_change_beyond_the_grid(key):
+    kw = _survey()[key]
+    model = identify(**_model_spec(Job(key, "nampc", dict(kw))))
+    ctrl = make_controller("nampc", model=model, payload_hint=kw["payload"])
+    metrics = run_scenario(ctrl, **kw).metrics()
+    assert metrics["stable"], metrics["unstable_because"]

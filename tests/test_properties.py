@@ -27,7 +27,7 @@ from hypothesis import HealthCheck, assume, currently_in_test_context, event, gi
 from hypothesis import strategies as st
 from hypothesis.errors import InvalidArgument
 from tlfm_rs import reference as ref
-from tlfm_rs.errors import TlfmError
+from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError, TlfmError
 
 try:
     core = importlib.import_module("tlfm_rs._core")
@@ -597,6 +597,59 @@ def test_controller_prediction_errors_validate_y(lib):
     # increment target y1 - y1(k-1) and level target y2, both against the history at reset
     e = kernel.prediction_errors([0.3, 0.5])
     np.testing.assert_allclose(e, [0.3 - 0.1 - 0.5 * 0.1, 0.5 - 0.4 * 0.2], rtol=0, atol=1e-15)
+
+
+def test_controller_set_thetas_is_the_same_in_both_kernels():
+    """``set_thetas`` of the compiled kernel and its twin: the same estimates and covariances
+    after a valid call, the same kind of error and no change after a bad one; the next ticks
+    agree."""
+    rust("NampcKernel")
+    specs = (
+        {"terms": ["y1[k-1]", "u1[k-1]"], "output": 0, "n_outputs": 2, "n_inputs": 2,
+         "target": "increment"},
+        {"terms": ["y2[k-1]", "u2[k-1]", "u1[k-1]"], "output": 1, "n_outputs": 2,
+         "n_inputs": 2, "target": "level"},
+    )  # fmt: skip
+    thetas = [np.array([0.5, 0.1]), np.array([0.4, 0.2, -0.1])]
+    kernels = [module.NampcKernel([build(module, s) for s in specs], thetas, horizon=3, moves=1,
+                                  decimation=2, p0=10.0)
+               for module in (core, ref)]
+    rng = np.random.default_rng(3)
+    ys = np.cumsum(rng.normal(scale=0.02, size=(12, 2)), axis=0)
+    reference = np.full((3, 2), 0.1)
+    for kernel in kernels:
+        kernel.reset([0.0, 0.0])
+        for y in ys[:6]:
+            kernel.tick(y, reference)
+    new = [np.array([0.3, 0.05]), np.array([0.2, 0.1, 0.05])]
+    bad_calls = [
+        ({"thetas": new[:1]}, ShapeError),  # one vector for two models
+        ({"thetas": [new[0], np.array([0.2, 0.1])]}, ShapeError),  # a short vector
+        ({"thetas": [new[0], np.array([0.2, np.nan, 0.0])]}, NonFiniteError),
+        ({"thetas": new, "p0": [1.0]}, ShapeError),  # one p0 for two models
+        ({"thetas": new, "p0": -1.0}, SettingError),
+        ({"thetas": new, "p0": [1.0, -np.eye(3)]}, SettingError),  # not positive definite
+    ]
+    for kernel in kernels:
+        before = _state(kernel)
+        for kw, error in bad_calls:
+            with pytest.raises(error):
+                kernel.set_thetas(kw["thetas"], **({"p0": kw["p0"]} if "p0" in kw else {}))
+            assert_same_state(_state(kernel), before, f"after a rejected set_thetas({kw})")
+    for kernel in kernels:
+        kernel.set_thetas(new, p0=[2.0, 3.0 * np.eye(3)])
+    for kernel in kernels:
+        for got, want in zip(kernel.thetas, new):
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(kernel.covariances[0], 2.0 * np.eye(2))
+        np.testing.assert_array_equal(kernel.covariances[1], 3.0 * np.eye(3))
+    for y in ys[6:]:
+        out = [np.asarray(kernel.tick(y, reference)) for kernel in kernels]
+        np.testing.assert_allclose(out[0], out[1], rtol=1e-12, atol=1e-15)
+    for a, b in zip(*(kernel.thetas for kernel in kernels)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    # the RLS went on from the estimates set
+    assert not np.array_equal(kernels[0].thetas[0], new[0])
 
 
 def _old_loop_errors(loop, y_hist, u_hist, e_hist, sample):

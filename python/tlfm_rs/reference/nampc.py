@@ -25,7 +25,7 @@ from typing import Union
 import numpy as np
 
 from tlfm_rs._validate import as_matrix, as_vector, flag, integer, per_channel
-from tlfm_rs.errors import NonFiniteError, SettingError
+from tlfm_rs.errors import NonFiniteError, SettingError, ShapeError
 from tlfm_rs.reference.moves import check_moves, input_trajectory, move_sensitivity
 from tlfm_rs.reference.narmax import NarmaxStructure, NarmaxSystem
 from tlfm_rs.reference.qp import QpFailure, solve_qp
@@ -517,6 +517,37 @@ class NampcKernel:
         return self._nampc
 
     # -------------------------------------------------------------- operation
+    def set_thetas(
+        self,
+        thetas: Sequence[np.ndarray],
+        *,
+        p0: float | Sequence[float | np.ndarray] | None = None,
+    ) -> None:
+        """Replace every model's estimate and, with ``p0``, its covariance (one number for all,
+        or one number or matrix per model); the histories are kept.
+
+        Raises
+        ------
+        ShapeError, NonFiniteError, SettingError
+            On a wrong-length or non-finite estimate or a bad ``p0``; nothing changes then.
+        """
+        thetas = self._system._check_thetas(thetas)
+        trial = [copy.deepcopy(r) for r in self._rls]
+        if p0 is not None:
+            entries = [p0] * len(trial) if np.isscalar(p0) else list(p0)
+            if len(entries) != len(trial):
+                raise ShapeError(
+                    f"p0 has {len(entries)} entries, expected {len(trial)} (one per model)"
+                )
+            for i, (r, p) in enumerate(zip(trial, entries)):
+                try:
+                    r.set_covariance(p)
+                except (SettingError, ShapeError, NonFiniteError) as exc:
+                    raise type(exc)(f"model {i}: {exc}") from exc
+        for r, t in zip(trial, thetas):
+            r.set_theta(t)
+        self._rls = trial
+
     def reset(self, y0: np.ndarray, u0: np.ndarray | None = None) -> None:
         """Fill the history with ``y = y0``, ``u = u0`` (default 0), ``e = 0``; zero the counter.
 

@@ -184,6 +184,14 @@ class Rls:
         )
 
     # -------------------------------------------------------------- operations
+    def set_theta(self, theta: np.ndarray) -> None:
+        """Replace the estimate (shape (n_params,)); the covariance is kept."""
+        self._theta = as_vector(theta, "theta", self._n).copy()
+
+    def set_covariance(self, p0: float | np.ndarray) -> None:
+        """Replace ``P`` by ``p0`` (validated as the constructor's ``p0``); the trace bound is kept."""
+        self._u, self._d = _ud_factorise(_initial_covariance(p0, self._n))
+
     def predict(self, phi: np.ndarray) -> float:
         """Prediction ``phi^T theta`` for a regressor ``phi`` of shape (n_params,)."""
         phi = as_vector(phi, "phi", self._n)
