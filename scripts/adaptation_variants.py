@@ -36,9 +36,10 @@ For the preset and each prototype it prints the three 1.0 kg mid-move switch lin
 :mod:`tlfm_rs.tuning` (the four tuning scenarios, the noise one over its three seeds).
 
 ``--survey`` runs the preset and the prototypes instead on :data:`SURVEY`, payload changes
-in the middle of a move beyond the acceptance grid, up and down (late link-2 deflection from
-2 s after the move, link-2 max error, stability), each on a model identified at the payload
-the run starts with, and the baselines NAC, PD+FF and STC at their presets beside them.
+beyond the acceptance grid, up and down (late link-2 deflection from 2 s after the move,
+link-2 max error, stability): in the middle of a move, on a model identified at the payload
+the run starts with, and from the start, on a model identified at a heavier payload; the
+baselines NAC, PD+FF and STC at their presets beside them.
 
 ``--modes`` prints instead the lightly damped modes (damping ratio below 0.3) of the models'
 linear part: identified at 0.157 kg, as the preset's RLS has adapted it by the end of the move
@@ -81,8 +82,9 @@ from tlfm_rs.tuning import (
 _PAPER_MOVE = {"td": 4.0, "duration": 8.0}  # the paper's target, (pi/4, pi/6) rad
 _TUNING_MOVE = {"target": (0.6, 0.3), "td": 3.0, "duration": 7.0}
 
-#: Label -> ``run_scenario`` keywords: mid-move payload changes beyond the acceptance grid
-#: (whose changes are all increases from 0.157 kg), ideal sensors.
+#: Label -> ``run_scenario`` keywords (and ``model_payload``, the payload the model is
+#: identified at when not the one the run starts with): payload changes beyond the acceptance
+#: grid (whose changes are all increases from 0.157 kg), ideal sensors.
 SURVEY: dict[str, dict[str, Any]] = {
     "0.157 -> 0.8 kg at 3 s": {"payload": 0.157, "payload_switch": (3.0, 0.8), **_PAPER_MOVE},
     "0.157 -> 1.0 kg at 3.5 s": {"payload": 0.157, "payload_switch": (3.5, 1.0), **_PAPER_MOVE},
@@ -96,7 +98,18 @@ SURVEY: dict[str, dict[str, Any]] = {
                                              **_TUNING_MOVE},
     "0.3 -> 0.05 kg at 1.5 s, tuning move": {"payload": 0.3, "payload_switch": (1.5, 0.05),
                                              **_TUNING_MOVE},
+    "model 0.457 kg, arm 0.157 kg": {"payload": 0.157, "model_payload": 0.457, **_PAPER_MOVE},
+    "model 1.0 kg, arm 0.157 kg": {"payload": 0.157, "model_payload": 1.0, **_PAPER_MOVE},
 }
+
+
+def survey_run(key: str, name: str) -> tuple[Any, dict[str, Any], float]:
+    """The identified model, the ``run_scenario`` keywords and the payload hint of
+    :data:`SURVEY` case ``key`` for controller ``name``."""
+    kw = dict(SURVEY[key])
+    hint = kw.pop("model_payload", kw["payload"])
+    model = identify(**_model_spec(Job(key, name, kw, model_payload=hint)))
+    return model, kw, hint
 
 
 class RestWindow(NampcController):
@@ -448,17 +461,16 @@ def _print_survey(variants: list[tuple[str, type[NampcController], dict[str, Any
     print("|---|" + "---|" * len(SURVEY))
     for label, cls, extra in variants:
         cells = []
-        for key, kw in SURVEY.items():
-            spec = _model_spec(Job(key, "nampc", dict(kw)))
-            model = copy.deepcopy(identify(**spec))
-            cells.append(_cell(measure(run_scenario(cls(model, **{**preset, **extra}), **kw))))
+        for key in SURVEY:
+            model, kw, _ = survey_run(key, "nampc")
+            ctrl = cls(copy.deepcopy(model), **{**preset, **extra})
+            cells.append(_cell(measure(run_scenario(ctrl, **kw))))
         print(f"| {label} | " + " | ".join(cells) + " |", flush=True)
     for name in ("nac", "pdff", "stc"):
         cells = []
-        for key, kw in SURVEY.items():
-            model = identify(**_model_spec(Job(key, name, dict(kw))))
-            ctrl = make_controller(name, model=model, payload_hint=kw["payload"],
-                                   preset=presets or True)
+        for key in SURVEY:
+            model, kw, hint = survey_run(key, name)
+            ctrl = make_controller(name, model=model, payload_hint=hint, preset=presets or True)
             cells.append(_cell(measure(run_scenario(ctrl, **kw))))
         print(f"| {name.upper().replace('PDFF', 'PD+FF')} (preset) | " + " | ".join(cells) + " |",
               flush=True)

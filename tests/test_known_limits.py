@@ -14,9 +14,6 @@ from pathlib import Path
 import pytest
 from tlfm_rs.controllers import make_controller, model_options
 from tlfm_rs.identification import identify_model
-from tlfm_rs.provider import identify
-from tlfm_rs.report import Job
-from tlfm_rs.report.jobs import _model_spec
 from tlfm_rs.scenario import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,6 +58,7 @@ SURVEY_SHORTFALLS = {
     "0.157 -> 1.0 kg at 3.5 s": "unstable (growth 6.53); NAC, PD+FF stable",
     "0.457 -> 0.05 kg at 1 s": "diverges (link-2 max error 33 mm); NAC too, PD+FF and STC stable",
     "0.25 -> 0.9 kg at 2.2 s, tuning move": "unstable (growth 4.45); NAC, PD+FF stable",
+    "model 1.0 kg, arm 0.157 kg": "diverges at the torque limit; NAC too, PD+FF and STC stable",
 }
 
 
@@ -70,7 +68,7 @@ def _survey():
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.SURVEY
+    return module
 
 
 @pytest.mark.slow
@@ -78,8 +76,7 @@ def _survey():
     pytest.param(key, marks=pytest.mark.xfail(strict=True, reason=reason), id=key)
     for key, reason in SURVEY_SHORTFALLS.items()])
 def test_the_preset_holds_a_payload_change_beyond_the_grid(key):
-    kw = _survey()[key]
-    model = identify(**_model_spec(Job(key, "nampc", dict(kw))))
-    ctrl = make_controller("nampc", model=model, payload_hint=kw["payload"])
+    model, kw, hint = _survey().survey_run(key, "nampc")
+    ctrl = make_controller("nampc", model=model, payload_hint=hint)
     metrics = run_scenario(ctrl, **kw).metrics()
     assert metrics["stable"], metrics["unstable_because"]
