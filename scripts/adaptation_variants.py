@@ -18,6 +18,10 @@ shipped preset, kept here and not in the package (none is the default):
   ``p0 I``) when, over the last ``W`` model steps, the adapted models' squared a-priori
   errors sum to more than the identified models' on the same samples (a falsification test
   of the adapted model);
+- ``select=S``: at rest (the reference not moving), back to the identified estimates (and
+  ``p0 I``) when their free-run predictions over the controller's horizon, started at each of
+  the last ``S`` model samples with the applied torques, fit those samples better than the
+  adapted estimates' (the test of ``fallback`` on the predictions the controller uses);
 - ``probe=A``: for 1 s from the first RLS update, a multisine of amplitude ``A`` rad per
   component (6, 8 and 10 Hz, around the flexible modes) is added to the link-2 reference the
   controller tracks, so that its own torques excite the modes the RLS has to learn
@@ -252,6 +256,62 @@ class Fallback(NampcController):
         return u
 
 
+class HorizonFallback(NampcController):
+    """At rest, back to the identified estimates when they predict the last ``starts`` model
+    samples better over the horizon (free runs on the applied torques) than the adapted ones."""
+
+    def __init__(self, model: Any, *, starts: int, **options: Any) -> None:
+        self.starts = int(starts)
+        super().__init__(model, **options)
+        self._theta0 = [np.asarray(t, dtype=float).copy() for t in self.model.thetas]
+        self._system = self.model.system()
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        self._lags = max(int(s.max_lag) for s in self._structures)
+        # the free runs reach back `lags` samples before the first start and `horizon` after
+        self._keep = self._lags + self.starts + int(self.settings["horizon"]) + 1
+        self._ys = [np.asarray(y0, dtype=float)] * self._keep  # model samples
+        self._us = [np.zeros(2)] * self._keep  # the torque held after each
+        self._last_r: tuple[float, ...] | None = None
+        self.restores = 0
+
+    def _sample(self, y: np.ndarray) -> np.ndarray:
+        window = self._window.copy()
+        window[self._slot] = y
+        return window.mean(axis=0) if self.filter == "mean" else np.asarray(y, dtype=float)
+
+    def _misfit(self, thetas: list[np.ndarray], ys: np.ndarray, us: np.ndarray) -> float:
+        lags, h = self._lags, int(self.settings["horizon"])
+        total = 0.0
+        for j in range(len(ys) - h - self.starts, len(ys) - h):
+            pred = np.asarray(self._system.predict(thetas, ys[j - lags + 1:j + 1], us[j - lags:j],
+                                                   np.zeros((lags, 2)), us[j:j + h]))
+            total += float(np.sum((pred - ys[j + 1:j + h + 1]) ** 2))
+        return total
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        m = self.decimation
+        sample = self._sample(y) if self._counter % m == 0 else None
+        moving = False
+        if sample is not None:
+            r = tuple(np.asarray(reference, dtype=float)[:m].mean(axis=0).tolist())
+            moving = self._last_r is not None and r != self._last_r
+            self._last_r = r
+        u = super().step(k, y, reference)
+        if sample is not None:
+            self._ys = [*self._ys[1:], sample]
+            self._us = [*self._us[1:], np.asarray(u, dtype=float)]
+            thetas = [np.asarray(t) for t in self._kernel.thetas]
+            adapted = any(not np.array_equal(t, t0) for t, t0 in zip(thetas, self._theta0))
+            if not moving and adapted and self._counter > self._keep * m:
+                ys, us = np.asarray(self._ys), np.asarray(self._us)
+                if self._misfit(self._theta0, ys, us) < self._misfit(thetas, ys, us):
+                    self._kernel.set_thetas(self._theta0, p0=self.rls_settings["p0"])
+                    self.restores += 1
+        return u
+
+
 class ReferenceProbe(NampcController):
     """A multisine on the link-2 reference for ``duration`` s from the first RLS update."""
 
@@ -359,6 +419,8 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
         return text, Leakage, {"leak": float(value)}
     if name == "fallback":
         return text, Fallback, {"window": int(value)}
+    if name == "select":
+        return text, HorizonFallback, {"starts": int(value)}
     if name == "probe":
         return text, ReferenceProbe, {"amplitude": float(value)}
     if name == "torque":
@@ -367,7 +429,8 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
     if name == "record":
         return text, RecordPrior, {"scale": float(value)} if value else {}
     raise argparse.ArgumentTypeError(
-        "expected rest=S, restore=S, window=S, leak=S, fallback=W, probe=A, torque=A1,A2 or "
+        "expected rest=S, restore=S, window=S, leak=S, fallback=W, select=S, probe=A, "
+        "torque=A1,A2 or "
         "record[=K], "
         f"got {text!r}")
 
@@ -484,7 +547,8 @@ def main() -> None:
     """Run the preset and every prototype; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="*", type=_variant,
-                        help="rest=S, restore=S, window=S, leak=S, fallback=W, probe=A, "
+                        help="rest=S, restore=S, window=S, leak=S, fallback=W, select=S, "
+                             "probe=A, "
                              "torque=A1,A2 or record[=K] (repeat)")
     parser.add_argument("--survey", action="store_true",
                         help="run the payload changes of SURVEY instead (no tuning objective)")

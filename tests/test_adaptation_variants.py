@@ -202,3 +202,32 @@ def test_torque_probe_is_applied_and_regressed_on(model):
     for applied, recorded, solved in seen[1:]:
         np.testing.assert_array_equal(recorded, applied)
         assert not np.allclose(applied, solved, rtol=0, atol=1e-6)
+
+
+def test_horizon_fallback_predicts_from_the_kernels_history(model):
+    # one start, a one-step horizon, no adaptation: the misfit of the identified estimates at
+    # a model step is the squared a-priori error the kernel computed for that sample, so the
+    # prototype's sample and torque histories are aligned with the kernel's
+    script = _script()
+    options = {**tuned_options("nampc"), "adapt": False, "horizon": 1, "horizon_start": 1,
+               "moves": 1}
+    ctrl = script.HorizonFallback(model, starts=1, **options)
+    pairs = []
+    step = ctrl.step
+
+    def checking_step(k, y, reference):
+        model_step = ctrl._counter % ctrl.decimation == 0
+        before = np.asarray(ctrl.kernel.prediction_errors(ctrl._sample(y))) if model_step else None
+        u = step(k, y, reference)
+        if model_step and ctrl._counter > ctrl._keep * ctrl.decimation:
+            ys, us = np.asarray(ctrl._ys), np.asarray(ctrl._us)
+            pairs.append((ctrl._misfit(ctrl._theta0, ys, us), float(before @ before)))
+        return u
+
+    ctrl.step = checking_step
+    # a one-step horizon is a poor controller: only the history matters here
+    run_scenario(ctrl, payload=0.157, duration=2.5)
+    assert len(pairs) > 50 and max(b for _, b in pairs) > 0.0
+    for misfit, squared_error in pairs:
+        assert misfit == pytest.approx(squared_error, rel=1e-9, abs=1e-30)
+    assert ctrl.restores == 0  # nothing adapted, nothing to go back from
