@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from repo_scripts import load
 from tlfm_rs.backend import kernels
 from tlfm_rs.controllers import model_options
 from tlfm_rs.controllers.nampc import NampcController
@@ -15,19 +14,12 @@ from tlfm_rs.identification import identify_model
 from tlfm_rs.scenario import run_scenario
 from tlfm_rs.tuning import tuned_options
 
-ROOT = Path(__file__).resolve().parents[1]
-
 #: A short mid-move switch: the RLS updates during and after the move.
 RUN = {"payload": 0.157, "td": 3.0, "duration": 4.0, "payload_switch": (1.5, 0.457)}
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location(
-        "adaptation_variants", ROOT / "scripts" / "adaptation_variants.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load("scripts/adaptation_variants.py")
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@ product's current NAMPC model, settings and closed loop."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from repo_scripts import load
 from tlfm_rs import NarmaxStructure
 from tlfm_rs.controllers import make_controller, model_options
 from tlfm_rs.controllers.nampc import DEFAULT_SETTINGS
@@ -141,10 +141,7 @@ def test_product_case_is_usable(fixture: dict) -> None:
 def test_product_case_is_todays_product_loop(fixture: dict, product_model: Any) -> None:
     """The recorded case is what the product's loop gives today (plant, runner, controller);
     ``benches/make_fixture.py`` records it and checks the benches' replay against it."""
-    spec = importlib.util.spec_from_file_location("make_fixture", BENCHES / "make_fixture.py")
-    assert spec is not None and spec.loader is not None
-    make_fixture = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(make_fixture)
+    make_fixture = load("benches/make_fixture.py")
     case = fixture["product_cases"][make_fixture.PRODUCT_CASE]
     now = make_fixture.record_product(product_model, fixture["product_controller"])
     assert now["ticks"] == case["ticks"], "regenerate the fixture"

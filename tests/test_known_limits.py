@@ -8,15 +8,11 @@ and the README.
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from repo_scripts import load
 from tlfm_rs.controllers import make_controller, model_options
 from tlfm_rs.identification import identify_model
 from tlfm_rs.scenario import run_scenario
-
-ROOT = Path(__file__).resolve().parents[1]
 
 #: (move time s, switch time s, payload after it kg) -> the preset's measured shortfall there
 FAST_SWITCHES = {
@@ -63,12 +59,7 @@ SURVEY_SHORTFALLS = {
 
 
 def _survey():
-    spec = importlib.util.spec_from_file_location(
-        "adaptation_variants", ROOT / "scripts" / "adaptation_variants.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load("scripts/adaptation_variants.py")
 
 
 @pytest.mark.slow
