@@ -46,7 +46,8 @@ the run starts with, and from the start, on a model identified at a heavier payl
 baselines NAC, PD+FF and STC at their presets beside them.
 
 ``--modes`` prints instead the lightly damped modes (damping ratio below 0.3) of the models'
-linear part: identified at 0.157 kg, as the preset's RLS has adapted it by the end of the move
+linear part, and its joint-2 to tip-2 gain ``|y2/u2|`` at 0.5 Hz (where the move's torques
+are) and at the 1.0 kg arm's second flexible mode (8.7 Hz, where its loop rings): identified at 0.157 kg, as the preset's RLS has adapted it by the end of the move
 (4 s) and of the run (8 s) of each 1.0 kg switch line, and identified at 1.0 kg (a diagnostic
 no rig has before the switch).
 
@@ -455,28 +456,55 @@ def _tuning_objective(cls: type[NampcController], options: dict[str, Any]) -> fl
     return float(np.mean(values))
 
 
-def _modes(model: Any, thetas: Any) -> str:
-    """Lightly damped modes of the increment models' linear autoregression at ``thetas``:
-    ``dy(k) = sum_l A_l dy(k - l) + ...`` over both outputs, as "f Hz (zeta)"."""
+def _linear_terms(model: Any, thetas: Any) -> list[list[tuple[Any, float]]]:
+    """Per output, the linear terms (factor, value) of the increment models at ``thetas``
+    (products and powers left out)."""
     if any(target != "increment" for target in model.targets):
         raise SystemExit("--modes reads increment models (the default structure) only")
     n_out = int(model.n_outputs)
     terms = [[(parse_term(name, n_out, int(model.n_inputs)), float(v))
               for name, v in zip(names, theta)]
              for names, theta in zip(model.structures, thetas)]
-    # the linear dy terms only: products and powers are left out
-    parts = [[(t[0], v) for t, v in p if len(t) == 1] for p in terms]
+    return [[(t[0], v) for t, v in p if len(t) == 1 and t[0].power == 1] for p in terms]
+
+
+def _mode_list(model: Any, thetas: Any) -> list[tuple[float, float]]:
+    """Lightly damped modes (frequency Hz, damping ratio) of the increment models' linear
+    autoregression ``dy(k) = sum_l A_l dy(k - l) + ...`` at ``thetas``, over both outputs."""
+    n_out = int(model.n_outputs)
+    parts = _linear_terms(model, thetas)
     lags = max((f.lag for p in parts for f, _ in p if f.kind == "dy"), default=1)
     companion = np.zeros((n_out * lags, n_out * lags))
     for i, p in enumerate(parts):
         for f, v in p:
-            if f.kind == "dy" and f.power == 1:
+            if f.kind == "dy":
                 companion[i, (f.lag - 1) * n_out + f.channel] += v
     companion[n_out:, :-n_out] = np.eye(n_out * (lags - 1))
     s = np.log(np.linalg.eigvals(companion).astype(complex)) / float(model.model_period)
     modes = sorted((abs(x.imag) / (2 * np.pi), -x.real / abs(x)) for x in s if x.imag > 1e-9)
     # below 0.1 Hz: real poles near z = 1 split by rounding, not oscillations
-    return ", ".join(f"{f:.2f} Hz ({z:.3f})" for f, z in modes if z < 0.3 and f > 0.1)
+    return [(f, z) for f, z in modes if z < 0.3 and f > 0.1]
+
+
+def _modes(model: Any, thetas: Any) -> str:
+    """:func:`_mode_list` as "f Hz (zeta)"."""
+    return ", ".join(f"{f:.2f} Hz ({z:.3f})" for f, z in _mode_list(model, thetas))
+
+
+def _gain(model: Any, thetas: Any, hz: float) -> float:
+    """|y2 / u2| (rad per N m) of the models' linear part at ``hz``: ``A(z) dy = B(z) u``,
+    ``y = dy / (1 - z^-1)``, ``z = exp(2 pi j hz T)``."""
+    n_out, n_in = int(model.n_outputs), int(model.n_inputs)
+    z = np.exp(2j * np.pi * hz * float(model.model_period))
+    a = np.zeros((n_out, n_out), dtype=complex)
+    b = np.zeros((n_out, n_in), dtype=complex)
+    for i, p in enumerate(_linear_terms(model, thetas)):
+        for f, v in p:
+            if f.kind == "dy":
+                a[i, f.channel] += v * z ** (-f.lag)
+            elif f.kind == "u":
+                b[i, f.channel] += v * z ** (-f.lag)
+    return float(abs(np.linalg.solve(np.eye(n_out) - a, b)[1, 1] / (1.0 - 1.0 / z)))
 
 
 def _print_modes() -> None:
@@ -487,9 +515,18 @@ def _print_modes() -> None:
     first = scenarios[keys[0]]
     spec = _model_spec(Job(keys[0], "nampc", dict(first.kwargs)))
     model = identify(**spec)
-    print("| model | lightly damped modes: frequency (damping ratio) |")
-    print("|---|---|")
-    print(f"| identified at 0.157 kg | {_modes(model, model.thetas)} |")
+    heavy = identify(**{**spec, "payload_hint": 1.0})
+    # where the heavier arm's loop rings (8.5 Hz): its second lightly damped mode
+    ring = _mode_list(heavy, heavy.thetas)[1][0]
+
+    def row(label: str, m: Any, thetas: Any) -> str:
+        return (f"| {label} | {_modes(m, thetas)} | {_gain(m, thetas, 0.5):.3g} | "
+                f"{_gain(m, thetas, ring):.3g} |")
+
+    print("| model | lightly damped modes: frequency (damping ratio) | |y2/u2| at 0.5 Hz "
+          f"(rad/(N m)) | at {ring:.2f} Hz |")
+    print("|---|---|---|---|")
+    print(row("identified at 0.157 kg", model, model.thetas))
     for key in keys:
         ctrl = NampcController(copy.deepcopy(model), **preset)
         taken: dict[int, list[np.ndarray]] = {}
@@ -505,9 +542,8 @@ def _print_modes() -> None:
         ctrl.step = taking_step  # type: ignore[method-assign]
         run_scenario(ctrl, **scenarios[key].kwargs)
         for k, when in ((3999, "4 s (the move's end)"), (7999, "8 s")):
-            print(f"| {key}: adapted by {when} | {_modes(model, taken[k])} |")
-    heavy = identify(**{**spec, "payload_hint": 1.0})
-    print(f"| identified at 1.0 kg (diagnostic) | {_modes(heavy, heavy.thetas)} |")
+            print(row(f"{key}: adapted by {when}", model, taken[k]))
+    print(row("identified at 1.0 kg (diagnostic)", heavy, heavy.thetas))
 
 
 def _cell(m: dict[str, Any]) -> str:
