@@ -534,7 +534,9 @@ class NampcKernel:
         thetas = self._system._check_thetas(thetas)
         trial = [copy.deepcopy(r) for r in self._rls]
         if p0 is not None:
-            entries = [p0] * len(trial) if np.isscalar(p0) else list(p0)
+            entries: list[float | np.ndarray] = (
+                [float(p0)] * len(trial) if isinstance(p0, (int, float)) else list(p0)
+            )
             if len(entries) != len(trial):
                 raise ShapeError(
                     f"p0 has {len(entries)} entries, expected {len(trial)} (one per model)"
