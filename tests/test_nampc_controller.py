@@ -269,6 +269,28 @@ def test_dead_zone_gates_the_rls(model: IdentifiedModel) -> None:
     assert loop.updates == 101 and loop.skipped == 0
 
 
+def test_persist_needs_errors_outside_the_band_in_a_row(model: IdentifiedModel) -> None:
+    """``persist = k``: the RLS updates only from the k-th model step in a row whose a-priori
+    error leaves the dead zone's band; a step inside the band starts the count again."""
+    outside, inside = np.array([1.0, 1.0]), np.zeros(2)  # rad: far outside / inside the band
+    pattern = [outside, outside, outside, inside, outside, inside, outside, outside]
+    want = {1: [True, True, True, False, True, False, True, True],
+            2: [False, True, True, False, False, False, False, True],
+            3: [False, False, True, False, False, False, False, False]}
+    for k, expected in want.items():
+        loop = NampcController(model, dead_zone=1.0, noise_std=1e-4, resolution=0.0, persist=k)
+        loop.reset(np.zeros(2), dt=float(model.tick))
+        got = []
+        for errors in pattern:
+            loop._gate(errors)
+            got.append(loop.kernel.adapt)
+        assert got == expected, k
+        assert loop.updates == sum(expected) and loop.skipped == len(pattern) - sum(expected)
+    with pytest.raises(SettingError, match="persist"):
+        NampcController(model, persist=0)
+    assert NampcController(model).noise_settings["persist"] == 1
+
+
 def test_factory_takes_the_model_and_validates() -> None:
     with pytest.raises(SettingError, match="identified model"):
         make_nampc(payload_hint=0.157)

@@ -83,6 +83,7 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "trace_max": None,
     "adapt": True,
     "dead_zone": 6.0,
+    "persist": 1,
     "huber": math.inf,
     "noise_std": None,
     "resolution": None,
@@ -157,6 +158,11 @@ class NampcController:
         linear noise gain; noise-free the held-out error sets the band, and updates run when
         the arm departs from the identified model (a payload change), not on the residual
         the model always leaves.  ``0`` updates on every sample.
+    persist : int
+        Model steps in a row whose a-priori error must leave the dead zone's band before the
+        RLS updates (``≥ 1``; ``1``: every step outside the band updates).  A sensor-noise
+        spike leaves the band for one step; a payload change keeps the errors outside it for
+        many, so ``persist = 2`` skips the spikes at the cost of the first step of a change.
     huber : float
         Bound on one sample's influence on the RLS update, in the same standard deviations
         of each model's band (``> 0``; default ``inf``: no bound, plain RLS): an update whose
@@ -212,6 +218,7 @@ class NampcController:
         trace_max: float | None = DEFAULT_SETTINGS["trace_max"],
         adapt: bool = DEFAULT_SETTINGS["adapt"],
         dead_zone: float = DEFAULT_SETTINGS["dead_zone"],
+        persist: int = DEFAULT_SETTINGS["persist"],
         huber: float = DEFAULT_SETTINGS["huber"],
         noise_std: Weights | None = DEFAULT_SETTINGS["noise_std"],
         resolution: Weights | None = DEFAULT_SETTINGS["resolution"],
@@ -268,7 +275,8 @@ class NampcController:
             "adapt": flag(adapt, "adapt"),
         }
         self.noise_settings: dict[str, Any] = {
-            "dead_zone": dead_zone, "huber": huber, "noise_std": noise_std,
+            "dead_zone": dead_zone, "persist": integer(persist, "persist", 1), "huber": huber,
+            "noise_std": noise_std,
             "resolution": resolution,
         }
         self.preview = self.settings["horizon"] * self.decimation
@@ -340,6 +348,7 @@ class NampcController:
         self._r_model = np.zeros((self.settings["horizon"], 2))  # passed on hold ticks
         self._counter = 0
         self._weights = (1.0, 1.0)  # the kernel's update weights (a fresh kernel: 1, 1)
+        self._outside = 0  # model steps in a row with an error outside the dead zone's band
         self.updates = 0  # model steps with an RLS update since the reset
         self.skipped = 0  # ... and without one (inside the dead zone)
 
@@ -473,7 +482,9 @@ class NampcController:
                 unseen = (self.noise_settings["resolution"] is None
                           and math.isinf(max(self._step))
                           and (first is None or self._counter - first < UNSEEN_WAIT))
-                adapt = not unseen and opened
+                self._outside = self._outside + 1 if opened else 0
+                persisted = self._outside >= self.noise_settings["persist"]
+                adapt = not unseen and persisted
                 self._kernel.adapt = adapt
             if adapt and bound < math.inf:
                 # Huber: an error beyond bound * sigma counts as one of that size
