@@ -350,7 +350,7 @@ class NampcController:
         self._weights = (1.0, 1.0)  # the kernel's update weights (a fresh kernel: 1, 1)
         self._outside = 0  # model steps in a row with an error outside the dead zone's band
         self.updates = 0  # model steps with an RLS update since the reset
-        self.skipped = 0  # ... and without one (inside the dead zone)
+        self.skipped = 0  # ... and without one (inside the dead zone, or not yet `persist` steps)
 
     # ------------------------------------------------------------------ protocol
     def reset(self, y0: np.ndarray, *, dt: float) -> None:
