@@ -117,7 +117,57 @@ def survey_run(key: str, name: str) -> tuple[Any, dict[str, Any], float]:
     return model, kw, hint
 
 
-class RestWindow(NampcController):
+class _Prototype(NampcController):
+    """What several prototypes share: the model sample a tick makes, when the model-step
+    reference last moved, the histories of model samples and held torques, and a return to
+    the identified estimates (``self.model.thetas``: the controller's own copy never moves)."""
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        self._last_r: tuple[float, ...] | None = None
+        self._moved_at = 0  # loop tick of the last change of the model-step reference
+        self._ys: list[np.ndarray] = []  # model samples, oldest first
+        self._us: list[np.ndarray] = []  # the torque held after each
+
+    def _sample(self, y: np.ndarray) -> np.ndarray:
+        """The model sample the kernel gets at this tick (a model step)."""
+        window = self._window.copy()
+        window[self._slot] = y
+        return window.mean(axis=0) if self.filter == "mean" else np.asarray(y, dtype=float)
+
+    def _reference_moves(self, reference: np.ndarray) -> bool:
+        """At a model step: whether the (averaged) model-step reference differs from the last
+        one; the first model step is not a move."""
+        r = tuple(np.asarray(reference, dtype=float)[:self.decimation].mean(axis=0).tolist())
+        moves = self._last_r is not None and r != self._last_r
+        self._last_r = r
+        if moves:
+            self._moved_at = self._counter
+        return moves
+
+    def _keep_history(self, y0: np.ndarray, rows: int) -> None:
+        self._ys = [np.asarray(y0, dtype=float)] * rows
+        self._us = [np.zeros(2)] * rows
+
+    def _record(self, sample: np.ndarray, u: np.ndarray) -> None:
+        self._ys = [*self._ys[1:], sample]
+        self._us = [*self._us[1:], np.asarray(u, dtype=float)]
+
+    def _adapted(self) -> bool:
+        """Whether the kernel's estimates differ from the identified ones."""
+        return any(not np.array_equal(t, t0)
+                   for t, t0 in zip(self._kernel.thetas, self.model.thetas))
+
+    def _restore(self) -> None:
+        """The identified estimates and ``p0 I`` again; the histories are kept."""
+        self._kernel.set_thetas(self.model.thetas, p0=self.rls_settings["p0"])
+
+    def _skip_update(self) -> None:
+        self._kernel.adapt = False
+        self.skipped += 1
+
+
+class RestWindow(_Prototype):
     """Updates for ``window`` s after the reference comes to rest; then the identified
     estimates (``p0 I``) and no update until the reference moves again (with
     ``restore_only``: the identified estimates once, and the updates go on)."""
@@ -126,65 +176,47 @@ class RestWindow(NampcController):
                  **options: Any) -> None:
         self.window, self.restore_only = float(window), bool(restore_only)
         super().__init__(model, **options)
-        self._theta0 = [np.asarray(t, dtype=float).copy() for t in self.model.thetas]
 
     def _start(self, y0: np.ndarray) -> None:
         super()._start(y0)
-        self._last_r: tuple[float, ...] | None = None
-        self._moved_at = 0
         self._resting = True  # past the window since the reference last moved
         self._updates_at_restore = 0  # `updates` when the estimates were last identified
         self.restores = 0
 
     def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        m = self.decimation
-        if self._counter % m == 0:
-            r = np.asarray(reference, dtype=float)[:m].mean(axis=0)
-            r_now = tuple(r.tolist())
-            if self._last_r is not None and r_now != self._last_r:
-                self._moved_at, self._resting = self._counter, False
-            self._last_r = r_now
+        if self._counter % self.decimation == 0:
+            if self._reference_moves(reference):
+                self._resting = False
             if not self._resting and (self._counter - self._moved_at) * self._dt > self.window:
                 self._resting = True
                 if self.updates > self._updates_at_restore:
-                    self._kernel.set_thetas(self._theta0, p0=self.rls_settings["p0"])
+                    self._restore()
                     self._updates_at_restore = self.updates
                     self.restores += 1
         return super().step(k, y, reference)
 
     def _gate(self, errors: np.ndarray) -> None:
         if self._resting and not self.restore_only:
-            self._kernel.adapt = False
-            self.skipped += 1
+            self._skip_update()
             return
         super()._gate(errors)
 
 
-class ExcitationWindow(NampcController):
+class ExcitationWindow(_Prototype):
     """No RLS update more than ``window`` s after the (averaged) reference last moved."""
 
     def __init__(self, model: Any, *, window: float, **options: Any) -> None:
         self.window = float(window)
         super().__init__(model, **options)
 
-    def _start(self, y0: np.ndarray) -> None:
-        super()._start(y0)
-        self._last_r: tuple[float, ...] | None = None
-        self._moved_at = 0
-
     def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        m = self.decimation
-        if self._counter % m == 0:
-            r = np.asarray(reference, dtype=float)[:m].mean(axis=0)
-            r_now = tuple(r.tolist())
-            if r_now != self._last_r:
-                self._last_r, self._moved_at = r_now, self._counter
+        if self._counter % self.decimation == 0:
+            self._reference_moves(reference)
         return super().step(k, y, reference)
 
     def _gate(self, errors: np.ndarray) -> None:
         if (self._counter - self._moved_at) * self._dt > self.window:
-            self._kernel.adapt = False
-            self.skipped += 1
+            self._skip_update()
             return
         super()._gate(errors)
 
@@ -195,7 +227,6 @@ class Leakage(NampcController):
     def __init__(self, model: Any, *, leak: float, **options: Any) -> None:
         self.leak = float(leak)
         super().__init__(model, **options)
-        self._theta0 = [np.asarray(t, dtype=float).copy() for t in self.model.thetas]
 
     def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
         model_step = self._counter % self.decimation == 0
@@ -203,33 +234,25 @@ class Leakage(NampcController):
         if model_step:
             keep = 1.0 - self.leak
             self._kernel.set_thetas([t0 + keep * (np.asarray(t) - t0)
-                                     for t, t0 in zip(self._kernel.thetas, self._theta0)])
+                                     for t, t0 in zip(self._kernel.thetas, self.model.thetas)])
         return u
 
 
-class Fallback(NampcController):
+class Fallback(_Prototype):
     """Back to the identified estimates when they predicted the last ``window`` model
     samples better than the adapted ones (one-step a-priori errors, both outputs)."""
 
     def __init__(self, model: Any, *, window: int, **options: Any) -> None:
         self.window = int(window)
         super().__init__(model, **options)
-        self._theta0 = [np.asarray(t, dtype=float) for t in self.model.thetas]
 
     def _start(self, y0: np.ndarray) -> None:
         super()._start(y0)
         # the regressors' reach: the last max_lag model samples and torques
-        rows = max(int(s.max_lag) for s in self._structures)
-        self._ys = [np.asarray(y0, dtype=float)] * rows  # model samples
-        self._us = [np.zeros(2)] * rows  # the torque held after each
+        self._keep_history(y0, max(int(s.max_lag) for s in self._structures))
         self._errors: list[tuple[float, float]] = []  # (adapted, identified) squared errors
         self.error_log: list[tuple[np.ndarray, np.ndarray]] = []  # both errors, every step
         self.fallbacks = 0
-
-    def _sample(self, y: np.ndarray) -> np.ndarray:
-        window = self._window.copy()
-        window[self._slot] = y
-        return window.mean(axis=0) if self.filter == "mean" else np.asarray(y, dtype=float)
 
     def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
         model_step = self._counter % self.decimation == 0
@@ -240,31 +263,28 @@ class Fallback(NampcController):
             es = np.zeros_like(ys)
             identified = np.array([
                 sample[i] - ys[-1, i] - float(np.asarray(s.regressor(ys, us, es)) @ theta)
-                for i, (s, theta) in enumerate(zip(self._structures, self._theta0))])
+                for i, (s, theta) in enumerate(zip(self._structures, self.model.thetas))])
             self.error_log.append((adapted, identified))
             self._errors = [*self._errors[-(self.window - 1):],
                             (float(adapted @ adapted), float(identified @ identified))]
-            moved = any(not np.array_equal(t, t0) for t, t0 in zip(self.thetas, self._theta0))
-            if (moved and len(self._errors) == self.window
+            if (self._adapted() and len(self._errors) == self.window
                     and sum(a for a, _ in self._errors) > sum(b for _, b in self._errors)):
-                self._kernel.set_thetas(self._theta0, p0=self.rls_settings["p0"])
+                self._restore()
                 self.fallbacks += 1
                 self._errors = []
         u = super().step(k, y, reference)
         if sample is not None:
-            self._ys = [*self._ys[1:], sample]
-            self._us = [*self._us[1:], np.asarray(u, dtype=float)]
+            self._record(sample, u)
         return u
 
 
-class HorizonFallback(NampcController):
+class HorizonFallback(_Prototype):
     """At rest, back to the identified estimates when they predict the last ``starts`` model
     samples better over the horizon (free runs on the applied torques) than the adapted ones."""
 
     def __init__(self, model: Any, *, starts: int, **options: Any) -> None:
         self.starts = int(starts)
         super().__init__(model, **options)
-        self._theta0 = [np.asarray(t, dtype=float).copy() for t in self.model.thetas]
         self._system = self.model.system()
 
     def _start(self, y0: np.ndarray) -> None:
@@ -272,15 +292,8 @@ class HorizonFallback(NampcController):
         self._lags = max(int(s.max_lag) for s in self._structures)
         # the free runs reach back `lags` samples before the first start and `horizon` after
         self._keep = self._lags + self.starts + int(self.settings["horizon"]) + 1
-        self._ys = [np.asarray(y0, dtype=float)] * self._keep  # model samples
-        self._us = [np.zeros(2)] * self._keep  # the torque held after each
-        self._last_r: tuple[float, ...] | None = None
+        self._keep_history(y0, self._keep)
         self.restores = 0
-
-    def _sample(self, y: np.ndarray) -> np.ndarray:
-        window = self._window.copy()
-        window[self._slot] = y
-        return window.mean(axis=0) if self.filter == "mean" else np.asarray(y, dtype=float)
 
     def _misfit(self, thetas: list[np.ndarray], ys: np.ndarray, us: np.ndarray) -> float:
         lags, h = self._lags, int(self.settings["horizon"])
@@ -294,21 +307,15 @@ class HorizonFallback(NampcController):
     def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
         m = self.decimation
         sample = self._sample(y) if self._counter % m == 0 else None
-        moving = False
-        if sample is not None:
-            r = tuple(np.asarray(reference, dtype=float)[:m].mean(axis=0).tolist())
-            moving = self._last_r is not None and r != self._last_r
-            self._last_r = r
+        moving = self._reference_moves(reference) if sample is not None else False
         u = super().step(k, y, reference)
         if sample is not None:
-            self._ys = [*self._ys[1:], sample]
-            self._us = [*self._us[1:], np.asarray(u, dtype=float)]
-            thetas = [np.asarray(t) for t in self._kernel.thetas]
-            adapted = any(not np.array_equal(t, t0) for t, t0 in zip(thetas, self._theta0))
-            if not moving and adapted and self._counter > self._keep * m:
+            self._record(sample, u)
+            if not moving and self._adapted() and self._counter > self._keep * m:
                 ys, us = np.asarray(self._ys), np.asarray(self._us)
-                if self._misfit(self._theta0, ys, us) < self._misfit(thetas, ys, us):
-                    self._kernel.set_thetas(self._theta0, p0=self.rls_settings["p0"])
+                thetas = [np.asarray(t) for t in self._kernel.thetas]
+                if self._misfit(self.model.thetas, ys, us) < self._misfit(thetas, ys, us):
+                    self._restore()
                     self.restores += 1
         return u
 

@@ -213,7 +213,7 @@ def test_horizon_fallback_predicts_from_the_kernels_history(model):
         u = step(k, y, reference)
         if model_step and ctrl._counter > ctrl._keep * ctrl.decimation:
             ys, us = np.asarray(ctrl._ys), np.asarray(ctrl._us)
-            pairs.append((ctrl._misfit(ctrl._theta0, ys, us), float(before @ before)))
+            pairs.append((ctrl._misfit(ctrl.model.thetas, ys, us), float(before @ before)))
         return u
 
     ctrl.step = checking_step

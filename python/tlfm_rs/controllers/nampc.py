@@ -163,6 +163,7 @@ class NampcController:
         RLS updates (``≥ 1``; ``1``: every step outside the band updates).  A sensor-noise
         spike leaves the band for one step; a payload change keeps the errors outside it for
         many, so ``persist = 2`` skips the spikes at the cost of the first step of a change.
+        Only with a dead zone (``dead_zone > 0``).
     huber : float
         Bound on one sample's influence on the RLS update, in the same standard deviations
         of each model's band (``> 0``; default ``inf``: no bound, plain RLS): an update whose
