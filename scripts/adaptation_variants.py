@@ -33,7 +33,11 @@ shipped preset, kept here and not in the package (none is the default):
 - ``record[=K]``: the RLS starts from the information of the identification record,
   ``P0 = K (Phi' Phi)^-1`` of the model's own training rows (``K = 1``, the default: it
   continues the batch least squares exactly; ``K > 1`` trusts the record as ``1/K`` of its
-  samples) instead of from ``p0 I``.
+  samples) instead of from ``p0 I``;
+- ``directional[=L]``: directional forgetting: before each update the information
+  ``P^-1`` loses the share ``1 - L`` of what it holds along the update's regressor only
+  (default ``L``: the preset's forgetting factor), the kernel's uniform forgetting off
+  (closed-loop data at rest excite few directions; uniform forgetting inflates the others).
 
 For the preset and each prototype it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
 0.05 mm; link-2 max error; stability) and the tuning objective ``J`` of
@@ -415,6 +419,49 @@ class RecordPrior(NampcController):
         return kernel
 
 
+class DirectionalForgetting(_Prototype):
+    """The preset's forgetting factor applied only along this update's regressor (Kulhavý's
+    directional forgetting): before each RLS update the information ``R = P^-1`` loses the
+    share ``1 - lambda`` of what it holds in the direction of ``phi``,
+    ``R <- R - (1 - lambda) R phi phi' R / (phi' R phi)``, i.e. ``P <- P + (1 - lambda) /
+    (lambda phi' R phi) phi phi'``, and the kernel's own forgetting is 1.  Directions the
+    closed loop does not excite keep what the record taught them."""
+
+    def __init__(self, model: Any, **options: Any) -> None:
+        self.directional = float(options.get("forgetting", 1.0))
+        super().__init__(model, **{**options, "forgetting": 1.0})
+
+    def _start(self, y0: np.ndarray) -> None:
+        super()._start(y0)
+        self._keep_history(y0, max(int(s.max_lag) for s in self._structures))
+        self.discounts = 0
+
+    def step(self, k: int, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        model_step = self._counter % self.decimation == 0
+        sample = self._sample(y) if model_step else None
+        u = super().step(k, y, reference)
+        if sample is not None:
+            self._record(sample, u)
+        return u
+
+    def _gate(self, errors: np.ndarray) -> None:
+        super()._gate(errors)
+        if not self._kernel.adapt or self.directional >= 1.0 or self._counter == 0:
+            return
+        ys, us = np.asarray(self._ys), np.asarray(self._us)
+        es = np.zeros_like(ys)
+        covariances = []
+        for s, p in zip(self._structures, self._kernel.covariances):
+            p = np.asarray(p, dtype=float)
+            phi = np.asarray(s.regressor(ys, us, es), dtype=float)
+            c = float(phi @ np.linalg.solve(p, phi))
+            if c > 0.0 and math.isfinite(c):
+                p = p + ((1.0 - self.directional) / (self.directional * c)) * np.outer(phi, phi)
+            covariances.append(0.5 * (p + p.T))
+        self._kernel.set_thetas([np.asarray(t) for t in self._kernel.thetas], p0=covariances)
+        self.discounts += 1
+
+
 def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
     name, _, value = text.partition("=")
     if name == "rest":
@@ -434,12 +481,14 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
     if name == "torque":
         a1, a2 = (float(v) for v in value.split(","))
         return text, TorqueProbe, {"amplitude": (a1, a2)}
+    if name == "directional":
+        extra: dict[str, Any] = {} if not value else {"forgetting": float(value)}
+        return text, DirectionalForgetting, extra
     if name == "record":
         return text, RecordPrior, {"scale": float(value)} if value else {}
     raise argparse.ArgumentTypeError(
         "expected rest=S, restore=S, window=S, leak=S, fallback=W, select=S, probe=A, "
-        "torque=A1,A2 or "
-        "record[=K], "
+        "torque=A1,A2, record[=K] or directional[=L], "
         f"got {text!r}")
 
 
@@ -592,7 +641,7 @@ def main() -> None:
     parser.add_argument("variants", nargs="*", type=_variant,
                         help="rest=S, restore=S, window=S, leak=S, fallback=W, select=S, "
                              "probe=A, "
-                             "torque=A1,A2 or record[=K] (repeat)")
+                             "torque=A1,A2, record[=K] or directional[=L] (repeat)")
     parser.add_argument("--survey", action="store_true",
                         help="run the payload changes of SURVEY instead (no tuning objective)")
     parser.add_argument("--presets", metavar="FILE",

@@ -223,3 +223,36 @@ def test_horizon_fallback_predicts_from_the_kernels_history(model):
     for misfit, squared_error in pairs:
         assert misfit == pytest.approx(squared_error, rel=1e-9, abs=1e-30)
     assert ctrl.restores == 0  # nothing adapted, nothing to go back from
+
+
+def test_directional_forgetting_discounts_the_information_along_the_regressor_only(model):
+    script = _script()
+    preset = tuned_options("nampc")
+    lam = float(preset["forgetting"])
+    seen = []
+
+    class Spy(script.DirectionalForgetting):
+        def _gate(self, errors):
+            before = [np.array(p) for p in self._kernel.covariances]
+            ys, us = np.asarray(self._ys), np.asarray(self._us)
+            super()._gate(errors)
+            if self._kernel.adapt and self._counter > 0 and len(seen) < 4:
+                phis = [np.asarray(s.regressor(ys, us, np.zeros_like(ys)))
+                        for s in self._structures]
+                seen.append((before, [np.array(p) for p in self._kernel.covariances], phis))
+
+    ctrl = Spy(model, **preset)
+    assert ctrl.directional == lam and ctrl.rls_settings["forgetting"] == 1.0
+    _run(ctrl)
+    assert len(seen) == 4 and ctrl.discounts == ctrl.updates  # one discount per update
+    rng = np.random.default_rng(0)
+    for before, after, phis in seen:
+        for p, p_new, phi in zip(before, after, phis):
+            r, r_new = np.linalg.inv(p), np.linalg.inv(p_new)
+            # the information along phi shrinks by lambda ...
+            np.testing.assert_allclose(phi @ r_new @ phi, lam * (phi @ r @ phi), rtol=1e-7)
+            # ... and is kept in every direction R-orthogonal to phi
+            v = rng.standard_normal(len(phi))
+            w = v - (v @ r @ phi) / (phi @ r @ phi) * phi
+            np.testing.assert_allclose(r_new @ w, r @ w, rtol=0,
+                                       atol=1e-7 * np.linalg.norm(r) * np.linalg.norm(w))
