@@ -37,7 +37,10 @@ shipped preset, kept here and not in the package (none is the default):
 - ``directional[=L]``: directional forgetting: before each update the information
   ``P^-1`` loses the share ``1 - L`` of what it holds along the update's regressor only
   (default ``L``: the preset's forgetting factor), the kernel's uniform forgetting off
-  (closed-loop data at rest excite few directions; uniform forgetting inflates the others).
+  (closed-loop data at rest excite few directions; uniform forgetting inflates the others);
+- ``hold=F1[,F2...]``: the RLS confined to the estimate changes that keep the identified
+  models' linear frequency response at the frequencies ``F`` (Hz) exactly, so the adaptation
+  can move the response below the modes but not at them.
 
 For the preset and each prototype it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
 0.05 mm; link-2 max error; stability) and the tuning objective ``J`` of
@@ -462,6 +465,51 @@ class DirectionalForgetting(_Prototype):
         self.discounts += 1
 
 
+class HeldResponse(NampcController):
+    """RLS confined to the parameter changes that keep the identified models' linear frequency
+    response at ``hold_hz``: for each output's model and each frequency, the four polynomial
+    values ``sum_l theta_l z^-l`` of its dy1, dy2, u1 and u2 terms (which fix the response
+    there) are linear in the estimates, so the RLS starting from ``P0 = p0 N N'`` (``N`` an
+    orthonormal basis of the changes that leave them unchanged) stays in that subspace (to
+    ``1e-9 p0`` in the held directions, which keeps the covariance positive definite)."""
+
+    def __init__(self, model: Any, *, hold_hz: tuple[float, ...], **options: Any) -> None:
+        self.hold_hz = tuple(float(f) for f in hold_hz)
+        self.free_dims: list[int] = []
+        self._p0_held = []
+        n_out, n_in = int(model.n_outputs), int(model.n_inputs)
+        period = float(model.model_period)
+        p0 = float(options.get("p0", 1.0))
+        for names in model.structures:
+            factors = [parse_term(name, n_out, n_in) for name in names]
+            rows = []
+            for hz in self.hold_hz:
+                z = np.exp(2j * np.pi * hz * period)
+                groups: dict[tuple[str, int], np.ndarray] = {}
+                for k, term in enumerate(factors):
+                    if len(term) != 1 or term[0].power != 1:
+                        continue  # a product's response is not a polynomial value
+                    f = term[0]
+                    row = groups.setdefault((f.kind, f.channel), np.zeros(len(names), complex))
+                    row[k] = z ** (-f.lag)
+                for row in groups.values():
+                    rows += [row.real, row.imag]
+            c = np.asarray(rows)
+            _, sv, vt = np.linalg.svd(c)
+            rank = int(np.sum(sv > 1e-9 * sv[0]))
+            null = vt[rank:].T
+            self.free_dims.append(null.shape[1])
+            # the kernel takes a positive definite covariance: 1e-9 of p0 in the held directions
+            self._p0_held.append(p0 * (null @ null.T + 1e-9 * np.eye(len(names))))
+        super().__init__(model, **options)
+
+    def _build(self) -> Any:
+        kernel = super()._build()
+        kernel.set_thetas([np.asarray(t, dtype=float) for t in self.model.thetas],
+                          p0=self._p0_held)
+        return kernel
+
+
 def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
     name, _, value = text.partition("=")
     if name == "rest":
@@ -484,11 +532,13 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
     if name == "directional":
         extra: dict[str, Any] = {} if not value else {"forgetting": float(value)}
         return text, DirectionalForgetting, extra
+    if name == "hold":
+        return text, HeldResponse, {"hold_hz": tuple(float(v) for v in value.split(","))}
     if name == "record":
         return text, RecordPrior, {"scale": float(value)} if value else {}
     raise argparse.ArgumentTypeError(
         "expected rest=S, restore=S, window=S, leak=S, fallback=W, select=S, probe=A, "
-        "torque=A1,A2, record[=K] or directional[=L], "
+        "torque=A1,A2, record[=K], directional[=L] or hold=F1[,F2...], "
         f"got {text!r}")
 
 
@@ -641,7 +691,8 @@ def main() -> None:
     parser.add_argument("variants", nargs="*", type=_variant,
                         help="rest=S, restore=S, window=S, leak=S, fallback=W, select=S, "
                              "probe=A, "
-                             "torque=A1,A2, record[=K] or directional[=L] (repeat)")
+                             "torque=A1,A2, record[=K], directional[=L] or hold=F1[,F2...] "
+                             "(repeat)")
     parser.add_argument("--survey", action="store_true",
                         help="run the payload changes of SURVEY instead (no tuning objective)")
     parser.add_argument("--presets", metavar="FILE",

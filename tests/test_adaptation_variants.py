@@ -256,3 +256,21 @@ def test_directional_forgetting_discounts_the_information_along_the_regressor_on
             w = v - (v @ r @ phi) / (phi @ r @ phi) * phi
             np.testing.assert_allclose(r_new @ w, r @ w, rtol=0,
                                        atol=1e-7 * np.linalg.norm(r) * np.linalg.norm(w))
+
+
+def test_held_response_keeps_the_linear_response_at_the_held_frequencies(model):
+    script = _script()
+    preset = tuned_options("nampc")
+    ctrl = script.HeldResponse(model, hold_hz=(6.0, 12.0), **preset)
+    assert ctrl.free_dims == [28 - 16, 28 - 16]  # 4 polynomial values x (re, im) x 2 frequencies
+    _run(ctrl)
+    assert ctrl.updates > 0
+    moved = max(float(np.max(np.abs(np.asarray(t) - t0)))
+                for t, t0 in zip(ctrl.thetas, model.thetas))
+    assert moved > 1e-4  # the estimates did move ...
+    for hz in (6.0, 12.0):  # ... and the response there did not
+        held = script._gain(model, ctrl.thetas, hz)
+        assert held == pytest.approx(script._gain(model, model.thetas, hz), rel=1e-6)
+    # elsewhere it did
+    assert script._gain(model, ctrl.thetas, 0.5) != pytest.approx(
+        script._gain(model, model.thetas, 0.5), rel=1e-3)
