@@ -399,12 +399,25 @@ class TorqueProbe(NampcController):
         return np.asarray(applied)
 
 
-class RecordPrior(NampcController):
+class _StartCovariance(NampcController):
+    """What the prototypes that start the RLS from their own covariance share: the kernel
+    built, the identified estimates set with ``self._p0_start`` (one matrix per output)."""
+
+    _p0_start: list[np.ndarray]
+
+    def _build(self) -> Any:
+        kernel = super()._build()
+        kernel.set_thetas([np.asarray(t, dtype=float) for t in self.model.thetas],
+                          p0=self._p0_start)
+        return kernel
+
+
+class RecordPrior(_StartCovariance):
     """RLS started from the identification record's information, ``P0 = scale (Phi' Phi)^-1``."""
 
     def __init__(self, model: Any, *, scale: float = 1.0, **options: Any) -> None:
         n = int(model.diagnostics["n_train"])
-        self._p0_record = []
+        self._p0_start = []
         for s in model._structures(kernels("core")):
             phi = np.asarray(s.regressor_matrix(model.y_data[:n], model.u_data[:n])[0])
             info = phi.T @ phi
@@ -412,14 +425,8 @@ class RecordPrior(NampcController):
             info += float(model.diagnostics.get("ridge", 0.0)) * np.trace(info) / len(info) \
                 * np.eye(len(info))
             p = float(scale) * np.linalg.inv(info)
-            self._p0_record.append(0.5 * (p + p.T))
+            self._p0_start.append(0.5 * (p + p.T))
         super().__init__(model, **options)
-
-    def _build(self) -> Any:
-        kernel = super()._build()
-        kernel.set_thetas([np.asarray(t, dtype=float) for t in self.model.thetas],
-                          p0=self._p0_record)
-        return kernel
 
 
 class DirectionalForgetting(_Prototype):
@@ -465,7 +472,7 @@ class DirectionalForgetting(_Prototype):
         self.discounts += 1
 
 
-class HeldResponse(NampcController):
+class HeldResponse(_StartCovariance):
     """RLS confined to the parameter changes that keep the identified models' linear frequency
     response at ``hold_hz``: for each output's model and each frequency, the four polynomial
     values ``sum_l theta_l z^-l`` of its dy1, dy2, u1 and u2 terms (which fix the response
@@ -476,7 +483,7 @@ class HeldResponse(NampcController):
     def __init__(self, model: Any, *, hold_hz: tuple[float, ...], **options: Any) -> None:
         self.hold_hz = tuple(float(f) for f in hold_hz)
         self.free_dims: list[int] = []
-        self._p0_held = []
+        self._p0_start = []
         n_out, n_in = int(model.n_outputs), int(model.n_inputs)
         period = float(model.model_period)
         p0 = float(options.get("p0", 1.0))
@@ -500,14 +507,8 @@ class HeldResponse(NampcController):
             null = vt[rank:].T
             self.free_dims.append(null.shape[1])
             # the kernel takes a positive definite covariance: 1e-9 of p0 in the held directions
-            self._p0_held.append(p0 * (null @ null.T + 1e-9 * np.eye(len(names))))
+            self._p0_start.append(p0 * (null @ null.T + 1e-9 * np.eye(len(names))))
         super().__init__(model, **options)
-
-    def _build(self) -> Any:
-        kernel = super()._build()
-        kernel.set_thetas([np.asarray(t, dtype=float) for t in self.model.thetas],
-                          p0=self._p0_held)
-        return kernel
 
 
 def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
