@@ -40,7 +40,8 @@ shipped preset, kept here and not in the package (none is the default):
   (closed-loop data at rest excite few directions; uniform forgetting inflates the others);
 - ``hold=F1[,F2...]``: the RLS confined to the estimate changes that keep the identified
   models' linear frequency response at the frequencies ``F`` (Hz) exactly, so the adaptation
-  can move the response below the modes but not at them.
+  can move the response below the modes but not at them (``hold=modes``: at the model's own
+  two lowest lightly damped modes and their midpoint).
 
 For the preset and each prototype it prints the three 1.0 kg mid-move switch lines (late link-2 deflection, bound
 0.05 mm; link-2 max error; stability) and the tuning objective ``J`` of
@@ -51,6 +52,12 @@ beyond the acceptance grid, up and down (late link-2 deflection from 2 s after t
 link-2 max error, stability): in the middle of a move, on a model identified at the payload
 the run starts with, and from the start, on a model identified at a heavier payload; the
 baselines NAC, PD+FF and STC at their presets beside them.
+
+``--tune VARIANT --out FILE`` runs the tuning procedure of :mod:`tlfm_rs.tuning` (60 trials,
+warm start, the four tuning scenarios) for NAMPC as the prototype ``VARIANT`` (registered in
+this process as ``nampc``; ``FILE`` starts as a copy of the package's presets, so it holds
+every controller); ``--checks VARIANT --presets FILE`` runs the acceptance grid of
+``scripts/nampc_checks.py`` (seeds 0, 1, 2, in this process) with NAMPC as the prototype.
 
 ``--modes`` prints instead the lightly damped modes (damping ratio below 0.3) of the models'
 linear part, and its joint-2 to tip-2 gain ``|y2/u2|`` at 0.5 Hz (where the move's torques
@@ -480,7 +487,11 @@ class HeldResponse(_StartCovariance):
     orthonormal basis of the changes that leave them unchanged) stays in that subspace (to
     ``1e-9 p0`` in the held directions, which keeps the covariance positive definite)."""
 
-    def __init__(self, model: Any, *, hold_hz: tuple[float, ...], **options: Any) -> None:
+    def __init__(self, model: Any, *, hold_hz: tuple[float, ...] | str, **options: Any) -> None:
+        if hold_hz == "modes":
+            # from the model itself: its two lowest lightly damped modes and their midpoint
+            (f1, _), (f2, _) = _mode_list(model, model.thetas)[:2]
+            hold_hz = (f1, 0.5 * (f1 + f2), f2)
         self.hold_hz = tuple(float(f) for f in hold_hz)
         self.free_dims: list[int] = []
         self._p0_start = []
@@ -534,7 +545,9 @@ def _variant(text: str) -> tuple[str, type[NampcController], dict[str, Any]]:
         extra: dict[str, Any] = {} if not value else {"forgetting": float(value)}
         return text, DirectionalForgetting, extra
     if name == "hold":
-        return text, HeldResponse, {"hold_hz": tuple(float(v) for v in value.split(","))}
+        held: tuple[float, ...] | str = ("modes" if value == "modes"
+                                         else tuple(float(v) for v in value.split(",")))
+        return text, HeldResponse, {"hold_hz": held}
     if name == "record":
         return text, RecordPrior, {"scale": float(value)} if value else {}
     raise argparse.ArgumentTypeError(
@@ -686,6 +699,48 @@ def _number(value: Any) -> str:
     return "n/a" if value is None else f"{value:.3g}"
 
 
+def _register(variant: tuple[str, type[NampcController], dict[str, Any]]) -> None:
+    """Make the registry's ``nampc`` (in this process) build the prototype ``variant``."""
+    import tlfm_rs.controllers as registry
+
+    _, cls, extra = variant
+
+    def factory(*, payload_hint: float | None = None, model: Any = None,
+                **options: Any) -> NampcController:
+        return cls(model, **{**extra, **options})
+
+    registry.CONTROLLERS["nampc"] = factory
+
+
+def _run_procedure(args: argparse.Namespace) -> None:
+    """``--tune`` / ``--checks``: the tuning procedure or the acceptance grid for a prototype."""
+    if args.tune is not None:
+        if args.out is None:
+            raise SystemExit("--tune needs --out FILE")
+        import shutil
+
+        from tlfm_rs.tuning import PRESETS_PATH, tune
+
+        _register(args.tune)
+        shutil.copy(PRESETS_PATH, args.out)
+        tune("nampc", out=args.out, storage=f"{args.out}.journal",
+             note=f"prototype {args.tune[0]} (scripts/adaptation_variants.py)")
+        return
+    _register(args.checks)
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).with_name("nampc_checks.py")
+    spec = importlib.util.spec_from_file_location("nampc_checks", path)
+    assert spec is not None and spec.loader is not None
+    checks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(checks)
+    sys.argv = [str(path), "--seeds", "0,1,2", "--jobs", "1",
+                *(["--presets", args.presets] if args.presets else [])]
+    checks.main()
+
+
 def main() -> None:
     """Run the preset and every prototype; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -701,9 +756,17 @@ def main() -> None:
                              "file written by tlfm_rs.tuning.tune)")
     parser.add_argument("--modes", action="store_true",
                         help="print the models' lightly damped modes instead")
+    parser.add_argument("--tune", metavar="VARIANT", type=_variant,
+                        help="run the tuning procedure for NAMPC as this prototype")
+    parser.add_argument("--checks", metavar="VARIANT", type=_variant,
+                        help="run the acceptance grid with NAMPC as this prototype")
+    parser.add_argument("--out", metavar="FILE", help="with --tune: the presets file written")
     args = parser.parse_args()
     if args.modes:
         _print_modes()
+        return
+    if args.tune is not None or args.checks is not None:
+        _run_procedure(args)
         return
     preset = tuned_options("nampc")
     variants: list[tuple[str, type[NampcController], dict[str, Any]]] = [

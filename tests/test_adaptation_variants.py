@@ -274,3 +274,19 @@ def test_held_response_keeps_the_linear_response_at_the_held_frequencies(model):
     # elsewhere it did
     assert script._gain(model, ctrl.thetas, 0.5) != pytest.approx(
         script._gain(model, model.thetas, 0.5), rel=1e-3)
+
+
+def test_held_response_at_the_models_modes_and_the_registered_prototype(model, monkeypatch):
+    import tlfm_rs.controllers as registry
+    from tlfm_rs.controllers import make_controller
+
+    script = _script()
+    (f1, _), (f2, _) = script._mode_list(model, model.thetas)[:2]
+    label, cls, extra = script._variant("hold=modes")
+    assert cls is script.HeldResponse and extra == {"hold_hz": "modes"}
+    monkeypatch.setitem(registry.CONTROLLERS, "nampc", registry.CONTROLLERS["nampc"])
+    script._register((label, cls, extra))
+    ctrl = make_controller("nampc", model=model)  # the package's preset, as a study's trial
+    assert isinstance(ctrl, script.HeldResponse)
+    assert ctrl.hold_hz == (f1, 0.5 * (f1 + f2), f2) and 4.0 < f1 < f2 < 12.0
+    assert ctrl.rls_settings["p0"] == tuned_options("nampc")["p0"]
