@@ -442,9 +442,12 @@ class DirectionalForgetting(_Prototype):
     share ``1 - lambda`` of what it holds in the direction of ``phi``,
     ``R <- R - (1 - lambda) R phi phi' R / (phi' R phi)``, i.e. ``P <- P + (1 - lambda) /
     (lambda phi' R phi) phi phi'``, and the kernel's own forgetting is 1.  Directions the
-    closed loop does not excite keep what the record taught them."""
+    closed loop does not excite keep what the record taught them.  ``phi`` is rebuilt from the
+    model samples and held torques (no noise terms: the default structure has none)."""
 
     def __init__(self, model: Any, **options: Any) -> None:
+        if any(name.startswith("e") for names in model.structures for name in names):
+            raise SystemExit("directional forgetting rebuilds regressors without noise terms")
         self.directional = float(options.get("forgetting", 1.0))
         super().__init__(model, **{**options, "forgetting": 1.0})
 
