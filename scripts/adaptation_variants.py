@@ -81,7 +81,7 @@ from typing import Any
 import numpy as np
 from tlfm_rs.backend import kernels
 from tlfm_rs.controllers import make_controller
-from tlfm_rs.controllers.nampc import NampcController
+from tlfm_rs.controllers.nampc import DEFAULT_SETTINGS, NampcController
 from tlfm_rs.provider import identify
 from tlfm_rs.report import Job
 from tlfm_rs.report.checks import check_lines, check_scenarios, measure
@@ -448,7 +448,7 @@ class DirectionalForgetting(_Prototype):
     def __init__(self, model: Any, **options: Any) -> None:
         if any(name.startswith("e") for names in model.structures for name in names):
             raise SystemExit("directional forgetting rebuilds regressors without noise terms")
-        self.directional = float(options.get("forgetting", 1.0))
+        self.directional = float(options.get("forgetting", DEFAULT_SETTINGS["forgetting"]))
         super().__init__(model, **{**options, "forgetting": 1.0})
 
     def _start(self, y0: np.ndarray) -> None:
@@ -500,7 +500,7 @@ class HeldResponse(_StartCovariance):
         self._p0_start = []
         n_out, n_in = int(model.n_outputs), int(model.n_inputs)
         period = float(model.model_period)
-        p0 = float(options.get("p0", 1.0))
+        p0 = float(options.get("p0", DEFAULT_SETTINGS["p0"]))
         for names in model.structures:
             factors = [parse_term(name, n_out, n_in) for name in names]
             rows = []
@@ -730,18 +730,15 @@ def _run_procedure(args: argparse.Namespace) -> None:
              note=f"prototype {args.tune[0]} (scripts/adaptation_variants.py)")
         return
     _register(args.checks)
-    import importlib.util
+    import runpy
     import sys
     from pathlib import Path
 
-    path = Path(__file__).with_name("nampc_checks.py")
-    spec = importlib.util.spec_from_file_location("nampc_checks", path)
-    assert spec is not None and spec.loader is not None
-    checks = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(checks)
-    sys.argv = [str(path), "--seeds", "0,1,2", "--jobs", "1",
+    # one process: worker processes would build the registry's own nampc
+    path = str(Path(__file__).with_name("nampc_checks.py"))
+    sys.argv = [path, "--seeds", "0,1,2", "--jobs", "1",
                 *(["--presets", args.presets] if args.presets else [])]
-    checks.main()
+    runpy.run_path(path, run_name="__main__")
 
 
 def main() -> None:

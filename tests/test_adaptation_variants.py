@@ -232,13 +232,22 @@ def test_directional_forgetting_discounts_the_information_along_the_regressor_on
     seen = []
 
     class Spy(script.DirectionalForgetting):
+        def _sample(self, y):
+            self.last_sample = super()._sample(y)
+            return self.last_sample
+
         def _gate(self, errors):
             before = [np.array(p) for p in self._kernel.covariances]
+            thetas = [np.array(t) for t in self._kernel.thetas]
             ys, us = np.asarray(self._ys), np.asarray(self._us)
             super()._gate(errors)
             if self._kernel.adapt and self._counter > 0 and len(seen) < 4:
                 phis = [np.asarray(s.regressor(ys, us, np.zeros_like(ys)))
                         for s in self._structures]
+                # the rebuilt regressor is the kernel's: it gives the kernel's a-priori errors
+                for i, (phi, theta) in enumerate(zip(phis, thetas)):
+                    predicted = self.last_sample[i] - ys[-1, i] - phi @ theta
+                    assert predicted == pytest.approx(errors[i], rel=1e-9, abs=1e-15)
                 seen.append((before, [np.array(p) for p in self._kernel.covariances], phis))
 
     ctrl = Spy(model, **preset)
